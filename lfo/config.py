@@ -1,0 +1,282 @@
+"""One typed, frozen configuration parsed once from ``params.yaml``.
+
+Every section of params.yaml is a frozen dataclass below, one documented field
+per parameter.  :func:`load` rejects unknown keys, missing keys, wrong types and
+out-of-range values with a :class:`ConfigError` that names the key path and the
+value.  Stages receive a :class:`Config` and never read the YAML themselves.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A parameter file is malformed; the message names the file, key and value."""
+
+
+@dataclass(frozen=True)
+class Arena:
+    x_min: float  #: m
+    x_max: float  #: m
+    y_min: float  #: m
+    y_max: float  #: m
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(self.x_min < self.x_max, "x_max", self.x_max, "must exceed x_min")
+        chk.require(self.y_min < self.y_max, "y_max", self.y_max, "must exceed y_min")
+        chk.require(self.x_min < 0 < self.x_max and self.y_min < 0 < self.y_max, "x_min",
+                    self.x_min, "the arena must contain c_B = (0, 0)")
+
+
+@dataclass(frozen=True)
+class Robot:
+    dt: float  #: s, time step
+    v_max: float  #: m/s
+    diameter: float  #: m
+    wheel_radius: float  #: m
+    base_length: float  #: m
+    wheel_speed_max: float  #: rad/s
+    projection_distance: float  #: m
+
+    def _check(self, chk: "_Checker") -> None:
+        for name in ("dt", "v_max", "diameter", "wheel_radius", "base_length",
+                     "wheel_speed_max", "projection_distance"):
+            chk.positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class Barrier:
+    gamma: float  #: pair barrier gain
+    safety_radius: float  #: m, between projected points
+    wall_gamma: float  #: wall barrier gain
+    wall_margin: float  #: m
+
+    def _check(self, chk: "_Checker") -> None:
+        for name in ("gamma", "safety_radius", "wall_gamma"):
+            chk.positive(name, getattr(self, name))
+        chk.nonnegative("wall_margin", self.wall_margin)
+
+
+@dataclass(frozen=True)
+class Team:
+    n_robots: int  #: defenders
+    leader: int  #: index of the leader robot
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(self.n_robots >= 3, "n_robots", self.n_robots, "needs at least 3 robots")
+        chk.require(0 <= self.leader < self.n_robots, "leader", self.leader,
+                    "must index a robot of the team")
+
+
+@dataclass(frozen=True)
+class Regions:
+    r_B: float  #: m, protected disc
+    r_r: float  #: m, inner alarm radius
+    r_R: float  #: m, outer alarm radius
+    r_S: float  #: m, loitering region starts here
+    s_margin: float  #: m, S keeps this far from the walls
+
+    def _check(self, chk: "_Checker") -> None:
+        for name in ("r_B", "r_r", "r_R", "r_S"):
+            chk.positive(name, getattr(self, name))
+        chk.nonnegative("s_margin", self.s_margin)
+        chk.require(self.r_B < self.r_r, "r_r", self.r_r, f"must exceed r_B = {self.r_B}")
+        chk.require(self.r_r < self.r_R, "r_r", self.r_r, f"must be below r_R = {self.r_R}")
+        chk.require(self.r_S >= self.r_R, "r_S", self.r_S, f"must be at least r_R = {self.r_R}")
+
+
+@dataclass(frozen=True)
+class Intruders:
+    n_intruders: int
+    capture_radius: float  #: m, eps_d
+    speed_loiter: float  #: m/s
+    speed_attack: float  #: m/s
+    speed_retreat: float  #: m/s
+    loiter_step: float  #: m
+    attack_rate: float  #: 1/s
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(self.n_intruders >= 1, "n_intruders", self.n_intruders, "needs at least 1")
+        for name in ("capture_radius", "speed_loiter", "speed_attack", "speed_retreat",
+                     "loiter_step", "attack_rate"):
+            chk.positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class Controllers:
+    si_speed_max: float  #: m/s
+    formation_gain: float
+    goal_gain: float
+    r_cp: float
+    pursuit_gain: float
+    radius_gain: float
+    centre_gain: float
+    delta_f: float
+    r_circle: float
+    wedge_spacing: float
+    wedge_half_angle: float  #: degrees
+    r_star: float
+    r_block: float
+
+    def _check(self, chk: "_Checker") -> None:
+        for f in dataclasses.fields(self):
+            if f.name != "wedge_half_angle":
+                chk.positive(f.name, getattr(self, f.name))
+        chk.require(0 < self.wedge_half_angle < 90, "wedge_half_angle", self.wedge_half_angle,
+                    "must lie in (0, 90) degrees")
+
+
+@dataclass(frozen=True)
+class Expert:
+    r_gather: float  #: m
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.positive("r_gather", self.r_gather)
+
+
+@dataclass(frozen=True)
+class Noise:
+    process_std: float  #: m per step
+    sigma_z: float  #: m
+    sigma_e: float  #: m
+    dropout_rate: float  #: probability
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.nonnegative("process_std", self.process_std)
+        chk.positive("sigma_z", self.sigma_z)
+        chk.nonnegative("sigma_e", self.sigma_e)
+        chk.probability("dropout_rate", self.dropout_rate)
+
+
+@dataclass(frozen=True)
+class Mission:
+    n_missions: int
+    episodes_per_mission: int
+    max_steps: int
+
+    def _check(self, chk: "_Checker") -> None:
+        for name in ("n_missions", "episodes_per_mission", "max_steps"):
+            chk.require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole of params.yaml."""
+
+    seed: int
+    arena: Arena
+    robot: Robot
+    barrier: Barrier
+    team: Team
+    regions: Regions
+    intruders: Intruders
+    controllers: Controllers
+    expert: Expert
+    noise: Noise
+    mission: Mission
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
+        a, r = self.arena, self.regions
+        inner = min(-a.x_min, a.x_max, -a.y_min, a.y_max)
+        chk.require(r.r_R < inner, "regions.r_R", r.r_R,
+                    f"the outer alarm disc must fit in the arena (half-width {inner})")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class _Checker:
+    def __init__(self, source: str, prefix: str):
+        self.source, self.prefix = source, prefix
+
+    def fail(self, key: str, value: Any, why: str) -> typing.NoReturn:
+        raise ConfigError(f"{self.source}: {self.prefix}{key} = {value!r}: {why}")
+
+    def require(self, ok: bool, key: str, value: Any, why: str) -> None:
+        if not ok:
+            self.fail(key, value, why)
+
+    def positive(self, key: str, value: float) -> None:
+        self.require(value > 0, key, value, "must be positive")
+
+    def nonnegative(self, key: str, value: float) -> None:
+        self.require(value >= 0, key, value, "must not be negative")
+
+    def probability(self, key: str, value: float) -> None:
+        self.require(0.0 <= value <= 1.0, key, value, "must be a probability in [0, 1]")
+
+
+def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
+    chk = _Checker(source, prefix)
+    if not isinstance(data, Mapping):
+        chk.fail(prefix.rstrip(".") or "<root>", data, f"expected a mapping for {cls.__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        chk.fail(unknown[0], data[unknown[0]], f"unknown key (known: {', '.join(sorted(fields))})")
+    missing = [f for f in fields if f not in data]
+    if missing:
+        raise ConfigError(f"{source}: missing key {prefix}{sorted(missing)[0]}")
+    kwargs = {}
+    for name in sorted(fields):
+        hint, value = hints[name], data[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = _build(hint, value, source, f"{prefix}{name}.")
+        elif hint is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                chk.fail(name, value, "expected an integer")
+            kwargs[name] = value
+        elif hint is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                chk.fail(name, value, "expected a number")
+            if not math.isfinite(value):
+                chk.fail(name, value, "must be finite")
+            kwargs[name] = float(value)
+        else:  # pragma: no cover - a new field type needs a branch here
+            raise TypeError(f"unsupported config field type {hint!r}")
+    obj = cls(**kwargs)
+    obj._check(chk)
+    return obj
+
+
+def from_dict(data: Mapping[str, Any], source: str = "<params>") -> Config:
+    """Build and validate a :class:`Config` from a nested mapping."""
+    return _build(Config, data, source, "")
+
+
+def load(path: str | Path = "params.yaml") -> Config:
+    """Parse and validate a params file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read parameter file: {exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    return from_dict(data, str(path))
+
+
+def replace(cfg: Config, **overrides: Any) -> Config:
+    """A copy of ``cfg`` with dotted-key overrides, e.g. ``replace(cfg, **{"noise.sigma_z": 0.02})``,
+    validated again."""
+    data = cfg.to_dict()
+    for key, value in overrides.items():
+        node = data
+        *head, last = key.split(".")
+        for part in head:
+            node = node[part]
+        if last not in node:
+            raise ConfigError(f"<override>: unknown key {key}")
+        node[last] = value
+    return from_dict(data, "<override>")

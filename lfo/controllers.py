@@ -1,0 +1,268 @@
+"""The controller library L (paper section III-B, DESIGN.md section 3).
+
+Each controller j maps the team's SI points ``p [..., robot, 2]`` and the observed
+intruder positions ``e [..., intruder, 2]`` to single-integrator velocities
+``f_j(p; e) = -L_w,j(p) p + v_j(p; e)`` of the same shape: a weighted-Laplacian
+consensus term plus a leader/goal term.  A controller's goal point is part of the
+controller: ``goal(j, p, e)`` is a deterministic rule defined for every state, so
+the imitator's IMM can evaluate every f_j on its own view e_hat.
+
+``jacobian(j, p, e)`` returns ``J[..., i, a, k, b] = d f_j[i, a] / d p[k, b]``
+(analytic; tested against central finite differences).  Leading axes are batch
+axes (e.g. episode): every function broadcasts over them.
+
+Controllers (index: name)
+-------------------------
+0 cyclic_pursuit
+    With q_i = p_i - c_B (complex), omega = exp(2 pi i / N):
+    ``u_i = k R(-pi/N) (q_{i+1} - q_i) - k_c mean(q) + k_r (r_cp^2 - |c1|^2) c1 omega^i``
+    with c1 = (1/N) sum_i q_i omega^-i the team's first Fourier mode.  In Fourier
+    coordinates the system decouples: the rotated pursuit has eigenvalue
+    ``lambda_m = 2 k sin(pi m / N) exp(i (pi/2 + pi (m - 1)/N))`` on mode m, so modes
+    2..N-1 decay (Re < 0), mode 0 (the centroid) decays by the centring term, and
+    mode 1 obeys the Stuart-Landau equation ``c1' = i Omega c1 + k_r (r^2 - |c1|^2) c1``
+    with Omega = 2 k sin(pi / N): |c1| -> r_cp for any c1(0) != 0.  Hence the team
+    converges to the regular N-gon of radius r_cp about c_B, robots in index order
+    counter-clockwise, rotating at Omega rad/s (edge speed k * side).
+1 leader_follower
+    Directed path graph: each follower (index order after the leader) keeps
+    delta_f from its predecessor (N_i = {predecessor}, N_leader = {}); the leader
+    steers to the intruder nearest to c_B (c_B if none).
+2 circle
+    Distance-based formation (complete graph) of the regular N-gon of radius
+    r_circle; the leader steers the team's centroid to c_B
+    (goal g = c_B + p_leader - mean(p)).
+3 wedge
+    Distance-based formation of a V (leader at the apex, wings alternating); the
+    leader steers towards the centroid of the intruders within r_R (of the two
+    nearest to c_B if none is), at most r_block from c_B.
+4 star
+    Distance-based formation with the leader at the centre of N-1 arms of length
+    r_star; the leader steers towards the intruder nearest to c_B, at most r_block
+    from c_B.
+
+Distance term (paper): ``u_i = k_f sum_j A_ij (||p_i - p_j||^2 - delta_ij^2)(p_j - p_i)``,
+the negative gradient of ``(k_f / 4) sum_ij A_ij (||p_i - p_j||^2 - delta_ij^2)^2``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Config
+
+CONTROLLERS = ("cyclic_pursuit", "leader_follower", "circle", "wedge", "star")
+CYCLIC_PURSUIT, LEADER_FOLLOWER, CIRCLE, WEDGE, STAR = range(5)
+N_CONTROLLERS = len(CONTROLLERS)
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """v scaled down (along the last axis) so that its norm is at most ``limit``."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, limit / np.maximum(n, 1e-300))
+
+
+def _rot(a: float) -> np.ndarray:
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+def template(shape: str, n: int, leader: int, cfg: Config) -> np.ndarray:
+    """Formation template points [robot, 2]; only pairwise distances matter."""
+    c = cfg.controllers
+    order = [leader] + [i for i in range(n) if i != leader]
+    pts = np.zeros((n, 2))
+    if shape == "circle":
+        ang = 2 * np.pi * np.arange(n) / n
+        pts[order] = c.r_circle * np.stack([np.cos(ang), np.sin(ang)], -1)
+    elif shape == "wedge":
+        a = np.deg2rad(c.wedge_half_angle)
+        for rank, i in enumerate(order[1:], start=1):
+            side = 1.0 if rank % 2 else -1.0
+            along = (rank + 1) // 2 * c.wedge_spacing
+            pts[i] = along * np.array([-np.cos(a), side * np.sin(a)])
+    elif shape == "star":
+        ang = 2 * np.pi * np.arange(n - 1) / (n - 1)
+        pts[order[1:]] = c.r_star * np.stack([np.cos(ang), np.sin(ang)], -1)
+    else:
+        raise ValueError(f"unknown formation shape {shape!r}")
+    return pts
+
+
+@dataclass(frozen=True)
+class Library:
+    """The five controllers for a team of ``n`` robots, built once from the config."""
+
+    n: int
+    leader: int
+    formation_gain: float
+    goal_gain: float
+    r_cp: float
+    pursuit_gain: float
+    radius_gain: float
+    centre_gain: float
+    r_block: float
+    r_R: float
+    adjacency: tuple  # per controller A[i, j] = 1 if j in N_i; None for cyclic pursuit
+    delta: tuple  # per controller [robot, robot] desired distances
+    si_speed_max: float
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Library":
+        n, leader = cfg.team.n_robots, cfg.team.leader
+        c = cfg.controllers
+        adj, dlt = [None], [None]
+        # leader-follower: directed path, each follower keeps delta_f from its predecessor
+        order = [leader] + [i for i in range(n) if i != leader]
+        a = np.zeros((n, n))
+        for u, v in zip(order[:-1], order[1:]):
+            a[v, u] = 1.0
+        adj.append(a)
+        dlt.append(np.full((n, n), c.delta_f) * a)
+        full = np.ones((n, n)) - np.eye(n)
+        for shape in ("circle", "wedge", "star"):
+            t = template(shape, n, leader, cfg)
+            adj.append(full)
+            dlt.append(np.linalg.norm(t[:, None] - t[None], axis=-1))
+        return cls(n=n, leader=leader, formation_gain=c.formation_gain, goal_gain=c.goal_gain,
+                   r_cp=c.r_cp, pursuit_gain=c.pursuit_gain, radius_gain=c.radius_gain,
+                   centre_gain=c.centre_gain, r_block=c.r_block, r_R=cfg.regions.r_R,
+                   adjacency=tuple(adj), delta=tuple(dlt), si_speed_max=c.si_speed_max)
+
+    # ----------------------------------------------------------------- goal rules
+    def goal(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """g_j(p, e): the point controller j steers its leader to, ``[..., 2]``."""
+        batch = p.shape[:-2]
+        origin = np.zeros(batch + (2,))
+        if j == CYCLIC_PURSUIT:
+            return origin
+        if j == CIRCLE:
+            return p[..., self.leader, :] - p.mean(axis=-2)
+        if e.shape[-2] == 0:
+            return origin
+        dist = np.linalg.norm(e, axis=-1)  # [..., intruder]
+        nearest = np.take_along_axis(e, np.argmin(dist, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+        if j == LEADER_FOLLOWER:
+            return nearest
+        if j == STAR:
+            return _clip_norm(nearest, self.r_block)
+        if j == WEDGE:
+            inside = (dist <= self.r_R)[..., None]
+            n_in = inside.sum(axis=-2)
+            two = np.argsort(dist, axis=-1)[..., :2]
+            near2 = np.take_along_axis(e, two[..., None], axis=-2).mean(axis=-2)
+            band = np.where(n_in > 0, (e * inside).sum(axis=-2) / np.maximum(n_in, 1), near2)
+            return _clip_norm(band, self.r_block)
+        raise ValueError(f"unknown controller index {j}")
+
+    # ---------------------------------------------------------------- velocities
+    def velocity(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """f_j(p; e): nominal SI velocities ``[..., robot, 2]`` (before sat and barriers)."""
+        if j == CYCLIC_PURSUIT:
+            return self._cyclic(p)
+        u = self._distance_term(j, p)
+        g = self.goal(j, p, e)
+        lead = p[..., self.leader, :]
+        u[..., self.leader, :] += self.goal_gain * (g - lead)  # circle: = k_g (c_B - mean p)
+        return u
+
+    def jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """d f_j / d p as ``[..., robot, 2, robot, 2]``."""
+        if j == CYCLIC_PURSUIT:
+            return self._cyclic_jacobian(p)
+        J = self._distance_jacobian(j, p)
+        l, k, eye = self.leader, self.goal_gain, np.eye(2)
+        J[..., l, :, l, :] -= k * eye
+        if j == CIRCLE:  # d/dp of k (p_l - mean p) adds k I at (l, l) and -k/N I everywhere
+            J[..., l, :, l, :] += k * eye
+            J[..., l, :, :, :] -= (k / self.n) * eye[:, None, :]
+        return J
+
+    def saturated(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """sat(f_j(p; e)): each robot's velocity norm clipped to si_speed_max."""
+        u = self.velocity(j, p, e)
+        norm = np.linalg.norm(u, axis=-1, keepdims=True)
+        return u * np.minimum(1.0, self.si_speed_max / np.maximum(norm, 1e-300))
+
+    def saturated_jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """d sat(f_j) / d p.  For ||u|| > s: d(s u/||u||) = (s/||u||)(I - u u^T/||u||^2) du."""
+        u = self.velocity(j, p, e)
+        J = self.jacobian(j, p, e)
+        norm = np.linalg.norm(u, axis=-1)  # [..., robot]
+        over = norm > self.si_speed_max
+        uh = u / np.maximum(norm, 1e-300)[..., None]
+        S = np.eye(2) - uh[..., :, None] * uh[..., None, :]
+        S = (self.si_speed_max / np.maximum(norm, 1e-300))[..., None, None] * S
+        S = np.where(over[..., None, None], S, np.eye(2))  # [..., robot, 2, 2]
+        return np.einsum("...iab,...ibkc->...iakc", S, J)
+
+    # ------------------------------------------------------------------ helpers
+    def _distance_term(self, j: int, p: np.ndarray) -> np.ndarray:
+        A, D = self.adjacency[j], self.delta[j]
+        d = p[..., None, :, :] - p[..., :, None, :]  # d[i, j] = p_j - p_i
+        s = (d ** 2).sum(-1) - D ** 2
+        return self.formation_gain * np.einsum("ij,...ij,...ijk->...ik", A, s, d)
+
+    def _distance_jacobian(self, j: int, p: np.ndarray) -> np.ndarray:
+        A, D = self.adjacency[j], self.delta[j]
+        d = p[..., None, :, :] - p[..., :, None, :]
+        s = (d ** 2).sum(-1) - D ** 2
+        eye = np.eye(2)
+        # block[i, j] = k A_ij (s_ij I + 2 d_ij d_ij^T) = d u_i / d p_j (j != i)
+        block = self.formation_gain * A[..., None, None] * (
+            s[..., None, None] * eye + 2.0 * d[..., :, None] * d[..., None, :])
+        n = self.n
+        J = np.zeros(p.shape[:-2] + (n, 2, n, 2))
+        J[...] = np.swapaxes(block, -3, -2)  # [..., i, a, j, b]
+        diag = block.sum(axis=-3)  # [..., i, 2, 2]
+        idx = np.arange(n)
+        J[..., idx, :, idx, :] = -np.moveaxis(diag, -3, 0)
+        return J
+
+    def _cyclic_parts(self):
+        n = self.n
+        k = self.pursuit_gain
+        rot = _rot(-np.pi / n)
+        phase = np.stack([_rot(2 * np.pi * i / n) for i in range(n)])  # R(2 pi i/N)
+        return n, k, rot, phase
+
+    def _cyclic(self, p: np.ndarray) -> np.ndarray:
+        n, k, rot, phase = self._cyclic_parts()
+        q = p  # c_B = origin
+        nxt = np.roll(q, -1, axis=-2)
+        u = k * np.einsum("ab,...ib->...ia", rot, nxt - q)
+        u -= self.centre_gain * q.mean(axis=-2, keepdims=True)
+        c1 = np.einsum("iba,...ib->...a", phase, q) / n  # (1/N) sum R(-2 pi i/N) q_i
+        g = self.radius_gain * (self.r_cp ** 2 - (c1 ** 2).sum(-1, keepdims=True)) * c1
+        u += np.einsum("iab,...b->...ia", phase, g)
+        return u
+
+    def _cyclic_jacobian(self, p: np.ndarray) -> np.ndarray:
+        n, k, rot, phase = self._cyclic_parts()
+        eye = np.eye(2)
+        J = np.zeros(p.shape[:-2] + (n, 2, n, 2))
+        idx = np.arange(n)
+        J[..., idx, :, (idx + 1) % n, :] += k * rot
+        J[..., idx, :, idx, :] -= k * rot
+        J -= (self.centre_gain / n) * eye[:, None, :]
+        c1 = np.einsum("iba,...ib->...a", phase, p) / n
+        r2 = (c1 ** 2).sum(-1)[..., None, None]
+        gp = self.radius_gain * ((self.r_cp ** 2 - r2) * eye - 2.0 * c1[..., :, None] * c1[..., None, :])
+        # d w_i / d q_m = R(2 pi i/N) g'(c1) R(-2 pi m/N) / N
+        J += np.einsum("iab,...bc,mdc->...iamd", phase, gp, phase) / n
+        return J
+
+
+def formation_error(j: int, p: np.ndarray, lib: Library) -> np.ndarray:
+    """Max absolute pairwise-distance error [m] of controller j's formation (cyclic
+    pursuit: of the regular N-gon of radius r_cp, plus the radius error)."""
+    dist = np.linalg.norm(p[..., None, :, :] - p[..., :, None, :], axis=-1)
+    if j == CYCLIC_PURSUIT:
+        n = lib.n
+        ang = 2 * np.pi * np.arange(n) / n
+        t = lib.r_cp * np.stack([np.cos(ang), np.sin(ang)], -1)
+        want = np.linalg.norm(t[:, None] - t[None], axis=-1)
+        radius = np.abs(np.linalg.norm(p, axis=-1) - lib.r_cp).max(axis=-1)
+        return np.maximum(np.abs(dist - want).max(axis=(-1, -2)), radius)
+    A, D = lib.adjacency[j], lib.delta[j]
+    return (A * np.abs(dist - D)).max(axis=(-1, -2))

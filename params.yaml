@@ -1,0 +1,76 @@
+# lfo parameters: every number of the scenario, units in comments.
+# Parsed once by lfo/config.py into frozen dataclasses; unknown or missing keys are errors.
+
+seed: 20211                 # root entropy of every random stream (numpy SeedSequence)
+
+arena:                      # Robotarium testbed, metres
+  x_min: -1.6
+  x_max: 1.6
+  y_min: -1.0
+  y_max: 1.0
+
+robot:                      # GRITSbot-like differential drive
+  dt: 0.033                 # s, simulation time step
+  v_max: 0.2                # m/s, max linear speed
+  diameter: 0.11            # m; two centres closer than this is a collision
+  wheel_radius: 0.016       # m
+  base_length: 0.105        # m, distance between the wheels
+  wheel_speed_max: 12.5     # rad/s, each wheel clipped to +-this (= v_max / wheel_radius)
+  projection_distance: 0.05 # m, SI point = centre + d * heading (near-identity diffeomorphism)
+
+barrier:                    # barrier certificates on the projected SI points (QP, exact solver)
+  gamma: 100.0              # 1/(m^6 s), pair constraint -2 dp.du <= gamma * h^3
+  safety_radius: 0.22       # m between projected points: diameter + 2*projection_distance, so the
+                            # robot centres stay >= one diameter apart whatever the headings
+                            # (the Robotarium's SI example uses 0.17, which only guarantees 0.07 m)
+  wall_gamma: 40.0          # 1/(m^2 s), wall constraint n.u <= wall_gamma * h^3
+  wall_margin: 0.11         # m, projected point kept this far inside each wall (d + radius)
+
+team:
+  n_robots: 5               # defenders (expert and imitator teams alike)
+  leader: 0                 # index of the leader robot (leader-follower and formations)
+
+regions:                    # discs about c_B = (0, 0), metres
+  r_B: 0.15                 # protected region B; an attacker inside it has breached
+  r_r: 0.6                  # inner alarm radius
+  r_R: 0.85                 # outer alarm radius
+  r_S: 0.9                  # intruders loiter farther than this from c_B (r_S >= r_R)
+  s_margin: 0.1             # m, loitering region S keeps this far from the walls
+
+intruders:
+  n_intruders: 3
+  capture_radius: 0.17      # m, eps_d: an attacker with a defender centre this close is thwarted
+  speed_loiter: 0.04        # m/s
+  speed_attack: 0.2         # m/s, straight at c_B
+  speed_retreat: 0.25       # m/s, towards a uniform point of S
+  loiter_step: 0.4          # m, loiter waypoints are drawn within this distance of the intruder
+  attack_rate: 0.1          # 1/s, Poisson rate of attack initiations (needs a loitering intruder)
+
+controllers:                # the library L (DESIGN.md section 3); gains in SI units
+  si_speed_max: 0.2         # m/s, sat(): each robot's SI velocity norm is clipped to this
+  formation_gain: 4.0       # 1/(m^2 s), distance-based formation term
+  goal_gain: 1.0            # 1/s, leader (or centroid) to goal
+  r_cp: 0.3                 # m, cyclic pursuit radius about c_B
+  pursuit_gain: 0.45        # 1/s, rotated pursuit term: rotation speed Omega = 2 k sin(pi/N)
+  radius_gain: 4.0          # 1/(m^2 s), Stuart-Landau regulation of the pentagon radius
+  centre_gain: 1.0          # 1/s, centroid to c_B in cyclic pursuit
+  delta_f: 0.4              # m, leader-follower chain spacing
+  r_circle: 0.5             # m, circle formation radius (regular N-gon centred in B)
+  wedge_spacing: 0.42       # m, distance between consecutive robots along a wedge wing
+  wedge_half_angle: 35.0    # degrees, half opening of the wedge
+  r_star: 0.42              # m, star arm length (leader at the centre)
+  r_block: 0.65             # m, star/wedge goal: this far from c_B towards the threat
+
+expert:
+  r_gather: 0.6             # m, team "gathered about B" when every robot is this close to c_B
+
+noise:
+  process_std: 0.0005       # m per step, v(k) on each robot centre (x, y)
+  sigma_z: 0.01             # m, observation noise of the expert's positions z
+  sigma_e: 0.003            # m, observation noise of the intruder positions e_hat
+  dropout_rate: 0.0         # probability that a frame of z is missing (all robots at once)
+
+mission:
+  n_missions: 50            # demonstration missions
+  episodes_per_mission: 20  # a mission ends just before its (this + 1)-th attack initiation
+  max_steps: 40000          # safety cap on the length of one mission (steps)

@@ -1,0 +1,60 @@
+import copy
+
+import pytest
+import yaml
+
+from lfo import config
+from lfo.config import ConfigError
+
+from .conftest import ROOT
+
+
+def _raw():
+    return yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def test_defaults_load(cfg):
+    assert cfg.team.n_robots == 5 and cfg.intruders.n_intruders == 3
+    assert cfg.robot.dt == pytest.approx(0.033)
+    with pytest.raises(Exception):
+        cfg.robot.dt = 1.0  # frozen
+
+
+@pytest.mark.parametrize("mutate, key, value", [
+    (lambda d: d["regions"].__setitem__("bogus", 1), "regions.bogus", "1"),
+    (lambda d: d.__setitem__("extra", {}), "extra", "{}"),
+    (lambda d: d["robot"].pop("dt"), "robot.dt", None),
+    (lambda d: d["team"].__setitem__("n_robots", 2), "team.n_robots", "2"),
+    (lambda d: d["team"].__setitem__("n_robots", 4.5), "team.n_robots", "4.5"),
+    (lambda d: d["regions"].__setitem__("r_B", -0.1), "regions.r_B", "-0.1"),
+    (lambda d: d["regions"].__setitem__("r_r", 0.9), "regions.r_r", "0.9"),
+    (lambda d: d["noise"].__setitem__("dropout_rate", 1.5), "noise.dropout_rate", "1.5"),
+    (lambda d: d["noise"].__setitem__("sigma_z", "small"), "noise.sigma_z", "'small'"),
+    (lambda d: d["intruders"].__setitem__("n_intruders", True), "intruders.n_intruders", "True"),
+])
+def test_bad_params_are_named(mutate, key, value):
+    raw = copy.deepcopy(_raw())
+    mutate(raw)
+    with pytest.raises(ConfigError) as err:
+        config.from_dict(raw, "params.yaml")
+    msg = str(err.value)
+    assert msg.startswith("params.yaml: ") and key in msg
+    if value is not None:
+        assert value in msg
+
+
+def test_load_names_the_file(tmp_path):
+    bad = tmp_path / "p.yaml"
+    bad.write_text("seed: [\n")
+    with pytest.raises(ConfigError, match="p.yaml"):
+        config.load(bad)
+    with pytest.raises(ConfigError, match="missing.yaml"):
+        config.load(tmp_path / "missing.yaml")
+
+
+def test_replace_revalidates(cfg):
+    assert config.replace(cfg, **{"noise.sigma_z": 0.02}).noise.sigma_z == 0.02
+    with pytest.raises(ConfigError, match="noise.sigma_z"):
+        config.replace(cfg, **{"noise.sigma_z": -1.0})
+    with pytest.raises(ConfigError, match="noise.nope"):
+        config.replace(cfg, **{"noise.nope": 1.0})

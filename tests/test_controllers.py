@@ -1,0 +1,100 @@
+import numpy as np
+import pytest
+
+from lfo.controllers import (CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, Library,
+                             formation_error, template)
+from lfo.mission import World, initial_poses
+from lfo.robotarium import projected_points
+
+
+def _fd_jacobian(fn, p, eps=1e-6):
+    n = p.shape[0]
+    J = np.zeros((n, 2, n, 2))
+    for k in range(n):
+        for b in range(2):
+            dp = np.zeros_like(p)
+            dp[k, b] = eps
+            J[:, :, k, b] = (fn(p + dp) - fn(p - dp)) / (2 * eps)
+    return J
+
+
+@pytest.mark.parametrize("j", range(N_CONTROLLERS))
+def test_jacobian_matches_central_differences(cfg, j):
+    lib = Library.from_config(cfg)
+    rng = np.random.default_rng(j)
+    for _ in range(5):
+        p = rng.uniform(-0.8, 0.8, (5, 2))
+        e = rng.uniform(-1.2, 1.2, (3, 2))
+        for f, jac in [(lib.velocity, lib.jacobian), (lib.saturated, lib.saturated_jacobian)]:
+            J = jac(j, p, e)
+            Jfd = _fd_jacobian(lambda q: f(j, q, e), p)
+            scale = max(np.abs(Jfd).max(), 1e-12)
+            assert np.abs(J - Jfd).max() <= 1e-6 * scale, (CONTROLLERS[j], f.__name__)
+
+
+def test_jacobian_broadcasts_over_batch(cfg):
+    lib = Library.from_config(cfg)
+    rng = np.random.default_rng(0)
+    p, e = rng.uniform(-1, 1, (4, 5, 2)), rng.uniform(-1, 1, (4, 3, 2))
+    for j in range(N_CONTROLLERS):
+        Jb = lib.saturated_jacobian(j, p, e)
+        ub = lib.saturated(j, p, e)
+        for b in range(4):
+            np.testing.assert_allclose(Jb[b], lib.saturated_jacobian(j, p[b], e[b]), atol=1e-12)
+            np.testing.assert_allclose(ub[b], lib.saturated(j, p[b], e[b]), atol=1e-15)
+
+
+CONVERGE_S = 40.0  # stated convergence time, seconds of simulated time
+TOL = 0.02  # m, max pairwise-distance (and radius) error at the end
+
+
+# Cyclic pursuit, leader-follower and wedge converge from uniformly random starts.
+# The circle and the star are distance-based rigid formations, which only converge
+# locally: from uniformly random starts a wrong robot ordering must swap places
+# head-on, and the barrier certificate deadlocks the swap (measured at default
+# params: star 5 of 12 starts, circle 2 of 12).  They are tested from random starts
+# near the formation: a random rigid motion of the template, each robot displaced
+# uniformly by up to NEAR m, random headings.
+NEAR = 0.1
+GLOBAL = {"cyclic_pursuit", "leader_follower", "wedge"}
+
+
+def _start(cfg, lib, j, rng):
+    if CONTROLLERS[j] in GLOBAL:
+        return initial_poses(rng, cfg)
+    ang = rng.uniform(-np.pi, np.pi)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    t = template(CONTROLLERS[j], cfg.team.n_robots, cfg.team.leader, cfg) @ rot.T
+    xy = t - t.mean(0) + rng.uniform(-0.5, 0.5, 2) + rng.uniform(-NEAR, NEAR, t.shape)
+    return np.concatenate([xy, rng.uniform(-np.pi, np.pi, (len(xy), 1))], axis=1)
+
+
+@pytest.mark.parametrize("j", range(N_CONTROLLERS))
+def test_each_controller_converges_from_random_starts(cfg, j):
+    """Full simulator (unicycles, wheel limits, barriers), no intruders."""
+    world = World(cfg)
+    lib = world.library
+    no_intruders = np.zeros((0, 2))
+    steps = int(CONVERGE_S / cfg.robot.dt)
+    d = cfg.robot.projection_distance
+    for start in range(4):
+        pose = _start(cfg, lib, j, np.random.default_rng(100 + start))
+        angles = []
+        for k in range(steps):
+            pose, _ = world.team_step(pose, j, no_intruders)
+            if j == CYCLIC_PURSUIT and k >= steps - 31:
+                p = projected_points(pose, d)
+                angles.append(np.unwrap(np.arctan2(p[:, 1], p[:, 0])))
+        p = projected_points(pose, d)
+        err = formation_error(j, p, lib)
+        assert err < TOL, f"{CONTROLLERS[j]} from start {start}: error {err:.4f} m after {CONVERGE_S} s"
+        goal = lib.goal(j, p, no_intruders)
+        if j != CYCLIC_PURSUIT:
+            assert np.linalg.norm(p[lib.leader] - goal) < TOL
+        else:
+            # rotating at Omega = 2 k sin(pi/N) counter-clockwise, centred on c_B
+            a = np.array(angles)
+            rate = np.mean(np.unwrap(a, axis=0)[-1] - np.unwrap(a, axis=0)[0]) / (30 * cfg.robot.dt)
+            omega = 2 * cfg.controllers.pursuit_gain * np.sin(np.pi / cfg.team.n_robots)
+            assert rate == pytest.approx(omega, rel=0.05)
+            assert np.linalg.norm(p.mean(axis=0)) < TOL
