@@ -59,7 +59,7 @@ N_CONTROLLERS = len(CONTROLLERS)
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """v scaled down (along the last axis) so that its norm is at most ``limit``."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt((v ** 2).sum(axis=-1, keepdims=True))
     return v * np.minimum(1.0, limit / np.maximum(n, 1e-300))
 
 
@@ -107,6 +107,13 @@ class Library:
     delta: tuple  # per controller [robot, robot] desired distances
     si_speed_max: float
 
+    @property
+    def delta2(self) -> tuple:
+        return self._delta2
+
+    def __post_init__(self):
+        object.__setattr__(self, "_delta2", tuple(None if d is None else d ** 2 for d in self.delta))
+
     @classmethod
     def from_config(cls, cfg: Config) -> "Library":
         n, leader = cfg.team.n_robots, cfg.team.leader
@@ -132,27 +139,36 @@ class Library:
     # ----------------------------------------------------------------- goal rules
     def goal(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
         """g_j(p, e): the point controller j steers its leader to, ``[..., 2]``."""
-        batch = p.shape[:-2]
-        origin = np.zeros(batch + (2,))
-        if j == CYCLIC_PURSUIT:
-            return origin
         if j == CIRCLE:
             return p[..., self.leader, :] - p.mean(axis=-2)
-        if e.shape[-2] == 0:
-            return origin
-        dist = np.linalg.norm(e, axis=-1)  # [..., intruder]
-        nearest = np.take_along_axis(e, np.argmin(dist, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+        if j == CYCLIC_PURSUIT or e.shape[-2] == 0:
+            return np.zeros(p.shape[:-2] + (2,))
+        d2 = (e ** 2).sum(axis=-1)  # [..., intruder]
+        if j == WEDGE and e.ndim == 2:  # one state: the simulator's per-step path
+            inside = d2 <= self.r_R ** 2
+            if inside.any():
+                band = e[inside].mean(axis=0)
+            else:
+                band = e[np.argsort(d2)[:2]].mean(axis=0)
+            return _clip_norm(band, self.r_block)
+        if j == WEDGE:
+            inside = d2 <= self.r_R ** 2
+            n_in = inside.sum(axis=-1, keepdims=True)
+            if e.shape[-2] > 2:  # the two intruders nearest to c_B
+                two = np.argpartition(d2, 1, axis=-1)[..., :2]
+                near2 = np.take_along_axis(e, two[..., None], axis=-2).mean(axis=-2)
+            else:
+                near2 = e.mean(axis=-2)
+            band = np.where(n_in > 0, (e * inside[..., None]).sum(axis=-2) / np.maximum(n_in, 1), near2)
+            return _clip_norm(band, self.r_block)
+        if e.ndim == 2:
+            nearest = e[int(np.argmin(d2))]
+        else:
+            nearest = np.take_along_axis(e, np.argmin(d2, axis=-1)[..., None, None], axis=-2)[..., 0, :]
         if j == LEADER_FOLLOWER:
             return nearest
         if j == STAR:
             return _clip_norm(nearest, self.r_block)
-        if j == WEDGE:
-            inside = (dist <= self.r_R)[..., None]
-            n_in = inside.sum(axis=-2)
-            two = np.argsort(dist, axis=-1)[..., :2]
-            near2 = np.take_along_axis(e, two[..., None], axis=-2).mean(axis=-2)
-            band = np.where(n_in > 0, (e * inside).sum(axis=-2) / np.maximum(n_in, 1), near2)
-            return _clip_norm(band, self.r_block)
         raise ValueError(f"unknown controller index {j}")
 
     # ---------------------------------------------------------------- velocities
@@ -180,9 +196,7 @@ class Library:
 
     def saturated(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
         """sat(f_j(p; e)): each robot's velocity norm clipped to si_speed_max."""
-        u = self.velocity(j, p, e)
-        norm = np.linalg.norm(u, axis=-1, keepdims=True)
-        return u * np.minimum(1.0, self.si_speed_max / np.maximum(norm, 1e-300))
+        return _clip_norm(self.velocity(j, p, e), self.si_speed_max)
 
     def saturated_jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
         """d sat(f_j) / d p.  For ||u|| > s: d(s u/||u||) = (s/||u||)(I - u u^T/||u||^2) du."""
@@ -198,10 +212,12 @@ class Library:
 
     # ------------------------------------------------------------------ helpers
     def _distance_term(self, j: int, p: np.ndarray) -> np.ndarray:
-        A, D = self.adjacency[j], self.delta[j]
-        d = p[..., None, :, :] - p[..., :, None, :]  # d[i, j] = p_j - p_i
-        s = (d ** 2).sum(-1) - D ** 2
-        return self.formation_gain * np.einsum("ij,...ij,...ijk->...ik", A, s, d)
+        # u_i = k sum_j W_ij (p_j - p_i) = k (W p - rowsum(W) p_i), W_ij = A_ij (||p_i - p_j||^2 - delta_ij^2)
+        A, D2 = self.adjacency[j], self.delta2[j]
+        sq = (p ** 2).sum(axis=-1)
+        gram = p @ np.swapaxes(p, -1, -2)
+        W = A * (sq[..., :, None] + sq[..., None, :] - 2.0 * gram - D2)
+        return self.formation_gain * (W @ p - W.sum(axis=-1)[..., None] * p)
 
     def _distance_jacobian(self, j: int, p: np.ndarray) -> np.ndarray:
         A, D = self.adjacency[j], self.delta[j]
@@ -227,15 +243,17 @@ class Library:
         return n, k, rot, phase
 
     def _cyclic(self, p: np.ndarray) -> np.ndarray:
-        n, k, rot, phase = self._cyclic_parts()
-        q = p  # c_B = origin
-        nxt = np.roll(q, -1, axis=-2)
-        u = k * np.einsum("ab,...ib->...ia", rot, nxt - q)
-        u -= self.centre_gain * q.mean(axis=-2, keepdims=True)
-        c1 = np.einsum("iba,...ib->...a", phase, q) / n  # (1/N) sum R(-2 pi i/N) q_i
-        g = self.radius_gain * (self.r_cp ** 2 - (c1 ** 2).sum(-1, keepdims=True)) * c1
-        u += np.einsum("iab,...b->...ia", phase, g)
-        return u
+        # complex form: q_i = x_i + i y_i (c_B = origin), omega = exp(2 pi i / N)
+        n = self.n
+        omega = np.exp(2j * np.pi * np.arange(n) / n)
+        q = p[..., 0] + 1j * p[..., 1]
+        u = (self.pursuit_gain * np.exp(-1j * np.pi / n)) * (np.roll(q, -1, axis=-1) - q)
+        u -= self.centre_gain * q.mean(axis=-1, keepdims=True)
+        c1 = (q * omega.conj()).mean(axis=-1, keepdims=True)
+        u += (self.radius_gain * (self.r_cp ** 2 - (c1 * c1.conj()).real)) * c1 * omega
+        out = np.empty(p.shape)
+        out[..., 0], out[..., 1] = u.real, u.imag
+        return out
 
     def _cyclic_jacobian(self, p: np.ndarray) -> np.ndarray:
         n, k, rot, phase = self._cyclic_parts()

@@ -26,13 +26,15 @@ from .controllers import CIRCLE, CYCLIC_PURSUIT, LEADER_FOLLOWER, STAR, WEDGE
 
 def gathered(p: np.ndarray, r_gather: float) -> np.ndarray:
     """Every robot's SI point within r_gather of c_B.  p: [..., robot, 2] -> [...]."""
-    return (np.linalg.norm(p, axis=-1) <= r_gather).all(axis=-1)
+    return ((p ** 2).sum(axis=-1) <= r_gather ** 2).all(axis=-1)
 
 
 def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config) -> np.ndarray:
     """F(p, e_hat): p [..., robot, 2], e_hat [..., intruder, 2] -> int [...]."""
     r = cfg.regions
-    d = np.linalg.norm(e_hat, axis=-1)
+    if p.ndim == 2:  # one state: the per-step path of the simulator
+        return np.int64(_expert_one(p, e_hat, cfg))
+    d = np.sqrt((e_hat ** 2).sum(axis=-1))
     n_in_r = (d <= r.r_r).sum(axis=-1)
     n_band = ((d > r.r_r) & (d <= r.r_R)).sum(axis=-1)
     close = np.where(gathered(p, cfg.expert.r_gather), CYCLIC_PURSUIT, CIRCLE)
@@ -40,6 +42,21 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config) -> np.ndarray:
     inner = np.where(n_in_r == 1, LEADER_FOLLOWER, close)
     out = np.where(n_in_r >= 1, inner, np.where(n_band >= 1, band, CIRCLE))
     return out.astype(np.int64)
+
+
+def _expert_one(p: np.ndarray, e_hat: np.ndarray, cfg: Config) -> int:
+    r = cfg.regions
+    d2 = (e_hat[:, 0] ** 2 + e_hat[:, 1] ** 2).tolist()
+    n_in_r = sum(x <= r.r_r ** 2 for x in d2)
+    n_band = sum(r.r_r ** 2 < x <= r.r_R ** 2 for x in d2)
+    if n_in_r == 1:
+        return LEADER_FOLLOWER
+    if n_in_r >= 2:
+        g = cfg.expert.r_gather ** 2
+        return CYCLIC_PURSUIT if bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= g).all()) else CIRCLE
+    if n_band == 1:
+        return STAR
+    return WEDGE if n_band >= 2 else CIRCLE
 
 
 class Expert:

@@ -14,6 +14,7 @@ intruders) are scheduled by :mod:`lfo.mission`.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -66,7 +67,7 @@ def init_intruders(rng: np.random.Generator, cfg: Config) -> IntruderState:
 
 def _toward(pos: np.ndarray, goal: np.ndarray, dist: float) -> tuple[np.ndarray, bool]:
     gap = goal - pos
-    n = float(np.hypot(gap[0], gap[1]))
+    n = math.hypot(gap[0], gap[1])
     if n <= dist:
         return goal.copy(), True
     return pos + gap * (dist / n), False
@@ -99,7 +100,8 @@ def step_intruders(state: IntruderState, centres: np.ndarray, cfg: Config,
                 target[m] = sample_S(rng, cfg, near=pos[m])
         else:
             pos[m], _ = _toward(pos[m], np.zeros(2), ic.speed_attack * dt)
-            if np.min(np.linalg.norm(centres - pos[m], axis=-1)) < ic.capture_radius:
+            gap = centres - pos[m]
+            if ((gap * gap).sum(axis=1) < ic.capture_radius ** 2).any():
                 outcome = THWARTED
             elif np.hypot(pos[m, 0], pos[m, 1]) <= cfg.regions.r_B:
                 outcome = BREACHED

@@ -27,7 +27,7 @@ import numpy as np
 from . import intruders as intr
 from .config import Config
 from .controllers import N_CONTROLLERS, Library
-from .expert import expert_policy
+from .expert import Expert, expert_policy
 from .robotarium import (QP_INFEASIBLE, barrier_filter, projected_points, saturate_wheels,
                          si_to_unicycle, unicycle_step)
 
@@ -97,17 +97,19 @@ def initial_poses(rng: np.random.Generator, cfg: Config, n: int | None = None,
 class World:
     """Everything constant across the steps of a mission, built once from the config."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, barrier: Callable = barrier_filter):
         self.cfg = cfg
         self.library = Library.from_config(cfg)
+        self.barrier = barrier  # (u_nom, p, barrier, arena) -> BarrierResult
 
-    def team_step(self, pose: np.ndarray, j: int, e_hat: np.ndarray):
-        """One step of the defenders under controller j: returns (new pose, barrier result)."""
+    def team_step(self, pose: np.ndarray, j: int, e_hat: np.ndarray, p: np.ndarray | None = None):
+        """One step of the defenders under controller j: returns (new pose, barrier result).
+        ``p`` may pass the SI points of ``pose`` when the caller has them."""
         cfg = self.cfg
         d = cfg.robot.projection_distance
-        p = projected_points(pose, d)
+        p = projected_points(pose, d) if p is None else p
         u_nom = self.library.saturated(j, p, e_hat)
-        res = barrier_filter(u_nom, p, cfg.barrier, cfg.arena)
+        res = self.barrier(u_nom, p, cfg.barrier, cfg.arena)
         vw = saturate_wheels(si_to_unicycle(res.u, pose, d), cfg.robot)
         return unicycle_step(pose, vw, cfg.robot.dt), res
 
@@ -142,6 +144,7 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
     def next_event(after: float) -> int:
         return int(np.ceil((after + rs["attack_times"].exponential(1.0 / cfg.intruders.attack_rate)) / dt))
 
+    is_expert = isinstance(policy, Expert)
     event_step = next_event(0.0)
     initiations = 0
     previous = -1
@@ -170,14 +173,18 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
         z = p + rs["z"].normal(0.0, nz.sigma_z, p.shape)
         if nz.dropout_rate > 0 and rs["dropout"].random() < nz.dropout_rate:
             z[:] = np.nan
-        j = int(policy(PolicyInput(k, p, e_hat, previous), rs["policy"]))
-        if not 0 <= j < N_CONTROLLERS:
-            raise ValueError(f"policy {policy.name!r} returned controller {j} at step {k}")
+        choice = int(expert_policy(p, e_hat, cfg))
+        if is_expert:  # the same function: no need to evaluate it twice
+            j = choice
+        else:
+            j = int(policy(PolicyInput(k, p, e_hat, previous), rs["policy"]))
+            if not 0 <= j < N_CONTROLLERS:
+                raise ValueError(f"policy {policy.name!r} returned controller {j} at step {k}")
         rec_pose[k], rec_ctrl[k], rec_e[k], rec_mode[k] = pose, j, state.pos, state.mode
-        rec_exp[k] = expert_policy(p, e_hat, cfg)
+        rec_exp[k] = choice
         rec_z[k], rec_eh[k], rec_ep[k] = z, e_hat, max(initiations - 1, 0)
 
-        pose, res = world.team_step(pose, j, e_hat)
+        pose, res = world.team_step(pose, j, e_hat, p)
         rec_int[k], rec_inf[k] = res.intervened, res.status == QP_INFEASIBLE
         if nz.process_std > 0:
             pose[:, :2] += rs["process"].normal(0.0, nz.process_std, (n, 2))

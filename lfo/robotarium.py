@@ -26,7 +26,10 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
 def projected_points(pose: np.ndarray, d: float) -> np.ndarray:
     """SI points steered by the controllers: centre + d * (cos theta, sin theta)."""
     th = pose[..., 2]
-    return pose[..., :2] + d * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    out = pose[..., :2].copy()
+    out[..., 0] += d * np.cos(th)
+    out[..., 1] += d * np.sin(th)
+    return out
 
 
 def si_to_unicycle(u: np.ndarray, pose: np.ndarray, d: float) -> np.ndarray:
@@ -36,9 +39,10 @@ def si_to_unicycle(u: np.ndarray, pose: np.ndarray, d: float) -> np.ndarray:
     Returns ``[..., robot, 2]`` with (v [m/s], w [rad/s]).
     """
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    v = c * u[..., 0] + s * u[..., 1]
-    w = (-s * u[..., 0] + c * u[..., 1]) / d
-    return np.stack([v, w], axis=-1)
+    out = np.empty(u.shape)
+    out[..., 0] = c * u[..., 0] + s * u[..., 1]
+    out[..., 1] = (c * u[..., 1] - s * u[..., 0]) / d
+    return out
 
 
 def saturate_wheels(vw: np.ndarray, robot: Robot) -> np.ndarray:
@@ -48,8 +52,11 @@ def saturate_wheels(vw: np.ndarray, robot: Robot) -> np.ndarray:
     right = (vw[..., 0] + half * vw[..., 1]) / r
     left = (vw[..., 0] - half * vw[..., 1]) / r
     lim = robot.wheel_speed_max
-    right, left = np.clip(right, -lim, lim), np.clip(left, -lim, lim)
-    return np.stack([r * (right + left) / 2.0, r * (right - left) / (2.0 * half)], axis=-1)
+    right, left = np.minimum(np.maximum(right, -lim), lim), np.minimum(np.maximum(left, -lim), lim)
+    out = np.empty(vw.shape)
+    out[..., 0] = r * (right + left) / 2.0
+    out[..., 1] = r * (right - left) / (2.0 * half)
+    return out
 
 
 def unicycle_step(pose: np.ndarray, vw: np.ndarray, dt: float) -> np.ndarray:
@@ -76,34 +83,59 @@ class BarrierQP(NamedTuple):
     b: np.ndarray  # [constraint]
 
 
+class _Layout(NamedTuple):
+    ii: np.ndarray
+    jj: np.ndarray
+    inc_x: np.ndarray  # [pair, 2N]: +1 at robot i's x column, -1 at robot j's
+    inc_y: np.ndarray  # [pair, 2N]: the same for the y columns
+    walls: np.ndarray  # [4N, 2N] wall rows
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+
+
+def _layout(n: int) -> _Layout:
+    lay = _LAYOUTS.get(n)
+    if lay is None:
+        ii, jj = np.triu_indices(n, k=1)
+        rows = np.arange(len(ii))
+        inc = np.zeros((2, len(ii), 2 * n))
+        for c in (0, 1):
+            inc[c, rows, 2 * ii + c] = 1.0
+            inc[c, rows, 2 * jj + c] = -1.0
+        walls = np.zeros((4 * n, 2 * n))
+        r = np.arange(n)
+        walls[r, 2 * r] = 1.0
+        walls[n + r, 2 * r] = -1.0
+        walls[2 * n + r, 2 * r + 1] = 1.0
+        walls[3 * n + r, 2 * r + 1] = -1.0
+        lay = _LAYOUTS.setdefault(n, _Layout(ii, jj, inc[0], inc[1], walls))
+    return lay
+
+
 def barrier_constraints(p: np.ndarray, barrier: Barrier, arena: Arena) -> BarrierQP:
     """Pair constraints -2 (p_i - p_j).(u_i - u_j) <= gamma h_ij^3 with
     h_ij = ||p_i - p_j||^2 - R^2, and one constraint per robot per wall:
-    n.u_i <= wall_gamma * h^3 with h the distance of p_i to the wall less wall_margin."""
+    n.u_i <= wall_gamma * h^3 with h the distance of p_i to the wall less wall_margin
+    (walls in the order +x, -x, +y, -y)."""
     n = p.shape[0]
-    ii, jj = np.triu_indices(n, k=1)
-    diff = p[ii] - p[jj]  # [pair, 2]
-    h = np.einsum("pk,pk->p", diff, diff) - barrier.safety_radius ** 2
-    n_pair = len(ii)
-    A = np.zeros((n_pair + 4 * n, 2 * n))
-    rows = np.arange(n_pair)
-    A[rows, 2 * ii] = -2.0 * diff[:, 0]
-    A[rows, 2 * ii + 1] = -2.0 * diff[:, 1]
-    A[rows, 2 * jj] = 2.0 * diff[:, 0]
-    A[rows, 2 * jj + 1] = 2.0 * diff[:, 1]
-    b_pair = barrier.gamma * h ** 3
+    lay = _layout(n)
+    diff = p[lay.ii] - p[lay.jj]  # [pair, 2]
+    h = diff[:, 0] ** 2 + diff[:, 1] ** 2 - barrier.safety_radius ** 2
+    n_pair = len(h)
+    A = np.empty((n_pair + 4 * n, 2 * n))
+    A[:n_pair] = lay.inc_x * (-2.0 * diff[:, :1]) + lay.inc_y * (-2.0 * diff[:, 1:])
+    A[n_pair:] = lay.walls
     m = barrier.wall_margin
-    robots = np.arange(n)
-    # walls: +x, -x, +y, -y
-    h_wall = np.stack([arena.x_max - m - p[:, 0], p[:, 0] - (arena.x_min + m),
-                       arena.y_max - m - p[:, 1], p[:, 1] - (arena.y_min + m)])  # [wall, robot]
-    base = n_pair
-    A[base + robots, 2 * robots] = 1.0
-    A[base + n + robots, 2 * robots] = -1.0
-    A[base + 2 * n + robots, 2 * robots + 1] = 1.0
-    A[base + 3 * n + robots, 2 * robots + 1] = -1.0
-    b_wall = barrier.wall_gamma * h_wall.reshape(-1) ** 3
-    return BarrierQP(A, np.concatenate([b_pair, b_wall]))
+    b = np.empty(n_pair + 4 * n)
+    b[:n_pair] = barrier.gamma * h ** 3
+    w = b[n_pair:].reshape(4, n)
+    w[0] = arena.x_max - m - p[:, 0]
+    w[1] = p[:, 0] - (arena.x_min + m)
+    w[2] = arena.y_max - m - p[:, 1]
+    w[3] = p[:, 1] - (arena.y_min + m)
+    b[n_pair:] = barrier.wall_gamma * b[n_pair:] ** 3
+    return BarrierQP(A, b)
 
 
 class BarrierResult(NamedTuple):
@@ -115,6 +147,30 @@ class BarrierResult(NamedTuple):
 _EYE_CACHE: dict[int, np.ndarray] = {}
 
 
+def _nominal_is_safe(u: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Arena) -> bool:
+    """The constraints of :func:`barrier_constraints` evaluated at u without building A
+    (all ordered pairs at once; the diagonal is masked by a large h)."""
+    n = p.shape[0]
+    diff = p[:, None, :] - p[None, :, :]
+    h = (diff * diff).sum(axis=2) + _diag_mask(n) - barrier.safety_radius ** 2
+    if not (-2.0 * (diff * (u[:, None, :] - u[None, :, :])).sum(axis=2) <= barrier.gamma * h ** 3).all():
+        return False
+    m = barrier.wall_margin
+    hi = np.array([arena.x_max - m, arena.y_max - m]) - p
+    lo = p - np.array([arena.x_min + m, arena.y_min + m])
+    return bool((u <= barrier.wall_gamma * hi ** 3).all() and (-u <= barrier.wall_gamma * lo ** 3).all())
+
+
+_DIAG: dict[int, np.ndarray] = {}
+
+
+def _diag_mask(n: int) -> np.ndarray:
+    mask = _DIAG.get(n)
+    if mask is None:
+        mask = _DIAG.setdefault(n, np.eye(n) * 1e6)
+    return mask
+
+
 def barrier_filter(u_nom: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Arena,
                    tol: float = 1e-7) -> BarrierResult:
     """Minimally modify ``u_nom`` so that the barrier constraints hold (exact QP, quadprog).
@@ -124,10 +180,10 @@ def barrier_filter(u_nom: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Ar
     safe command: stop.  The inputs are not modified.
     """
     n = p.shape[0]
+    if _nominal_is_safe(u_nom, p, barrier, arena):  # then it is the QP's solution
+        return BarrierResult(u_nom.copy(), QP_OK, False)
     qp = barrier_constraints(p, barrier, arena)
     a = np.ascontiguousarray(u_nom, dtype=float).reshape(-1)
-    if np.all(qp.A @ a <= qp.b):
-        return BarrierResult(u_nom.copy(), QP_OK, False)
     G = _EYE_CACHE.get(n)
     if G is None:
         G = _EYE_CACHE.setdefault(n, np.eye(2 * n))

@@ -1,0 +1,62 @@
+import numpy as np
+
+from lfo import intruders as intr
+from lfo.expert import Expert
+from lfo.mission import run_mission
+
+
+def _one(pos, mode, target=(1.2, 0.0)):
+    return intr.IntruderState(np.array([pos], float), np.array([mode], np.int8), np.array([target], float))
+
+
+def test_capture_thwarts_and_retreats(cfg):
+    rng = np.random.default_rng(0)
+    s = _one([0.5, 0.0], intr.ATTACK)
+    defenders = np.array([[0.5 - 0.5 * cfg.intruders.capture_radius, 0.0]] + [[-1.0, -0.8]] * 4)
+    s2, events = intr.step_intruders(s, defenders, cfg, rng)
+    assert events == [(0, intr.THWARTED)]
+    assert s2.mode[0] == intr.RETREAT and intr.in_S(s2.target[0], cfg)
+    np.testing.assert_array_equal(s.mode, [intr.ATTACK])  # input untouched
+
+
+def test_reaching_B_is_a_breach(cfg):
+    rng = np.random.default_rng(0)
+    s = _one([cfg.regions.r_B + 0.001, 0.0], intr.ATTACK)
+    far = np.full((5, 2), -1.2)
+    s2, events = intr.step_intruders(s, far, cfg, rng)
+    assert events == [(0, intr.BREACHED)] and s2.mode[0] == intr.RETREAT
+
+
+def test_attack_walks_to_B_then_loiter_resumes(cfg):
+    rng = np.random.default_rng(3)
+    s = _one([0.8, 0.0], intr.ATTACK)
+    far = np.full((5, 2), -1.2)
+    outcome = None
+    for k in range(2000):
+        s, ev = intr.step_intruders(s, far, cfg, rng)
+        if ev:
+            outcome = ev[0][1]
+            break
+    assert outcome == intr.BREACHED
+    expected = (0.8 - cfg.regions.r_B) / (cfg.intruders.speed_attack * cfg.robot.dt)
+    assert abs(k + 1 - expected) <= 1
+    for _ in range(4000):
+        s, _ = intr.step_intruders(s, far, cfg, rng)
+        if s.mode[0] == intr.LOITER:
+            break
+    assert s.mode[0] == intr.LOITER and intr.in_S(s.pos[0], cfg)
+
+
+def test_mission_attack_log_is_consistent(tiny_cfg):
+    rec = run_mission(tiny_cfg, 0, Expert(tiny_cfg))
+    assert rec.episode.max() == tiny_cfg.mission.episodes_per_mission - 1
+    assert len(rec.attack_start) >= tiny_cfg.mission.episodes_per_mission
+    for s, i, e, o in zip(rec.attack_start, rec.attack_intruder, rec.attack_end, rec.attack_outcome):
+        assert rec.intruder_mode[s, i] == intr.ATTACK
+        if o == intr.CENSORED:
+            assert e == -1 and rec.intruder_mode[-1, i] == intr.ATTACK
+        else:
+            assert e > s and (e == len(rec.t) or rec.intruder_mode[e, i] == intr.RETREAT)
+    # episodes start at attack initiations
+    starts = np.flatnonzero(np.diff(rec.episode)) + 1
+    assert set(starts) <= set(rec.attack_start)
