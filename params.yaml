@@ -74,3 +74,6 @@ mission:
   n_missions: 50            # demonstration missions
   episodes_per_mission: 20  # a mission ends just before its (this + 1)-th attack initiation
   max_steps: 40000          # safety cap on the length of one mission (steps)
+
+recording:                  # MCAP episodes (data/episodes)
+  scene_every: 3            # steps between two Foxglove scene updates (3 -> 10 Hz); lfo channels every step

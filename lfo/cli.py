@@ -1,16 +1,31 @@
-"""The ``lfo`` command line: ``lfo <command> [options]``."""
+"""The ``lfo`` command line: ``lfo <command> [options]``.
+
+Each pipeline stage is a command here, and ``stages/<name>.py`` runs exactly it:
+the command reads params and inputs, calls the pure package function, writes its
+outputs atomically and records an MLflow run.
+"""
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import sys
+import time
 
 from . import config
 
 
+def _workers(args) -> int | None:
+    if args.workers is not None:
+        return args.workers
+    env = os.environ.get("LFO_WORKERS")
+    return int(env) if env else None
+
+
 def _scenario_check(args) -> int:
+    import json
+
     from .scenario import format_report, scenario_check
-    rep = scenario_check(config.load(args.params), args.episodes, args.workers)
+    rep = scenario_check(config.load(args.params), args.episodes, _workers(args))
     print(format_report(rep))
     if args.json:
         with open(args.json, "w") as fh:
@@ -18,20 +33,67 @@ def _scenario_check(args) -> int:
     return 0
 
 
+def _simulate(args) -> int:
+    from .io.reports import write_json
+    from .simulate import simulate
+    from .tracking import stage_run
+    cfg = config.load(args.params)
+    with stage_run("simulate", cfg.sections(config.SIMULATION), args.params) as run:
+        t0 = time.perf_counter()
+        metrics = simulate(cfg, args.out, _workers(args))
+        metrics["wall_seconds"] = time.perf_counter() - t0
+        write_json(args.metrics, metrics)
+        run.log_metrics(metrics)
+        run.log_artifact(args.metrics)
+    print(f"simulate: {metrics['missions']} missions, {metrics['episodes']} episodes, {metrics['steps']} steps, "
+          f"expert thwart rate {metrics['thwart_rate']:.3f}, {metrics['wall_seconds']:.1f} s -> {args.out}")
+    return 0
+
+
+def _extract(args) -> int:
+    from .extract import extract
+    from .io.reports import write_json
+    from .tracking import stage_run
+    cfg = config.load(args.params)
+    with stage_run("extract", cfg.sections(config.SIMULATION), args.params) as run:
+        t0 = time.perf_counter()
+        metrics = extract(cfg, args.episodes, args.out, _workers(args))
+        metrics["wall_seconds"] = time.perf_counter() - t0
+        write_json(args.metrics, metrics)
+        run.log_metrics(metrics)
+    print(f"extract: {metrics['missions']} missions, {metrics['rows_observations']} rows, "
+          f"{metrics['wall_seconds']:.1f} s -> {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="lfo", description=__doc__)
+    ap = argparse.ArgumentParser(prog="lfo", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
-    sc = sub.add_parser("scenario-check", help="expert vs random thwart rates, shares, safety")
-    sc.add_argument("--params", default="params.yaml")
+
+    def cmd(name: str, func, help: str):
+        p = sub.add_parser(name, help=help)
+        p.add_argument("--params", default="params.yaml", help="parameter file (default: params.yaml)")
+        p.add_argument("--workers", type=int, default=None,
+                       help="worker processes (default: $LFO_WORKERS or all cores)")
+        p.set_defaults(func=func)
+        return p
+
+    sc = cmd("scenario-check", _scenario_check, "expert vs random thwart rates, controller shares, safety")
     sc.add_argument("--episodes", type=int, default=200, help="at least this many episodes per policy")
-    sc.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     sc.add_argument("--json", default=None, help="also write the report as JSON here")
-    sc.set_defaults(func=_scenario_check)
+    sim = cmd("simulate", _simulate, "expert missions -> data/episodes/*.mcap")
+    sim.add_argument("--out", default="data/episodes")
+    sim.add_argument("--metrics", default="reports/simulate/metrics.json")
+    ex = cmd("extract", _extract, "MCAP missions -> data/observations/*.parquet")
+    ex.add_argument("--episodes", default="data/episodes")
+    ex.add_argument("--out", default="data/observations")
+    ex.add_argument("--metrics", default="reports/extract/metrics.json")
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except config.ConfigError as exc:
-        print(f"lfo: {exc}", file=sys.stderr)
+    except (config.ConfigError, ValueError) as exc:
+        print(f"lfo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 

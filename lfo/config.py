@@ -167,6 +167,14 @@ class Mission:
 
 
 @dataclass(frozen=True)
+class Recording:
+    scene_every: int  #: steps between two foxglove.SceneUpdate messages on /scene
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(self.scene_every >= 1, "scene_every", self.scene_every, "must be at least 1")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole of params.yaml."""
 
@@ -181,6 +189,7 @@ class Config:
     expert: Expert
     noise: Noise
     mission: Mission
+    recording: Recording
 
     def _check(self, chk: "_Checker") -> None:
         chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
@@ -191,6 +200,16 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def sections(self, names: tuple[str, ...]) -> dict[str, Any]:
+        d = self.to_dict()
+        return {k: d[k] for k in names}
+
+
+#: The params that shape a recorded mission: MCAP files written under other values
+#: of these are refused by extract.  Later stages' sections are not among them.
+SIMULATION = ("seed", "arena", "robot", "barrier", "team", "regions", "intruders", "controllers",
+              "expert", "noise", "mission", "recording")
 
 
 class _Checker:

@@ -1,0 +1,75 @@
+# The lfo pipeline.  `dvc repro` rebuilds everything; `dvc dag` shows the graph.
+# Each stage runs its stages/ script (a thin wrapper of `lfo <stage>`); deps list the
+# lfo modules it imports, params the keys it reads.
+stages:
+  simulate:
+    cmd: python stages/simulate.py
+    deps:
+      - stages/simulate.py
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/robotarium.py
+      - lfo/controllers.py
+      - lfo/intruders.py
+      - lfo/expert.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/simulate.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/episodes.py
+      - lfo/io/messages.py
+      - lfo/io/reports.py
+    params:
+      - seed
+      - arena
+      - robot
+      - barrier
+      - team
+      - regions
+      - intruders
+      - controllers
+      - expert
+      - noise
+      - mission
+      - recording
+    outs:
+      - data/episodes
+    metrics:
+      - reports/simulate/metrics.json:
+          cache: false
+
+  extract:
+    cmd: python stages/extract.py
+    deps:
+      - stages/extract.py
+      - data/episodes
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/extract.py
+      - lfo/schema.py
+      - lfo/parallel.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/episodes.py
+      - lfo/io/messages.py
+      - lfo/io/tables.py
+      - lfo/io/reports.py
+    params:
+      - seed
+      - arena
+      - robot
+      - barrier
+      - team
+      - regions
+      - intruders
+      - controllers
+      - expert
+      - noise
+      - mission
+      - recording
+    outs:
+      - data/observations
+    metrics:
+      - reports/extract/metrics.json:
+          cache: false

@@ -1,0 +1,1 @@
+"""The io layer: the only code that touches files (MCAP, parquet, JSON, paths)."""

@@ -1,0 +1,100 @@
+"""Parquet I/O for the extracted tables (columns in :mod:`lfo.schema`).
+
+Float columns are written without dictionary encoding, with BYTE_STREAM_SPLIT and
+zstd (smaller and faster than the defaults here); one row group per mission.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ..config import Config
+from ..intruders import OUTCOMES
+from ..mission import MissionRecord
+from ..robotarium import projected_points
+from ..schema import (ATTACK_COLUMNS, Column, arrow_schema, observation_columns,
+                      truth_columns)
+
+TABLES = ("observations", "truth", "attacks")
+
+
+def columns_for(table: str, cfg: Config) -> list[Column]:
+    n, m = cfg.team.n_robots, cfg.intruders.n_intruders
+    return {"observations": observation_columns(n, m), "truth": truth_columns(n, m),
+            "attacks": ATTACK_COLUMNS}[table]
+
+
+def _keys(rec: MissionRecord) -> dict[str, np.ndarray]:
+    n = len(rec.t)
+    return {"mission": np.full(n, rec.mission, np.int32), "episode": rec.episode.astype(np.int32),
+            "step": np.arange(n, dtype=np.int32), "t": rec.t}
+
+
+def mission_columns(rec: MissionRecord, cfg: Config) -> dict[str, dict[str, np.ndarray]]:
+    """The three tables' columns for one mission."""
+    obs = _keys(rec)
+    for a, axis in enumerate("xy"):
+        for i in range(rec.z.shape[1]):
+            obs[f"z_{axis}_{i}"] = rec.z[:, i, a]
+    for a, axis in enumerate("xy"):
+        for m in range(rec.e_hat.shape[1]):
+            obs[f"e_hat_{axis}_{m}"] = rec.e_hat[:, m, a]
+    truth = _keys(rec)
+    for a, part in enumerate(("x", "y", "theta")):
+        for i in range(rec.pose.shape[1]):
+            truth[f"pose_{part}_{i}"] = rec.pose[:, i, a]
+    p = projected_points(rec.pose, cfg.robot.projection_distance)
+    for a, axis in enumerate("xy"):
+        for i in range(p.shape[1]):
+            truth[f"p_{axis}_{i}"] = p[:, i, a]
+    for a, axis in enumerate("xy"):
+        for m in range(rec.intruder_pos.shape[1]):
+            truth[f"intruder_{axis}_{m}"] = rec.intruder_pos[:, m, a]
+    for m in range(rec.intruder_mode.shape[1]):
+        truth[f"intruder_mode_{m}"] = rec.intruder_mode[:, m]
+    truth.update(controller=rec.controller, expert_choice=rec.expert_choice,
+                 barrier_intervened=rec.barrier_intervened, qp_infeasible=rec.qp_infeasible)
+    n_att = len(rec.attack_start)
+    attacks = {"mission": np.full(n_att, rec.mission, np.int32), "attack": np.arange(n_att, dtype=np.int32),
+               "intruder": rec.attack_intruder.astype(np.int32), "episode": rec.attack_episode.astype(np.int32),
+               "start_step": rec.attack_start.astype(np.int32), "end_step": rec.attack_end.astype(np.int32),
+               "outcome": rec.attack_outcome.astype(np.int8),
+               "outcome_name": np.array([OUTCOMES[o] for o in rec.attack_outcome], dtype=object)}
+    return {"observations": obs, "truth": truth, "attacks": attacks}
+
+
+class TableWriter:
+    """Streams row groups (one per mission) of one table to a parquet file."""
+
+    def __init__(self, path: Path, cols: list[Column], metadata: dict[str, str]):
+        self.schema = arrow_schema(cols, metadata)
+        floats = [c.name for c in cols if pa.types.is_floating(c.dtype)]
+        others = [c.name for c in cols if not pa.types.is_floating(c.dtype)]
+        self.writer = pq.ParquetWriter(
+            path, self.schema, compression="zstd", use_dictionary=others,
+            column_encoding={name: "BYTE_STREAM_SPLIT" for name in floats}, write_statistics=True)
+
+    def write(self, columns: dict[str, np.ndarray]) -> None:
+        arrays = [pa.array(columns[f.name], type=f.type) for f in self.schema]
+        self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
+    from ..controllers import CONTROLLERS
+    return {"lfo.params": params_json, "lfo.controllers": json.dumps(list(CONTROLLERS)),
+            "lfo.n_robots": str(cfg.team.n_robots), "lfo.n_intruders": str(cfg.intruders.n_intruders)}
+
+
+def read_table(path: str | Path, columns: list[str] | None = None) -> pa.Table:
+    path = Path(path)
+    try:
+        return pq.read_table(path, columns=columns)
+    except (OSError, pa.ArrowException) as exc:
+        raise ValueError(f"{path}: cannot read parquet table: {exc}") from exc

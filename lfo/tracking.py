@@ -1,0 +1,113 @@
+"""MLflow tracking for every stage execution (experiment ``lfo``).
+
+* Tracking URI: ``MLFLOW_TRACKING_URI`` if set, else ``sqlite:///<root>/mlflow.db``
+  with ``<root>`` the repository root (``DVC_ROOT`` when DVC runs the stage, so that
+  queued experiments in temporary copies land in the same store), artifacts under
+  ``<root>/mlartifacts``.
+* Tags: ``stage``, ``git_commit``, ``dvc_exp`` and ``dvc_baseline`` when DVC sets them,
+  and ``pipeline``: one id shared by all stages of one pipeline execution
+  (``LFO_PIPELINE_ID`` if set, else a hash of the git commit, params.yaml and the DVC
+  experiment name), so that the UI finds them together (search ``tags.pipeline = '...'``).
+* ``LFO_TRACKING=0`` turns tracking off (the stage still writes its outputs).
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import subprocess
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+EXPERIMENT = "lfo"
+
+
+def repo_root() -> Path:
+    if os.environ.get("DVC_ROOT"):
+        return Path(os.environ["DVC_ROOT"]).resolve()
+    here = Path.cwd().resolve()
+    for d in (here, *here.parents):
+        if (d / "dvc.yaml").exists() or (d / ".dvc").is_dir():
+            return d
+    return here
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def git_commit(root: Path) -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def pipeline_id(root: Path, params_path: Path) -> str:
+    if os.environ.get("LFO_PIPELINE_ID"):
+        return os.environ["LFO_PIPELINE_ID"]
+    h = hashlib.sha256()
+    h.update(git_commit(root).encode())
+    h.update(params_path.read_bytes() if params_path.exists() else b"")
+    h.update(os.environ.get("DVC_EXP_NAME", "").encode())
+    return h.hexdigest()[:16]
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def numeric(d: Mapping[str, Any]) -> dict[str, float]:
+    return {k.replace("[", "_").replace("]", ""): float(v) for k, v in flatten(d).items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and v == v}
+
+
+class _Off:
+    def log_metrics(self, metrics: Mapping[str, Any]) -> None: ...
+    def log_artifact(self, path: str | Path) -> None: ...
+    def log_model(self, *args, **kwargs) -> None: ...
+
+
+class _Run:
+    def __init__(self, mlflow):
+        self.mlflow = mlflow
+
+    def log_metrics(self, metrics: Mapping[str, Any]) -> None:
+        self.mlflow.log_metrics(numeric(metrics))
+
+    def log_artifact(self, path: str | Path) -> None:
+        if Path(path).exists():
+            self.mlflow.log_artifact(str(path))
+
+
+@contextlib.contextmanager
+def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = "params.yaml") -> Iterator[Any]:
+    """An MLflow run for one stage execution, with ``params`` logged flattened."""
+    if os.environ.get("LFO_TRACKING", "1") == "0":
+        yield _Off()
+        return
+    import mlflow
+
+    root = repo_root()
+    mlflow.set_tracking_uri(tracking_uri())
+    exp = mlflow.get_experiment_by_name(EXPERIMENT)
+    if exp is None:
+        art = None if os.environ.get("MLFLOW_TRACKING_URI") else (root / "mlartifacts").as_uri()
+        mlflow.create_experiment(EXPERIMENT, artifact_location=art)
+    mlflow.set_experiment(EXPERIMENT)
+    tags = {"stage": stage, "git_commit": git_commit(root),
+            "pipeline": pipeline_id(root, root / Path(params_path).name)}
+    for env, tag in (("DVC_EXP_NAME", "dvc_exp"), ("DVC_EXP_BASELINE_REV", "dvc_baseline")):
+        if os.environ.get(env):
+            tags[tag] = os.environ[env]
+    with mlflow.start_run(run_name=stage, tags=tags):
+        mlflow.log_params({k: str(v) for k, v in flatten(params).items()})
+        yield _Run(mlflow)
