@@ -7,6 +7,13 @@ from lfo import config
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True)
+def _no_tracking_by_default(monkeypatch):
+    """Unit tests do not write MLflow runs into the developer's store; the end-to-end
+    pipeline test sets up its own repository and store."""
+    monkeypatch.setenv("LFO_TRACKING", "0")
+
+
 @pytest.fixture(scope="session")
 def cfg():
     return config.load(ROOT / "params.yaml")

@@ -3,20 +3,36 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Iterator
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_MODE = (stat.S_IRUSR | stat.S_IWUSR | stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH) & ~_umask()
+
+
+def _temp_beside(target: Path) -> Path:
+    """A new empty temp file in target's directory, with the permissions a plain
+    ``open(target, 'w')`` would give (mkstemp's are 0600)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.fchmod(fd, _MODE)
+    os.close(fd)
+    return Path(tmp)
 
 
 @contextlib.contextmanager
 def atomic_path(target: str | Path) -> Iterator[Path]:
     """Yield a temporary path in the target's directory; on success it is renamed onto
     ``target`` (atomic on POSIX), on any error it is removed and ``target`` untouched."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = _temp_beside(Path(target))
     try:
         yield tmp_path
         os.replace(tmp_path, target)
@@ -39,11 +55,9 @@ class AtomicGroup:
 
     def path(self, target: str | Path) -> Path:
         target = Path(target)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        os.close(fd)
-        self._pending[target] = Path(tmp)
-        return Path(tmp)
+        tmp = _temp_beside(target)
+        self._pending[target] = tmp
+        return tmp
 
     def commit(self) -> None:
         for target, tmp in self._pending.items():

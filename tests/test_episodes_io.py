@@ -1,0 +1,161 @@
+"""simulate -> MCAP -> extract -> parquet: round trips, bad input, determinism."""
+import hashlib
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer as RawWriter
+
+from lfo import config
+from lfo.cli import main as cli
+from lfo.expert import Expert
+from lfo.extract import extract
+from lfo.io.episodes import EpisodeFileError, read_mission, write_mission
+from lfo.io.tables import TABLES, columns_for
+from lfo.mission import run_mission
+from lfo.simulate import mission_path, simulate
+
+
+@pytest.fixture(scope="module")
+def small(tiny_cfg):
+    return tiny_cfg
+
+
+@pytest.fixture(scope="module")
+def pipeline(small, tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipe")
+    simulate(small, root / "episodes", workers=1)
+    extract(small, root / "episodes", root / "obs", workers=1)
+    return root
+
+
+def _records_equal(a, b):
+    for name, x, y in zip(a._fields, a, b):
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype, name
+            assert x.tobytes() == y.tobytes(), name  # bit for bit (NaN included)
+        else:
+            assert x == y, name
+
+
+def test_mcap_round_trip_is_bit_exact(small, tmp_path):
+    dropouts = config.replace(small, **{"noise.dropout_rate": 0.2})
+    rec = run_mission(dropouts, 0, Expert(dropouts))
+    assert np.isnan(rec.z).any()
+    path = tmp_path / "m.mcap"
+    write_mission(path, rec, dropouts)
+    back = read_mission(path, dropouts)
+    assert back.policy == "expert"
+    _records_equal(rec, back.record)
+
+
+def test_parquet_round_trip_and_documented_columns(small, pipeline):
+    recs = [run_mission(small, m, Expert(small)) for m in range(small.mission.n_missions)]
+    for table in TABLES:
+        path = pipeline / "obs" / f"{table}.parquet"
+        pt = pq.read_table(path)
+        assert pt.schema.names == [c.name for c in columns_for(table, small)]
+        assert [str(f.type) for f in pt.schema] == [str(c.dtype) for c in columns_for(table, small)]
+        df = pd.read_parquet(path)
+        assert list(df.columns) == pt.schema.names
+    obs = pd.read_parquet(pipeline / "obs" / "observations.parquet")
+    truth = pd.read_parquet(pipeline / "obs" / "truth.parquet")
+    att = pd.read_parquet(pipeline / "obs" / "attacks.parquet")
+    assert len(obs) == sum(len(r.t) for r in recs) == len(truth)
+    for rec in recs:
+        o = obs[obs.mission == rec.mission]
+        t = truth[truth.mission == rec.mission]
+        for i in range(small.team.n_robots):
+            assert o[f"z_x_{i}"].to_numpy().tobytes() == np.ascontiguousarray(rec.z[:, i, 0]).tobytes()
+            assert t[f"pose_theta_{i}"].to_numpy().tobytes() == np.ascontiguousarray(rec.pose[:, i, 2]).tobytes()
+        for m in range(small.intruders.n_intruders):
+            assert o[f"e_hat_y_{m}"].to_numpy().tobytes() == np.ascontiguousarray(rec.e_hat[:, m, 1]).tobytes()
+            np.testing.assert_array_equal(t[f"intruder_mode_{m}"], rec.intruder_mode[:, m])
+        np.testing.assert_array_equal(t.controller, rec.controller)
+        np.testing.assert_array_equal(o.episode, rec.episode)
+        a = att[att.mission == rec.mission]
+        np.testing.assert_array_equal(a.outcome, rec.attack_outcome)
+        np.testing.assert_array_equal(a.end_step, rec.attack_end)
+    # the imitator's table holds no label or truth column
+    assert not {"controller", "expert_choice"} & set(obs.columns)
+    assert not any(c.startswith(("pose_", "intruder_")) for c in obs.columns)
+
+
+def test_truncated_mcap_fails_cleanly_and_leaves_no_parquet(small, pipeline, tmp_path):
+    eps = tmp_path / "episodes"
+    eps.mkdir()
+    for m in range(small.mission.n_missions):
+        (eps / mission_path(eps, m).name).write_bytes(mission_path(pipeline / "episodes", m).read_bytes())
+    victim = mission_path(eps, 1)
+    data = victim.read_bytes()
+    victim.write_bytes(data[: len(data) // 2])
+    with pytest.raises(EpisodeFileError) as err:
+        extract(small, eps, tmp_path / "obs", workers=1)
+    assert str(victim) in str(err.value) and "truncated or corrupted" in str(err.value)
+    assert not (tmp_path / "obs").exists() or list((tmp_path / "obs").iterdir()) == []
+
+
+def test_corrupted_bytes_are_named(small, pipeline, tmp_path):
+    data = bytearray(mission_path(pipeline / "episodes", 0).read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 4096] = bytes(4096)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(EpisodeFileError, match=str(bad)):
+        read_mission(bad, small)
+
+
+def test_missing_channel_is_named(small, pipeline, tmp_path):
+    src = mission_path(pipeline / "episodes", 0)
+    dst = tmp_path / "no_obs.mcap"
+    with open(src, "rb") as fi, open(dst, "wb") as fo:
+        reader = make_reader(fi)
+        w = RawWriter(fo)
+        w.start()
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        ids = {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.topic == "/lfo/observation":
+                continue
+            if channel.id not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid)
+            w.add_message(ids[channel.id], message.log_time, message.data, message.publish_time)
+        w.finish()
+    with pytest.raises(EpisodeFileError, match=r"no_obs.mcap: missing channel /lfo/observation"):
+        read_mission(dst, small)
+
+
+def test_other_params_are_refused(small, pipeline):
+    other = config.replace(small, **{"noise.sigma_z": 0.05})
+    with pytest.raises(EpisodeFileError, match=r"mission_0000.mcap: written under other params .*noise.sigma_z"):
+        read_mission(mission_path(pipeline / "episodes", 0), other)
+
+
+def test_cli_reports_bad_input_by_name(small, pipeline, tmp_path, capsys):
+    bad = tmp_path / "episodes"
+    bad.mkdir()
+    for m in range(small.mission.n_missions):
+        (bad / mission_path(bad, m).name).write_bytes(b"not an mcap file at all")
+    params = tmp_path / "params.yaml"
+    import yaml
+    params.write_text(yaml.safe_dump(small.to_dict()))
+    rc = cli(["extract", "--params", str(params), "--episodes", str(bad), "--out", str(tmp_path / "obs"),
+              "--metrics", str(tmp_path / "m.json"), "--workers", "1"])
+    assert rc == 2
+    assert "mission_0000.mcap" in capsys.readouterr().err
+    assert not (tmp_path / "obs").exists() or not any((tmp_path / "obs").iterdir())
+
+
+def _digest(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
+
+
+def test_one_or_two_workers_give_identical_bytes(small, pipeline, tmp_path):
+    simulate(small, tmp_path / "episodes", workers=2)
+    extract(small, tmp_path / "episodes", tmp_path / "obs", workers=2)
+    assert _digest(tmp_path / "episodes") == _digest(pipeline / "episodes")
+    assert _digest(tmp_path / "obs") == _digest(pipeline / "obs")
