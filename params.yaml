@@ -77,3 +77,18 @@ mission:
 
 recording:                  # MCAP episodes (data/episodes)
   scene_every: 3            # steps between two Foxglove scene updates (3 -> 10 Hz); lfo channels every step
+
+imm:                        # the IMM filter bank (label stage)
+  process_std: 0.004        # m per step: model mismatch (barriers, unicycle, wheel limits) + v(k)
+  stay_probability: 0.99    # Pi[i, i] = P(same controller next step); off-diagonal uniform
+  method: smoothed          # labels of D_IMM: online (paper's MAP), smoothed (forward-backward) or viterbi
+  em_iterations: 0          # Baum-Welch re-estimations of Pi before labelling (0: off)
+  batch_missions: 25        # missions filtered together as one batch
+
+validation:                 # the paper's figure-4 experiment: random switching, no mission
+  n_sequences: 4            # sequences per setting
+  duration_s: 60.0          # s per sequence
+  switch_rate: 0.2          # 1/s, Poisson switching after the minimum sojourn
+  min_sojourn_s: 3.0        # s, minimum sojourn of the timeline setting
+  sweep_min_sojourn_s: [0.5, 1.0, 2.0, 4.0, 8.0]   # s
+  sweep_sigma_z: [0.005, 0.01, 0.02, 0.04]         # m

@@ -66,6 +66,52 @@ def _extract(args) -> int:
     return 0
 
 
+def _label(args) -> int:
+    import numpy as np
+
+    from . import plots
+    from .controllers import CONTROLLERS
+    from .io.reports import write_json
+    from .io.tables import read_observations, read_truth_column, write_labels
+    from .label import METHODS, label_missions
+    from .metrics import accuracy_report
+    from .tracking import stage_run
+    cfg = config.load(args.params)
+    params = cfg.sections(("robot", "team", "controllers", "regions", "noise", "imm"))
+    with stage_run("label", params, args.params) as run:
+        t0 = time.perf_counter()
+        obs = read_observations(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
+        truth = read_truth_column(args.truth, "controller")
+        labels, pis = label_missions(cfg, obs, _workers(args))
+        seconds = time.perf_counter() - t0
+        write_labels(args.out, labels, cfg, cfg.imm.method)
+        true = np.concatenate([truth[lab.mission] for lab in labels]).astype(np.int64)
+        metrics = {"method": cfg.imm.method, "steps": int(len(true)), "missions": len(labels),
+                   "wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
+        for m in METHODS:
+            pred = np.concatenate([lab.labels[m] for lab in labels]).astype(np.int64)
+            metrics[m] = accuracy_report(true, pred)
+        metrics["accuracy"] = metrics[cfg.imm.method]["accuracy"]
+        if cfg.imm.em_iterations:
+            metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
+        write_json(args.metrics, metrics)
+        plots.occurrence_bars(args.figure, metrics["online"]["occurrences"],
+                              {m: metrics[m]["correct"] for m in METHODS},
+                              "Inference accuracy per controller (paper fig. 6)")
+        lab0 = labels[0]
+        window = slice(0, min(len(lab0.episode), int(120 / cfg.robot.dt)))
+        t = np.arange(len(lab0.episode))[window] * cfg.robot.dt
+        plots.mode_timeline(args.timeline, t, truth[lab0.mission][window].astype(int),
+                            {m: lab0.labels[m][window].astype(int) for m in ("online", "smoothed")},
+                            f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)")
+        run.log_metrics({k: v for k, v in metrics.items() if k != "em_transition_matrix"})
+        for path in (args.metrics, args.figure, args.timeline):
+            run.log_artifact(path)
+    print("label: " + ", ".join(f"{m} {metrics[m]['accuracy']:.3f}" for m in METHODS)
+          + f" inference accuracy; {metrics['episode_steps_per_second']:.0f} episode-steps/s -> {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lfo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -89,6 +135,13 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--episodes", default="data/episodes")
     ex.add_argument("--out", default="data/observations")
     ex.add_argument("--metrics", default="reports/extract/metrics.json")
+    lb = cmd("label", _label, "IMM filter bank: infer the controller at every step")
+    lb.add_argument("--observations", default="data/observations/observations.parquet")
+    lb.add_argument("--truth", default="data/observations/truth.parquet", help="for scoring only")
+    lb.add_argument("--out", default="data/labels/labels.parquet")
+    lb.add_argument("--metrics", default="reports/label/metrics.json")
+    lb.add_argument("--figure", default="reports/label/inference.png")
+    lb.add_argument("--timeline", default="reports/label/timeline.png")
     args = ap.parse_args(argv)
     try:
         return args.func(args)

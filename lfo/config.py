@@ -174,6 +174,49 @@ class Recording:
         chk.require(self.scene_every >= 1, "scene_every", self.scene_every, "must be at least 1")
 
 
+IMM_METHODS = ("online", "smoothed", "viterbi")
+
+
+@dataclass(frozen=True)
+class IMM:
+    process_std: float  #: m per step, std of q in every mode model
+    stay_probability: float  #: Pi[i, i]; the rest spread uniformly
+    method: str  #: which labels make D_IMM: online (the paper's MAP), smoothed or viterbi
+    em_iterations: int  #: Baum-Welch re-estimations of Pi before labelling (0: off)
+    batch_missions: int  #: missions filtered together (fixed by params, not by workers)
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.positive("process_std", self.process_std)
+        chk.require(0.0 < self.stay_probability < 1.0, "stay_probability", self.stay_probability,
+                    "must lie in (0, 1)")
+        chk.require(self.method in IMM_METHODS, "method", self.method, f"must be one of {IMM_METHODS}")
+        chk.require(self.em_iterations >= 0, "em_iterations", self.em_iterations, "must not be negative")
+        chk.require(self.batch_missions >= 1, "batch_missions", self.batch_missions, "must be at least 1")
+
+
+@dataclass(frozen=True)
+class Validation:
+    n_sequences: int  #: sequences per setting
+    duration_s: float  #: s, length of one sequence
+    switch_rate: float  #: 1/s, Poisson switching rate after the minimum sojourn
+    min_sojourn_s: float  #: s, minimum time on a controller (the timeline setting)
+    sweep_min_sojourn_s: tuple  #: s, minimum sojourn times of the accuracy sweep
+    sweep_sigma_z: tuple  #: m, observation noises of the accuracy sweep
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(self.n_sequences >= 1, "n_sequences", self.n_sequences, "must be at least 1")
+        for name in ("duration_s", "switch_rate"):
+            chk.positive(name, getattr(self, name))
+        chk.nonnegative("min_sojourn_s", self.min_sojourn_s)
+        for name in ("sweep_min_sojourn_s", "sweep_sigma_z"):
+            values = getattr(self, name)
+            chk.require(len(values) >= 1, name, list(values), "needs at least one value")
+        for v in self.sweep_min_sojourn_s:
+            chk.nonnegative("sweep_min_sojourn_s", v)
+        for v in self.sweep_sigma_z:
+            chk.positive("sweep_sigma_z", v)
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole of params.yaml."""
@@ -190,6 +233,8 @@ class Config:
     noise: Noise
     mission: Mission
     recording: Recording
+    imm: IMM
+    validation: Validation
 
     def _check(self, chk: "_Checker") -> None:
         chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
@@ -254,6 +299,15 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
             if isinstance(value, bool) or not isinstance(value, int):
                 chk.fail(name, value, "expected an integer")
             kwargs[name] = value
+        elif hint is str:
+            if not isinstance(value, str):
+                chk.fail(name, value, "expected a string")
+            kwargs[name] = value
+        elif hint is tuple:
+            if not isinstance(value, (list, tuple)) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                chk.fail(name, value, "expected a list of numbers")
+            kwargs[name] = tuple(float(v) for v in value)
         elif hint is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 chk.fail(name, value, "expected a number")
@@ -297,5 +351,5 @@ def replace(cfg: Config, **overrides: Any) -> Config:
             node = node[part]
         if last not in node:
             raise ConfigError(f"<override>: unknown key {key}")
-        node[last] = value
+        node[last] = list(value) if isinstance(value, tuple) else value
     return from_dict(data, "<override>")

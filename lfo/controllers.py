@@ -199,7 +199,12 @@ class Library:
         return _clip_norm(self.velocity(j, p, e), self.si_speed_max)
 
     def saturated_jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """d sat(f_j) / d p.  For ||u|| > s: d(s u/||u||) = (s/||u||)(I - u u^T/||u||^2) du."""
+        """d sat(f_j) / d p."""
+        return self.saturated_with_jacobian(j, p, e)[1]
+
+    def saturated_with_jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """sat(f_j) and its Jacobian in one pass.  For ||u|| > s:
+        d(s u/||u||) = (s/||u||)(I - u u^T/||u||^2) du."""
         u = self.velocity(j, p, e)
         J = self.jacobian(j, p, e)
         norm = np.linalg.norm(u, axis=-1)  # [..., robot]
@@ -208,7 +213,10 @@ class Library:
         S = np.eye(2) - uh[..., :, None] * uh[..., None, :]
         S = (self.si_speed_max / np.maximum(norm, 1e-300))[..., None, None] * S
         S = np.where(over[..., None, None], S, np.eye(2))  # [..., robot, 2, 2]
-        return np.einsum("...iab,...ibkc->...iakc", S, J)
+        scale = np.where(over, self.si_speed_max / np.maximum(norm, 1e-300), 1.0)[..., None]
+        shape = J.shape
+        SJ = S @ J.reshape(shape[:-3] + (2, -1))  # [..., robot, 2, 2N]
+        return u * scale, SJ.reshape(shape)
 
     # ------------------------------------------------------------------ helpers
     def _distance_term(self, j: int, p: np.ndarray) -> np.ndarray:

@@ -76,3 +76,21 @@ def markdown_table(cols: list[Column]) -> str:
     rows = ["| column | dtype | unit | meaning |", "|---|---|---|---|"]
     rows += [f"| `{c.name}` | {c.dtype} | {c.unit} | {c.doc} |" for c in cols]
     return "\n".join(rows)
+
+
+def label_columns(n_robots: int) -> list[Column]:
+    from .controllers import CONTROLLERS
+    cols = [Column("mission", pa.int32(), "", "mission index"),
+            Column("episode", pa.int32(), "", "episode index"),
+            Column("step", pa.int32(), "", "simulation step k")]
+    cols += [Column(f"mu_{name}", pa.float64(), "", f"IMM (online) probability that controller(k) = {name}")
+             for name in CONTROLLERS]
+    cols += [Column(f"mu_smoothed_{name}", pa.float64(), "", f"smoothed probability that controller(k) = {name}")
+             for name in CONTROLLERS]
+    cols += [Column(f"label_{m}", pa.int8(), "", f"inferred controller, {m} method")
+             for m in ("online", "smoothed", "viterbi")]
+    cols += [Column("label", pa.int8(), "", "the label of the method imm.method (D_IMM's f*)")]
+    for axis in "xy":
+        cols += [Column(f"x_hat_{axis}_{i}", pa.float64(), "m", f"IMM estimate of robot i's SI point, {axis}")
+                 for i in range(n_robots)]
+    return cols

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -16,8 +17,8 @@ from ..config import Config
 from ..intruders import OUTCOMES
 from ..mission import MissionRecord
 from ..robotarium import projected_points
-from ..schema import (ATTACK_COLUMNS, Column, arrow_schema, observation_columns,
-                      truth_columns)
+from ..schema import (ATTACK_COLUMNS, Column, arrow_schema, label_columns,
+                      observation_columns, truth_columns)
 
 TABLES = ("observations", "truth", "attacks")
 
@@ -98,3 +99,70 @@ def read_table(path: str | Path, columns: list[str] | None = None) -> pa.Table:
         return pq.read_table(path, columns=columns)
     except (OSError, pa.ArrowException) as exc:
         raise ValueError(f"{path}: cannot read parquet table: {exc}") from exc
+
+
+class MissionObservations(NamedTuple):
+    mission: int
+    episode: np.ndarray  # [time]
+    z: np.ndarray  # [time, robot, 2]
+    e_hat: np.ndarray  # [time, intruder, 2]
+
+
+def _stack(tbl: pa.Table, prefix: str, count: int) -> np.ndarray:
+    return np.stack([np.stack([tbl.column(f"{prefix}_{a}_{i}").to_numpy() for a in "xy"], -1)
+                     for i in range(count)], axis=1)
+
+
+def split_missions(tbl: pa.Table) -> list[tuple[int, pa.Table]]:
+    """Rows grouped by mission, in file order (the table is written mission by mission)."""
+    m = tbl.column("mission").to_numpy()
+    bounds = np.flatnonzero(np.diff(m)) + 1
+    starts = np.concatenate([[0], bounds])
+    ends = np.concatenate([bounds, [len(m)]])
+    return [(int(m[s]), tbl.slice(s, e - s)) for s, e in zip(starts, ends)]
+
+
+def read_observations(path: str | Path, n_robots: int, n_intruders: int) -> list[MissionObservations]:
+    """The imitator's view, mission by mission."""
+    tbl = read_table(path)
+    missing = [c for c in [f"z_x_{n_robots - 1}", f"e_hat_y_{n_intruders - 1}", "mission", "step"]
+               if c not in tbl.column_names]
+    if missing:
+        raise ValueError(f"{path}: missing column {missing[0]} (written for another team size?)")
+    out = []
+    for mission, part in split_missions(tbl):
+        out.append(MissionObservations(mission, part.column("episode").to_numpy(),
+                                       _stack(part, "z", n_robots), _stack(part, "e_hat", n_intruders)))
+    return out
+
+
+def read_truth_column(path: str | Path, column: str) -> dict[int, np.ndarray]:
+    """One column of the truth table, mission by mission."""
+    tbl = read_table(path, ["mission", column])
+    return {m: part.column(column).to_numpy() for m, part in split_missions(tbl)}
+
+
+def write_labels(path: str | Path, labels, cfg: Config, method: str) -> None:
+    """data/labels/labels.parquet: one row group per mission (atomic)."""
+    from ..controllers import CONTROLLERS
+    from .atomic import atomic_path
+    cols = label_columns(cfg.team.n_robots)
+    with atomic_path(path) as tmp:
+        w = TableWriter(tmp, cols, {"lfo.label_method": method, "lfo.controllers": json.dumps(list(CONTROLLERS))})
+        try:
+            for lab in labels:
+                T = len(lab.episode)
+                c = {"mission": np.full(T, lab.mission, np.int32), "episode": lab.episode.astype(np.int32),
+                     "step": np.arange(T, dtype=np.int32)}
+                for j, name in enumerate(CONTROLLERS):
+                    c[f"mu_{name}"] = lab.mu[:, j]
+                    c[f"mu_smoothed_{name}"] = lab.mu_smoothed[:, j]
+                for m, v in lab.labels.items():
+                    c[f"label_{m}"] = v
+                c["label"] = lab.labels[method]
+                for a, axis in enumerate("xy"):
+                    for i in range(lab.x_hat.shape[1]):
+                        c[f"x_hat_{axis}_{i}"] = lab.x_hat[:, i, a]
+                w.write(c)
+        finally:
+            w.close()
