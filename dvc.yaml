@@ -73,3 +73,83 @@ stages:
     metrics:
       - reports/extract/metrics.json:
           cache: false
+
+  label:
+    cmd: python stages/label.py
+    deps:
+      - stages/label.py
+      - data/observations
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/controllers.py
+      - lfo/imm.py
+      - lfo/linalg.py
+      - lfo/label.py
+      - lfo/metrics.py
+      - lfo/plots.py
+      - lfo/schema.py
+      - lfo/parallel.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/tables.py
+      - lfo/io/reports.py
+    params:
+      - robot
+      - team
+      - controllers
+      - regions
+      - noise
+      - imm
+    outs:
+      - data/labels
+    metrics:
+      - reports/label/metrics.json:
+          cache: false
+    plots:
+      - reports/label/inference.png:
+          cache: false
+      - reports/label/timeline.png:
+          cache: false
+
+  validate:
+    cmd: python stages/validate.py
+    deps:
+      - stages/validate.py
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/controllers.py
+      - lfo/robotarium.py
+      - lfo/intruders.py
+      - lfo/mission.py
+      - lfo/imm.py
+      - lfo/linalg.py
+      - lfo/label.py
+      - lfo/validation.py
+      - lfo/metrics.py
+      - lfo/plots.py
+      - lfo/parallel.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/reports.py
+    params:
+      - seed
+      - arena
+      - robot
+      - barrier
+      - team
+      - regions
+      - intruders
+      - controllers
+      - noise
+      - imm
+      - validation
+    metrics:
+      - reports/validation/metrics.json:
+          cache: false
+    plots:
+      - reports/validation/timeline.png:
+          cache: false
+      - reports/validation/sweep_min_sojourn.png:
+          cache: false
+      - reports/validation/sweep_sigma_z.png:
+          cache: false

@@ -203,32 +203,64 @@ class Library:
         return self.saturated_with_jacobian(j, p, e)[1]
 
     def saturated_with_jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """sat(f_j) and its Jacobian in one pass.  For ||u|| > s:
+        """sat(f_j) and its Jacobian in one pass."""
+        return self._saturate(self.velocity(j, p, e), self.jacobian(j, p, e))
+
+    def bank(self, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every mode at once, as the IMM needs it: mode j evaluated at ``p[..., j, :, :]``.
+
+        p: [..., mode, robot, 2], e: [..., intruder, 2] -> sat(f_j) [..., mode, robot, 2]
+        and d sat(f_j)/dp [..., mode, robot, 2, robot, 2].  The four distance-based
+        controllers are computed as one stacked batch."""
+        l, k, eye = self.leader, self.goal_gain, np.eye(2)
+        pd = p[..., 1:, :, :]
+        A, D = self._stack
+        u_d = self._distance_velocity(A, D ** 2, pd)
+        J_d = self._distance_jacobian_arrays(A, D, pd)
+        for idx, j in enumerate(range(1, N_CONTROLLERS)):
+            q = pd[..., idx, :, :]
+            u_d[..., idx, l, :] += k * (self.goal(j, q, e) - q[..., l, :])
+        J_d[..., l, :, l, :] -= k * eye
+        c = CIRCLE - 1
+        J_d[..., c, l, :, l, :] += k * eye
+        J_d[..., c, l, :, :, :] -= (k / self.n) * eye[:, None, :]
+        u = np.concatenate([self._cyclic(p[..., :1, :, :]), u_d], axis=-3)
+        J = np.concatenate([self._cyclic_jacobian(p[..., :1, :, :]), J_d], axis=-5)
+        return self._saturate(u, J)
+
+    @property
+    def _stack(self) -> tuple[np.ndarray, np.ndarray]:
+        return (np.stack(self.adjacency[1:]), np.stack(self.delta[1:]))
+
+    def _saturate(self, u: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """sat(u) and its Jacobian from u and du/dp.  For ||u|| > s:
         d(s u/||u||) = (s/||u||)(I - u u^T/||u||^2) du."""
-        u = self.velocity(j, p, e)
-        J = self.jacobian(j, p, e)
-        norm = np.linalg.norm(u, axis=-1)  # [..., robot]
+        norm = np.sqrt((u * u).sum(axis=-1))  # [..., robot]
         over = norm > self.si_speed_max
-        uh = u / np.maximum(norm, 1e-300)[..., None]
-        S = np.eye(2) - uh[..., :, None] * uh[..., None, :]
-        S = (self.si_speed_max / np.maximum(norm, 1e-300))[..., None, None] * S
+        inv = 1.0 / np.maximum(norm, 1e-300)
+        uh = u * inv[..., None]
+        S = (self.si_speed_max * inv)[..., None, None] * (np.eye(2) - uh[..., :, None] * uh[..., None, :])
         S = np.where(over[..., None, None], S, np.eye(2))  # [..., robot, 2, 2]
-        scale = np.where(over, self.si_speed_max / np.maximum(norm, 1e-300), 1.0)[..., None]
+        scale = np.where(over, self.si_speed_max * inv, 1.0)[..., None]
         shape = J.shape
         SJ = S @ J.reshape(shape[:-3] + (2, -1))  # [..., robot, 2, 2N]
         return u * scale, SJ.reshape(shape)
 
     # ------------------------------------------------------------------ helpers
     def _distance_term(self, j: int, p: np.ndarray) -> np.ndarray:
+        return self._distance_velocity(self.adjacency[j], self.delta2[j], p)
+
+    def _distance_jacobian(self, j: int, p: np.ndarray) -> np.ndarray:
+        return self._distance_jacobian_arrays(self.adjacency[j], self.delta[j], p)
+
+    def _distance_velocity(self, A: np.ndarray, D2: np.ndarray, p: np.ndarray) -> np.ndarray:
         # u_i = k sum_j W_ij (p_j - p_i) = k (W p - rowsum(W) p_i), W_ij = A_ij (||p_i - p_j||^2 - delta_ij^2)
-        A, D2 = self.adjacency[j], self.delta2[j]
         sq = (p ** 2).sum(axis=-1)
         gram = p @ np.swapaxes(p, -1, -2)
         W = A * (sq[..., :, None] + sq[..., None, :] - 2.0 * gram - D2)
         return self.formation_gain * (W @ p - W.sum(axis=-1)[..., None] * p)
 
-    def _distance_jacobian(self, j: int, p: np.ndarray) -> np.ndarray:
-        A, D = self.adjacency[j], self.delta[j]
+    def _distance_jacobian_arrays(self, A: np.ndarray, D: np.ndarray, p: np.ndarray) -> np.ndarray:
         d = p[..., None, :, :] - p[..., :, None, :]
         s = (d ** 2).sum(-1) - D ** 2
         eye = np.eye(2)
@@ -236,8 +268,7 @@ class Library:
         block = self.formation_gain * A[..., None, None] * (
             s[..., None, None] * eye + 2.0 * d[..., :, None] * d[..., None, :])
         n = self.n
-        J = np.zeros(p.shape[:-2] + (n, 2, n, 2))
-        J[...] = np.swapaxes(block, -3, -2)  # [..., i, a, j, b]
+        J = np.swapaxes(block, -3, -2).copy()  # [..., i, a, j, b]
         diag = block.sum(axis=-3)  # [..., i, 2, 2]
         idx = np.arange(n)
         J[..., idx, :, idx, :] = -np.moveaxis(diag, -3, 0)

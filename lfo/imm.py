@@ -147,14 +147,9 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel)
     x0, P0 = _moments(np.swapaxes(omega, 1, 2), state.x, state.P)
     # 2. EKF predictions at the mixed means
     eye = np.eye(n)
-    F = np.empty((B, M, n, n))
-    u = np.empty((B, M, n))
-    for j in range(M):
-        uj, Jj = lib.saturated_with_jacobian(j, x0[:, j].reshape(B, lib.n, 2), e_hat)
-        u[:, j] = uj.reshape(B, n)
-        F[:, j] = Jj.reshape(B, n, n)
-    F = eye + dt * F
-    xp = x0 + dt * u
+    u, J = lib.bank(x0.reshape(B, M, lib.n, 2), e_hat)
+    F = eye + dt * J.reshape(B, M, n, n)
+    xp = x0 + dt * u.reshape(B, M, n)
     Pp = F @ P0 @ np.swapaxes(F, -1, -2) + model.Q
     # 3. EKF updates (H = I), through the Cholesky factor of S
     seen = ~np.isnan(z).any(axis=-1)  # [B]

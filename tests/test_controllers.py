@@ -98,3 +98,15 @@ def test_each_controller_converges_from_random_starts(cfg, j):
             omega = 2 * cfg.controllers.pursuit_gain * np.sin(np.pi / cfg.team.n_robots)
             assert rate == pytest.approx(omega, rel=0.05)
             assert np.linalg.norm(p.mean(axis=0)) < TOL
+
+
+def test_bank_equals_each_controller(cfg):
+    lib = Library.from_config(cfg)
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1, 1, (7, N_CONTROLLERS, 5, 2))
+    e = rng.uniform(-1.2, 1.2, (7, 3, 2))
+    u, J = lib.bank(p, e)
+    for j in range(N_CONTROLLERS):
+        uj, Jj = lib.saturated_with_jacobian(j, p[:, j], e)
+        np.testing.assert_allclose(u[:, j], uj, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(J[:, j], Jj, rtol=0, atol=1e-12)

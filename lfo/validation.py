@@ -1,0 +1,96 @@
+"""The paper's IMM validation (section III-B, fig. 4): an expert that switches among
+the five controllers at random instants, no mission.
+
+Sojourn times are ``min_sojourn + Exp(rate)``; each switch picks uniformly one of the
+other controllers.  The intruders only loiter (they give the goal rules an
+environment to read).  The full robot model (barriers, unicycles, wheel limits,
+process noise) moves the team; z and e_hat are observed with the params' noise.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import imm
+from . import intruders as intr
+from .config import Config
+from .controllers import N_CONTROLLERS
+from .label import build_model
+from .metrics import accuracy_report
+from .mission import VALIDATION, World, initial_poses
+from .parallel import imap_ordered
+from .robotarium import projected_points
+
+
+class Sequences(NamedTuple):
+    z: np.ndarray  # [episode, time, 2N]
+    e_hat: np.ndarray  # [episode, time, intruder, 2]
+    controller: np.ndarray  # [episode, time]
+
+
+def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: float, setting: int,
+         sigma_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ss = np.random.SeedSequence(cfg.seed, spawn_key=(VALIDATION, setting, i))
+    r_init, r_switch, r_way, r_proc, r_z, r_e = (np.random.default_rng(s) for s in ss.spawn(6))
+    world = World(cfg)
+    dt, d, n = cfg.robot.dt, cfg.robot.projection_distance, cfg.team.n_robots
+    T = int(round(duration_s / dt))
+    pose = initial_poses(r_init, cfg)
+    state = intr.init_intruders(r_init, cfg)
+    z = np.empty((T, 2 * n))
+    e_hat = np.empty((T, cfg.intruders.n_intruders, 2))
+    ctrl = np.empty(T, np.int64)
+    j = int(r_switch.integers(N_CONTROLLERS))
+    next_switch = min_sojourn_s + r_switch.exponential(1.0 / rate)
+    far = np.full((n, 2), 1e9)  # no captures: nobody attacks
+    for k in range(T):
+        if k * dt >= next_switch:
+            j = int((j + 1 + r_switch.integers(N_CONTROLLERS - 1)) % N_CONTROLLERS)
+            next_switch = k * dt + min_sojourn_s + r_switch.exponential(1.0 / rate)
+        p = projected_points(pose, d)
+        e_hat[k] = state.pos + r_e.normal(0.0, cfg.noise.sigma_e, state.pos.shape)
+        z[k] = (p + r_z.normal(0.0, sigma_z, p.shape)).reshape(-1)
+        ctrl[k] = j
+        pose, _ = world.team_step(pose, j, e_hat[k], p)
+        if cfg.noise.process_std > 0:
+            pose[:, :2] += r_proc.normal(0.0, cfg.noise.process_std, (n, 2))
+        state, _ = intr.step_intruders(state, far, cfg, r_way)
+    return z, e_hat, ctrl
+
+
+def switching_sequences(cfg: Config, n: int, duration_s: float, min_sojourn_s: float, rate: float,
+                        seed_offset: int = 0, sigma_z: float | None = None,
+                        workers: int | None = 1) -> Sequences:
+    sigma = cfg.noise.sigma_z if sigma_z is None else sigma_z
+    fn = partial(_one, cfg=cfg, duration_s=duration_s, min_sojourn_s=min_sojourn_s, rate=rate,
+                 setting=seed_offset, sigma_z=sigma)
+    out = list(imap_ordered(fn, range(n), workers))
+    return Sequences(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), np.stack([o[2] for o in out]))
+
+
+def _score(cfg: Config, seq: Sequences, sigma_z: float | None = None) -> tuple[dict[str, Any], imm.Labels]:
+    lab = imm.label_sequence(seq.z, seq.e_hat, build_model(cfg, sigma_z=sigma_z))
+    scores = {m: accuracy_report(seq.controller, getattr(lab, m))["accuracy"] for m in ("online", "smoothed", "viterbi")}
+    return scores, lab
+
+
+def validate(cfg: Config, workers: int | None = None) -> dict[str, Any]:
+    v = cfg.validation
+    out: dict[str, Any] = {}
+    seq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, 0, None, workers)
+    scores, lab = _score(cfg, seq)
+    out["timeline"] = {"min_sojourn_s": v.min_sojourn_s, **scores,
+                       "per_controller_smoothed": accuracy_report(seq.controller, lab.smoothed)["per_controller"]}
+    out["_timeline_arrays"] = (seq.controller[0], lab.online[0], lab.smoothed[0])
+    out["sweep_min_sojourn"] = []
+    for i, s in enumerate(v.sweep_min_sojourn_s):
+        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, s, v.switch_rate, 1 + i, None, workers)
+        out["sweep_min_sojourn"].append({"min_sojourn_s": s, **_score(cfg, sq)[0]})
+    out["sweep_sigma_z"] = []
+    for i, sz in enumerate(v.sweep_sigma_z):
+        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, 100 + i, sz,
+                                 workers)
+        out["sweep_sigma_z"].append({"sigma_z": sz, **_score(cfg, sq, sigma_z=sz)[0]})
+    return out

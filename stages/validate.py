@@ -1,0 +1,7 @@
+"""DVC stage 'validate': runs `lfo validate` (see lfo/cli.py)."""
+import sys
+
+from lfo.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(["validate", *sys.argv[1:]]))

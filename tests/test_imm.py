@@ -1,0 +1,177 @@
+"""The IMM filter bank against independent references."""
+import itertools
+
+import numpy as np
+import pytest
+
+from lfo import imm, linalg
+from lfo.controllers import Library
+from lfo.label import build_model
+from lfo.oracle import filterpy_imm, run_filterpy
+from lfo.validation import switching_sequences
+
+
+@pytest.fixture(scope="module")
+def sequences(cfg):
+    """Sequences from the real controller library: random switching, noisy z, e_hat."""
+    return switching_sequences(cfg, n=2, duration_s=12.0, min_sojourn_s=1.0, rate=0.5, seed_offset=7)
+
+
+def test_batched_linalg_matches_numpy():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(6, 4, 10, 10))
+    S = A @ np.swapaxes(A, -1, -2) + 10 * np.eye(10)
+    L = linalg.cholesky(S)
+    np.testing.assert_allclose(L, np.linalg.cholesky(S), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(linalg.lower_inverse(L), np.linalg.inv(L), rtol=1e-10, atol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError):
+        linalg.cholesky(-S)
+
+
+def test_transition_convention():
+    pi = imm.transition_matrix(5, 0.9)
+    np.testing.assert_allclose(pi.sum(axis=1), 1.0)  # rows = "from"
+    assert pi[2, 2] == 0.9 and pi[2, 0] == pytest.approx(0.025)
+    lopsided = np.array([[0.9, 0.1], [0.5, 0.5]])
+    # with mu = (1, 0) the predicted probability of mode 1 is P(1 | 0) = Pi[0, 1]
+    log_cbar = imm.logsumexp(np.log(lopsided)[None] + np.log(np.array([[1.0, 1e-300]]))[:, :, None], axis=1)
+    np.testing.assert_allclose(np.exp(log_cbar[0]), [0.9, 0.1], atol=1e-12)
+    with pytest.raises(ValueError):
+        imm.transition_matrix(5, 1.0)
+
+
+def test_matches_filterpy_imm(cfg, sequences):
+    model = build_model(cfg)
+    pi = np.exp(model.log_pi)
+    res = imm.imm_filter(sequences.z, sequences.e_hat, model)
+    for b in range(sequences.z.shape[0]):
+        mu_f, x_f = run_filterpy(model.library, model.dt, pi, model.Q, model.R, sequences.z[b], sequences.e_hat[b])
+        np.testing.assert_allclose(res.mu[b], mu_f, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(res.x_hat[b], x_f, rtol=0, atol=1e-9)
+    # and the filter is informative: the true controller wins most of the time
+    lab = imm.label_sequence(sequences.z, sequences.e_hat, model)
+    assert (lab.online == sequences.controller).mean() > 0.6
+
+
+def test_underflow_keeps_the_ranking(cfg, sequences):
+    model = build_model(cfg)
+    z, e = sequences.z[:1, :40].copy(), sequences.e_hat[:1, :40]
+    z[0, 30] += 0.6  # an outlier of 60 sigma: every mode's likelihood < 1e-308
+    res = imm.imm_filter(z, e, model)
+    assert (res.log_lik[0, 30] < np.log(1e-308)).all()
+    assert res.log_lik[0, 30].max() - res.log_lik[0, 30].min() > 1.0  # the modes still differ
+    # lfo: the posterior follows the likelihood ranking, not the prior
+    expected = res.log_lik[0, 30] + res.log_cbar[0, 30]
+    assert np.argmax(res.mu[0, 30]) == np.argmax(expected)
+    # filterpy floors every likelihood at the same value and returns the prior cbar
+    f = filterpy_imm(model.library, model.dt, np.exp(model.log_pi), model.Q, model.R, z[0, 0])
+    for k in range(1, 31):
+        for flt in f.filters:
+            flt.e_hat = e[0, k - 1]
+        f.predict()
+        cbar = f.cbar.copy()
+        f.update(z[0, k])
+    np.testing.assert_allclose(f.mu, cbar / cbar.sum(), atol=1e-12)
+    assert not np.allclose(res.mu[0, 30], f.mu, atol=1e-3)
+
+
+def test_missing_frames_are_predicted(cfg, sequences):
+    model = build_model(cfg)
+    z = sequences.z[:1, :60].copy()
+    z[0, 20:25] = np.nan
+    res = imm.imm_filter(z, sequences.e_hat[:1, :60], model)
+    assert np.isfinite(res.x_hat).all() and np.isfinite(res.mu).all()
+    np.testing.assert_array_equal(res.log_lik[0, 20:25], 0.0)
+    # prediction only: the mode probabilities are the mixing prediction
+    np.testing.assert_allclose(res.mu[0, 21], np.exp(res.log_cbar[0, 21]), atol=1e-12)
+    lab = imm.label_sequence(z, sequences.e_hat[:1, :60], model)
+    assert lab.smoothed.shape == (1, 60)
+
+
+def test_forward_pass_equals_the_imm(cfg, sequences):
+    model = build_model(cfg)
+    res = imm.imm_filter(sequences.z, sequences.e_hat, model)
+    M = model.log_pi.shape[0]
+    post = imm.forward_backward(res.log_lik[:, 1:], model.log_pi, np.full(M, -np.log(M)))
+    np.testing.assert_allclose(post.filtered, res.mu[:, 1:], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(post.smoothed.sum(-1), 1.0)
+
+
+def _brute_force(log_lik, log_pi, log_prior):
+    T, M = log_lik.shape
+    best, best_path, joint = -np.inf, None, {}
+    for path in itertools.product(range(M), repeat=T):
+        lp = imm.logsumexp(log_prior + log_pi[:, path[0]], axis=0) + log_lik[0, path[0]]
+        for k in range(1, T):
+            lp += log_pi[path[k - 1], path[k]] + log_lik[k, path[k]]
+        joint[path] = lp
+        if lp > best:
+            best, best_path = lp, path
+    return np.array(best_path), joint
+
+
+def test_viterbi_and_smoother_equal_brute_force():
+    rng = np.random.default_rng(5)
+    M, T = 3, 6
+    pi = rng.dirichlet(np.ones(M) * 2, size=M)
+    log_pi, log_prior = np.log(pi), np.log(rng.dirichlet(np.ones(M)))
+    log_lik = rng.normal(0, 2, (1, T, M))
+    path = imm.viterbi(log_lik, log_pi, log_prior)[0]
+    ref, joint = _brute_force(log_lik[0], log_pi, log_prior)
+    np.testing.assert_array_equal(path, ref)
+    post = imm.forward_backward(log_lik, log_pi, log_prior)
+    logs = np.array(list(joint.values()))
+    Z = imm.logsumexp(logs, axis=0)
+    for k in range(T):
+        marg = np.zeros(M)
+        for p, lp in joint.items():
+            marg[p[k]] += np.exp(lp - Z)
+        np.testing.assert_allclose(post.smoothed[0, k], marg, atol=1e-12)
+    np.testing.assert_allclose(post.log_evidence[0], Z, atol=1e-10)
+
+
+def test_one_mode_is_a_plain_ekf(cfg, sequences):
+    lib = Library.from_config(cfg)
+    j = 3
+    model = imm.make_model(lib, cfg.robot.dt, np.ones((1, 1)), cfg.imm.process_std, cfg.noise.sigma_z)
+
+    class One:  # the library restricted to controller j
+        n = lib.n
+
+        def bank(self, p, e):
+            return lib.bank(np.repeat(p, 5, axis=-3), e)[0][..., j:j + 1, :, :], \
+                lib.bank(np.repeat(p, 5, axis=-3), e)[1][..., j:j + 1, :, :, :, :]
+    model = model._replace(library=One())
+    z, e = sequences.z[:1, :50], sequences.e_hat[:1, :50]
+    res = imm.imm_filter(z, e, model)
+    n = z.shape[-1]
+    x, P = z[0, 0].copy(), model.R.copy()
+    for k in range(1, 50):
+        u, J = lib.saturated_with_jacobian(j, x.reshape(lib.n, 2), e[0, k - 1])
+        F = np.eye(n) + cfg.robot.dt * J.reshape(n, n)
+        x = x + cfg.robot.dt * u.reshape(n)
+        P = F @ P @ F.T + model.Q
+        S = P + model.R
+        K = P @ np.linalg.inv(S)
+        x = x + K @ (z[0, k] - x)
+        P = (np.eye(n) - K) @ P @ (np.eye(n) - K).T + K @ model.R @ K.T
+        np.testing.assert_allclose(res.x_hat[0, k], x, atol=1e-12)
+        np.testing.assert_allclose(res.P_hat[0, k], P, atol=1e-14)
+    np.testing.assert_allclose(res.mu, 1.0)
+
+
+def test_em_recovers_a_sticky_transition_matrix():
+    rng = np.random.default_rng(11)
+    M, T = 3, 4000
+    true_pi = np.array([[0.97, 0.02, 0.01], [0.03, 0.95, 0.02], [0.02, 0.02, 0.96]])
+    s = [0]
+    for _ in range(T - 1):
+        s.append(rng.choice(M, p=true_pi[s[-1]]))
+    s = np.array(s)
+    means = np.eye(M) * 2.0
+    obs = means[s] + rng.normal(0, 1.0, (T, M))
+    log_lik = -0.5 * ((obs[:, None, :] - means[None]) ** 2).sum(-1)  # [T, M]
+    log_pi = np.log(imm.transition_matrix(M, 0.8))
+    for _ in range(30):
+        log_pi = np.log(imm.em_transition(log_lik[None], log_pi, np.full(M, -np.log(M))))
+    np.testing.assert_allclose(np.exp(log_pi), true_pi, atol=0.02)
