@@ -92,3 +92,15 @@ validation:                 # the paper's figure-4 experiment: random switching,
   min_sojourn_s: 3.0        # s, minimum sojourn of the timeline setting
   sweep_min_sojourn_s: [0.5, 1.0, 2.0, 4.0, 8.0]   # s
   sweep_sigma_z: [0.005, 0.01, 0.02, 0.04]         # m
+
+train:                      # the imitator's policy Phi (paper section IV): an MLP over (x, e_hat)
+  features: [team, intruders, intruder_distances]  # any of: team, intruders, intruder_distances, previous_controller
+  sort_intruders: true      # order intruders by distance to c_B (F is symmetric in them)
+  hidden: [32, 32]          # units per hidden layer (the paper: two layers of 32)
+  activation: tanh          # tanh or relu
+  learning_rate: 0.001      # Adam
+  batch_size: 512
+  epochs: 40                # at most; early stopping on the validation loss
+  patience: 4               # epochs without validation-loss improvement before stopping
+  validation_fraction: 0.2  # episodes held out (split by episode)
+  seed: 7

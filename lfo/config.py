@@ -217,6 +217,39 @@ class Validation:
             chk.positive("sweep_sigma_z", v)
 
 
+FEATURES = ("team", "intruders", "intruder_distances", "previous_controller")
+ACTIVATIONS = ("tanh", "relu")
+
+
+@dataclass(frozen=True)
+class Train:
+    features: tuple  #: policy inputs, in order (see lfo.imitator.features)
+    sort_intruders: bool  #: order intruders by distance to c_B
+    hidden: tuple  #: units per hidden layer
+    activation: str  #: tanh or relu
+    learning_rate: float
+    batch_size: int
+    epochs: int
+    patience: int
+    validation_fraction: float
+    seed: int
+
+    def _check(self, chk: "_Checker") -> None:
+        chk.require(len(self.features) >= 1 and all(f in FEATURES for f in self.features), "features",
+                    list(self.features), f"must be a non-empty list of {FEATURES}")
+        chk.require(len(set(self.features)) == len(self.features), "features", list(self.features),
+                    "lists a feature twice")
+        chk.require(len(self.hidden) >= 1 and all(h >= 1 and h == int(h) for h in self.hidden), "hidden",
+                    list(self.hidden), "must be a non-empty list of positive integers")
+        chk.require(self.activation in ACTIVATIONS, "activation", self.activation, f"must be one of {ACTIVATIONS}")
+        chk.positive("learning_rate", self.learning_rate)
+        for name in ("batch_size", "epochs", "patience"):
+            chk.require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
+        chk.require(0.0 < self.validation_fraction < 1.0, "validation_fraction", self.validation_fraction,
+                    "must lie in (0, 1)")
+        chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole of params.yaml."""
@@ -235,6 +268,7 @@ class Config:
     recording: Recording
     imm: IMM
     validation: Validation
+    train: Train
 
     def _check(self, chk: "_Checker") -> None:
         chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
@@ -303,11 +337,19 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
             if not isinstance(value, str):
                 chk.fail(name, value, "expected a string")
             kwargs[name] = value
+        elif hint is bool:
+            if not isinstance(value, bool):
+                chk.fail(name, value, "expected true or false")
+            kwargs[name] = value
         elif hint is tuple:
-            if not isinstance(value, (list, tuple)) or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                chk.fail(name, value, "expected a list of numbers")
-            kwargs[name] = tuple(float(v) for v in value)
+            if not isinstance(value, (list, tuple)) or not value:
+                chk.fail(name, value, "expected a non-empty list")
+            if all(isinstance(v, str) for v in value):
+                kwargs[name] = tuple(value)
+            elif all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                kwargs[name] = tuple(value)
+            else:
+                chk.fail(name, value, "expected a list of numbers or a list of names")
         elif hint is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 chk.fail(name, value, "expected a number")

@@ -72,3 +72,20 @@ def sweep_plot(path: str | Path, x: Sequence[float], series: Mapping[str, Sequen
     ax.set_title(title)
     ax.legend(fontsize=8)
     _save(fig, path)
+
+
+def learning_curve(path: str | Path, history: Mapping[str, Sequence[float]], title: str) -> None:
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    ep = np.arange(1, len(history["train_loss"]) + 1)
+    a1.plot(ep, history["train_loss"], label="train")
+    a1.plot(ep, history["val_loss"], label="validation")
+    a1.set_xlabel("epoch")
+    a1.set_ylabel("cross-entropy")
+    a1.legend()
+    a2.plot(ep, history["train_accuracy"], label="train")
+    a2.plot(ep, history["val_accuracy"], label="validation")
+    a2.set_xlabel("epoch")
+    a2.set_ylabel("accuracy")
+    a2.legend()
+    fig.suptitle(title)
+    _save(fig, path)

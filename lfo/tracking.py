@@ -71,7 +71,7 @@ def numeric(d: Mapping[str, Any]) -> dict[str, float]:
 
 
 class _Off:
-    def log_metrics(self, metrics: Mapping[str, Any]) -> None: ...
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None: ...
     def log_artifact(self, path: str | Path) -> None: ...
     def log_model(self, *args, **kwargs) -> None: ...
 
@@ -80,8 +80,23 @@ class _Run:
     def __init__(self, mlflow):
         self.mlflow = mlflow
 
-    def log_metrics(self, metrics: Mapping[str, Any]) -> None:
-        self.mlflow.log_metrics(numeric(metrics))
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
+        self.mlflow.log_metrics(numeric(metrics), step=step)
+
+    def log_model(self, model, example, weights_path: str | Path) -> None:
+        """The torch policy through mlflow.pytorch.log_model, with a signature and
+        explicit pip requirements (no slow requirement inference); the lfo policy
+        file (weights + feature scaling) as an artifact beside it."""
+        import numpy as np
+        import torch
+        from mlflow.models import infer_signature
+        import mlflow.pytorch
+        x = np.asarray(example, dtype=np.float32)
+        with torch.no_grad():
+            y = model(torch.as_tensor(x)).numpy()
+        mlflow.pytorch.log_model(model, name="policy", signature=infer_signature(x, y),
+                                 pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"])
+        self.log_artifact(weights_path)
 
     def log_artifact(self, path: str | Path) -> None:
         if Path(path).exists():
