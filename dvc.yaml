@@ -6,6 +6,7 @@ stages:
     cmd: python stages/simulate.py
     deps:
       - stages/simulate.py
+      - lfo/__init__.py
       - lfo/cli.py
       - lfo/config.py
       - lfo/robotarium.py
@@ -44,6 +45,7 @@ stages:
     deps:
       - stages/extract.py
       - data/episodes
+      - lfo/__init__.py
       - lfo/cli.py
       - lfo/config.py
       - lfo/extract.py
@@ -79,6 +81,7 @@ stages:
     deps:
       - stages/label.py
       - data/observations
+      - lfo/__init__.py
       - lfo/cli.py
       - lfo/config.py
       - lfo/controllers.py
@@ -115,6 +118,7 @@ stages:
     cmd: python stages/validate.py
     deps:
       - stages/validate.py
+      - lfo/__init__.py
       - lfo/cli.py
       - lfo/config.py
       - lfo/controllers.py
@@ -152,4 +156,124 @@ stages:
       - reports/validation/sweep_min_sojourn.png:
           cache: false
       - reports/validation/sweep_sigma_z.png:
+          cache: false
+
+  train_gt:
+    cmd: python stages/train.py --variant gt
+    deps:
+      - stages/train.py
+      - data/observations
+      - lfo/__init__.py
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/controllers.py
+      - lfo/datasets.py
+      - lfo/imitator.py
+      - lfo/metrics.py
+      - lfo/plots.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/tables.py
+      - lfo/io/reports.py
+    params:
+      - team
+      - intruders
+      - train
+    outs:
+      - data/models/gt
+    metrics:
+      - reports/train/gt.json:
+          cache: false
+    plots:
+      - reports/train/gt_curve.png:
+          cache: false
+
+  train_imm:
+    cmd: python stages/train.py --variant imm
+    deps:
+      - stages/train.py
+      - data/observations
+      - data/labels
+      - lfo/__init__.py
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/controllers.py
+      - lfo/datasets.py
+      - lfo/imitator.py
+      - lfo/metrics.py
+      - lfo/plots.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/tables.py
+      - lfo/io/reports.py
+    params:
+      - team
+      - intruders
+      - train
+      - imm
+    outs:
+      - data/models/imm
+    metrics:
+      - reports/train/imm.json:
+          cache: false
+    plots:
+      - reports/train/imm_curve.png:
+          cache: false
+
+  evaluate:
+    cmd: python stages/evaluate.py
+    deps:
+      - stages/evaluate.py
+      - data/observations/truth.parquet
+      - data/models/gt
+      - data/models/imm
+      - reports/train/gt.json
+      - reports/train/imm.json
+      - lfo/__init__.py
+      - lfo/cli.py
+      - lfo/config.py
+      - lfo/robotarium.py
+      - lfo/controllers.py
+      - lfo/intruders.py
+      - lfo/expert.py
+      - lfo/mission.py
+      - lfo/policies.py
+      - lfo/imitator.py
+      - lfo/evaluate.py
+      - lfo/metrics.py
+      - lfo/plots.py
+      - lfo/parallel.py
+      - lfo/tracking.py
+      - lfo/io/atomic.py
+      - lfo/io/episodes.py
+      - lfo/io/messages.py
+      - lfo/io/tables.py
+      - lfo/io/reports.py
+    params:
+      - seed
+      - arena
+      - robot
+      - barrier
+      - team
+      - regions
+      - intruders
+      - controllers
+      - expert
+      - noise
+      - recording
+      - train
+      - evaluate
+    outs:
+      - data/evaluate
+    metrics:
+      - reports/evaluate/metrics.json:
+          cache: false
+    plots:
+      - reports/evaluate/mission_performance.png:
+          cache: false
+      - reports/evaluate/imitation.png:
+          cache: false
+      - reports/evaluate/learning_accuracy.png:
+          cache: false
+      - reports/evaluate/episode.gif:
           cache: false

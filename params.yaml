@@ -104,3 +104,10 @@ train:                      # the imitator's policy Phi (paper section IV): an M
   patience: 4               # epochs without validation-loss improvement before stopping
   validation_fraction: 0.2  # episodes held out (split by episode)
   seed: 7
+
+evaluate:                   # closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the same evaluation missions
+  n_missions: 6             # evaluation missions (seeds never used for demonstrations)
+  episodes_per_mission: 20  # 6 x 20 = the paper's 120 episodes per policy
+  animation_mission: 0      # which evaluation mission the GIF shows (Phi_IMM's run)
+  animation_seconds: 40.0   # s of simulated time in the GIF
+  animation_every: 6        # steps per GIF frame

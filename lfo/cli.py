@@ -205,6 +205,54 @@ def _train(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    from . import plots
+    from .controllers import CONTROLLERS
+    from .evaluate import POLICIES, evaluate, random_rate
+    from .io.reports import read_json, write_json
+    from .io.tables import read_truth_column
+    from .tracking import stage_run
+    cfg = config.load(args.params)
+    sections = ("seed", "arena", "robot", "barrier", "team", "regions", "intruders", "controllers", "expert",
+                "noise", "recording", "train", "evaluate")
+    with stage_run("evaluate", cfg.sections(sections), args.params) as run:
+        t0 = time.perf_counter()
+        demo = read_truth_column(args.truth, "controller")
+        rate = random_rate([demo[m] for m in sorted(demo)], cfg.robot.dt)
+        models = {"gt": f"{args.models}/gt/policy.pt", "imm": f"{args.models}/imm/policy.pt"}
+        keep = ("phi_imm", cfg.evaluate.animation_mission)
+        metrics, kept = evaluate(cfg, models, rate, args.episodes_out, _workers(args), keep)
+        metrics["wall_seconds"] = time.perf_counter() - t0
+        train = {v: read_json(f"{args.train_reports}/{v}.json") for v in ("gt", "imm")}
+        metrics["learning"] = {f"phi_{v}": {"train_accuracy": train[v]["train_accuracy"],
+                                             "validation_accuracy": train[v]["validation_accuracy"]}
+                               for v in train}
+        write_json(f"{args.out}/metrics.json", metrics)
+        pol = metrics["policies"]
+        plots.accuracy_bars(f"{args.out}/mission_performance.png",
+                            {p: pol[p]["mission_performance"] for p in POLICIES},
+                            f"Mission performance, {metrics['episodes_per_policy']} episodes (paper fig. 9)",
+                            "thwarted / initiated attacks", {p: pol[p]["ci95"] for p in POLICIES})
+        plots.occurrence_bars(f"{args.out}/imitation.png", pol["phi_imm"]["imitation"]["occurrences"],
+                              {"Phi_IMM": pol["phi_imm"]["imitation"]["correct"],
+                               "Phi_GT": pol["phi_gt"]["imitation"]["correct"]},
+                              "Imitation: the policy's choice vs F's, per F's controller (paper fig. 8)")
+        plots.accuracy_bars(f"{args.out}/learning_accuracy.png",
+                            {k.replace("phi_", "Phi_").upper().replace("PHI_", "Phi_"): v["validation_accuracy"]
+                             for k, v in metrics["learning"].items()},
+                            "Learning accuracy on the validation set (paper fig. 7)", "validation accuracy")
+        plots.episode_animation(f"{args.out}/episode.gif", kept, cfg, "Phi_IMM", cfg.evaluate.animation_seconds,
+                                cfg.evaluate.animation_every)
+        run.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k != "imitation"} for p in POLICIES}})
+        for name in ("metrics.json", "mission_performance.png", "imitation.png", "learning_accuracy.png",
+                     "episode.gif"):
+            run.log_artifact(f"{args.out}/{name}")
+    print("evaluate: mission performance " + ", ".join(
+        f"{p} {pol[p]['mission_performance']:.3f} [{pol[p]['ci95'][0]:.3f}, {pol[p]['ci95'][1]:.3f}]" for p in POLICIES)
+        + f"; imitation Phi_IMM {pol['phi_imm']['imitation_accuracy']:.3f}, Phi_GT {pol['phi_gt']['imitation_accuracy']:.3f}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lfo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -245,6 +293,12 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--out", default=None, help="default: data/models/<variant>")
     tr.add_argument("--report", default=None, help="default: reports/train/<variant>.json")
     tr.add_argument("--curve", default=None, help="default: reports/train/<variant>_curve.png")
+    ev = cmd("evaluate", _evaluate, "closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the evaluation missions")
+    ev.add_argument("--truth", default="data/observations/truth.parquet", help="demonstrations (Phi_RAND's rate)")
+    ev.add_argument("--models", default="data/models")
+    ev.add_argument("--train-reports", default="reports/train")
+    ev.add_argument("--episodes-out", default="data/evaluate", help="evaluation missions as MCAP")
+    ev.add_argument("--out", default="reports/evaluate")
     args = ap.parse_args(argv)
     if args.command == "train":
         args.out = args.out or f"data/models/{args.variant}"

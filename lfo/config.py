@@ -251,6 +251,22 @@ class Train:
 
 
 @dataclass(frozen=True)
+class Evaluate:
+    n_missions: int  #: evaluation missions per policy
+    episodes_per_mission: int
+    animation_mission: int  #: evaluation mission shown in the GIF
+    animation_seconds: float  #: s of simulated time in the GIF
+    animation_every: int  #: steps per GIF frame
+
+    def _check(self, chk: "_Checker") -> None:
+        for name in ("n_missions", "episodes_per_mission", "animation_every"):
+            chk.require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
+        chk.require(0 <= self.animation_mission < self.n_missions, "animation_mission", self.animation_mission,
+                    "must index an evaluation mission")
+        chk.positive("animation_seconds", self.animation_seconds)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole of params.yaml."""
 
@@ -269,6 +285,7 @@ class Config:
     imm: IMM
     validation: Validation
     train: Train
+    evaluate: Evaluate
 
     def _check(self, chk: "_Checker") -> None:
         chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")

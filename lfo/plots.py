@@ -89,3 +89,70 @@ def learning_curve(path: str | Path, history: Mapping[str, Sequence[float]], tit
     a2.legend()
     fig.suptitle(title)
     _save(fig, path)
+
+
+def accuracy_bars(path: str | Path, values: Mapping[str, float], title: str, ylabel: str = "accuracy",
+                  intervals: Mapping[str, Sequence[float]] | None = None) -> None:
+    """Paper figs. 7 and 9: one bar per variant / policy (with 95% intervals if given)."""
+    names = list(values)
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    vals = [values[n] for n in names]
+    yerr = None
+    if intervals is not None:
+        yerr = np.array([[values[n] - intervals[n][0], intervals[n][1] - values[n]] for n in names]).T
+    ax.bar(names, vals, yerr=yerr, capsize=6, color=["tab:gray", "tab:green", "tab:blue", "tab:red"][:len(names)])
+    for i, v in enumerate(vals):
+        ax.text(i, v + 0.01, f"{v:.3f}", ha="center", va="bottom", fontsize=9)
+    ax.set_ylim(0, 1.1)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    _save(fig, path)
+
+
+def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: float, every: int) -> None:
+    """A GIF of one evaluation episode: regions, walls, robots (heading ticks),
+    intruders coloured by mode with their capture discs, and, as in the paper's fig. 5,
+    the expert's controller beside the learned policy's."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle, Rectangle
+
+    a, r = cfg.arena, cfg.regions
+    dt = cfg.robot.dt
+    start = int(rec.attack_start[0]) if len(rec.attack_start) else 0
+    frames = range(start, min(len(rec.t), start + int(seconds / dt)), every)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.set_xlim(a.x_min - 0.05, a.x_max + 0.05)
+    ax.set_ylim(a.y_min - 0.05, a.y_max + 0.25)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.add_patch(Rectangle((a.x_min, a.y_min), a.x_max - a.x_min, a.y_max - a.y_min, fill=False, lw=2))
+    for rad, col in ((r.r_R, "#cfe0ff"), (r.r_r, "#8fb3f0"), (r.r_B, "#1f3f99")):
+        ax.add_patch(Circle((0, 0), rad, color=col, zorder=0))
+    robots = ax.scatter([], [], s=90, c="tab:green", edgecolors="k", zorder=3)
+    heads, = ax.plot([], [], "k-", lw=1.5, zorder=4)
+    discs = [ax.add_patch(Circle((0, 0), cfg.intruders.capture_radius, color="gold", alpha=0.35, zorder=2))
+             for _ in range(rec.intruder_pos.shape[1])]
+    dots = ax.scatter([], [], s=40, c="k", zorder=5)
+    text = ax.text(a.x_min, a.y_max + 0.08, "", fontsize=10, family="monospace")
+    mode_col = np.array(["goldenrod", "red", "gray"])
+
+    def draw(k):
+        pose = rec.pose[k]
+        robots.set_offsets(pose[:, :2])
+        tips = pose[:, :2] + 0.08 * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+        seg = np.full((len(pose) * 3, 2), np.nan)
+        seg[0::3], seg[1::3] = pose[:, :2], tips
+        heads.set_data(seg[:, 0], seg[:, 1])
+        for d, e in zip(discs, rec.intruder_pos[k]):
+            d.center = tuple(e)
+        dots.set_offsets(rec.intruder_pos[k])
+        dots.set_color(mode_col[rec.intruder_mode[k]])
+        text.set_text(f"t={k * dt:5.1f}s  F: {PRETTY[CONTROLLERS[rec.expert_choice[k]]]:15s} "
+                      f"{policy_name}: {PRETTY[CONTROLLERS[rec.controller[k]]]}")
+        return robots, heads, dots, text
+
+    anim = FuncAnimation(fig, draw, frames=list(frames), blit=False)
+    with atomic_path(path) as tmp:
+        anim.save(str(tmp), writer=PillowWriter(fps=int(round(1 / (dt * every)))))
+    plt.close(fig)

@@ -22,7 +22,7 @@ def _temp_beside(target: Path) -> Path:
     """A new empty temp file in target's directory, with the permissions a plain
     ``open(target, 'w')`` would give (mkstemp's are 0600)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.tmp.", suffix=target.suffix, dir=target.parent)
     os.fchmod(fd, _MODE)
     os.close(fd)
     return Path(tmp)
