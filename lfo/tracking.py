@@ -94,7 +94,7 @@ class _Run:
         x = np.asarray(example, dtype=np.float32)
         with torch.no_grad():
             y = model(torch.as_tensor(x)).numpy()
-        mlflow.pytorch.log_model(model, name="policy", signature=infer_signature(x, y),
+        mlflow.pytorch.log_model(model, name="policy", signature=infer_signature(x, y), input_example=x,
                                  pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"])
         self.log_artifact(weights_path)
 

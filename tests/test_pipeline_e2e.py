@@ -1,0 +1,104 @@
+"""End to end: the real `dvc repro` on a copy of the repository at tiny params, with a
+real MLflow store; then a second `dvc repro` must run nothing."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from .conftest import ROOT
+
+STAGES = {"simulate", "extract", "label", "validate", "train_gt", "train_imm", "evaluate"}
+TINY = {
+    "mission": {"n_missions": 2, "episodes_per_mission": 2},
+    "imm": {"batch_missions": 1},
+    "validation": {"n_sequences": 1, "duration_s": 4.0, "sweep_min_sojourn_s": [0.5, 2.0],
+                   "sweep_sigma_z": [0.01, 0.02]},
+    "train": {"epochs": 2},
+    "evaluate": {"n_missions": 1, "episodes_per_mission": 2, "animation_seconds": 2.0},
+}
+
+
+def _run(cmd, cwd, env):
+    out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, f"{cmd} failed:\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}"
+    return out.stdout + out.stderr
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    dst = tmp_path_factory.mktemp("repo")
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        if f.startswith(("data/", "reports/")) or f == "dvc.lock":
+            continue
+        (dst / f).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / f, dst / f)
+    params = yaml.safe_load((dst / "params.yaml").read_text())
+    for section, values in TINY.items():
+        params[section].update(values)
+    (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    env = {k: v for k, v in os.environ.items() if k not in ("LFO_TRACKING", "MLFLOW_TRACKING_URI", "DVC_ROOT")}
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    env["LFO_WORKERS"] = "2"
+    git = ["git", "-c", "user.name=lfo-test", "-c", "user.email=test@lfo"]
+    _run(["git", "init", "-q"], dst, env)
+    _run(git + ["add", "-A"], dst, env)
+    _run(git + ["commit", "-qm", "copy"], dst, env)
+    first = _run(["dvc", "repro"], dst, env)
+    return dst, env, first
+
+
+def test_every_output_and_metric_exists(repo):
+    dst, _, first = repo
+    for stage in STAGES:
+        assert f"Running stage '{stage}'" in first
+    for path in ["data/episodes/mission_0000.mcap", "data/episodes/mission_0001.mcap",
+                 "data/observations/observations.parquet", "data/observations/truth.parquet",
+                 "data/observations/attacks.parquet", "data/labels/labels.parquet",
+                 "data/models/gt/policy.pt", "data/models/imm/policy.pt",
+                 "data/evaluate/phi_imm/mission_0000.mcap", "reports/label/inference.png",
+                 "reports/label/timeline.png", "reports/validation/timeline.png",
+                 "reports/train/gt_curve.png", "reports/evaluate/episode.gif",
+                 "reports/evaluate/mission_performance.png", "reports/evaluate/imitation.png",
+                 "reports/evaluate/learning_accuracy.png"]:
+        assert (dst / path).is_file(), path
+    metrics = {m: json.loads((dst / f"reports/{m}").read_text()) for m in
+               ["simulate/metrics.json", "extract/metrics.json", "label/metrics.json", "validation/metrics.json",
+                "train/gt.json", "train/imm.json", "evaluate/metrics.json"]}
+    assert metrics["simulate/metrics.json"]["episodes"] == 4
+    assert 0.0 <= metrics["label/metrics.json"]["smoothed"]["accuracy"] <= 1.0
+    assert set(metrics["evaluate/metrics.json"]["policies"]) == {"expert", "phi_gt", "phi_imm", "phi_rand"}
+
+
+def test_mlflow_holds_a_run_per_stage(repo):
+    dst, _, _ = repo
+    import mlflow
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{dst / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("lfo")
+    runs = client.search_runs([exp.experiment_id])
+    by_stage = {r.data.tags["stage"]: r for r in runs}
+    assert set(by_stage) == STAGES
+    assert len({r.data.tags["pipeline"] for r in runs}) == 1  # one pipeline execution, one tag
+    for stage, r in by_stage.items():
+        assert r.data.metrics, stage
+        assert r.data.tags["git_commit"] != "unknown"
+    assert "mission_performance" in " ".join(by_stage["evaluate"].data.metrics)
+    assert by_stage["label"].data.params["imm.method"] == "smoothed"
+    models = client.search_logged_models([exp.experiment_id])
+    assert len(models) >= 2  # Phi_GT and Phi_IMM through mlflow.pytorch.log_model
+
+
+def test_second_repro_is_a_noop_and_params_invalidate_downstream(repo):
+    dst, env, _ = repo
+    again = _run(["dvc", "repro"], dst, env)
+    assert "Running stage" not in again
+    params = yaml.safe_load((dst / "params.yaml").read_text())
+    params["train"]["learning_rate"] = 0.002
+    (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    status = json.loads(_run(["dvc", "status", "--json"], dst, env).strip().splitlines()[-1])
+    assert set(status) == {"train_gt", "train_imm", "evaluate"}
