@@ -18,6 +18,7 @@ names) is all that :class:`MLPPolicy` needs: no training state.
 from __future__ import annotations
 
 import copy
+import io
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
 
@@ -164,8 +165,10 @@ def save_policy(path: str | Path, result: TrainResult, layout: FeatureLayout, cf
             "hidden": [int(h) for h in cfg_train.hidden], "activation": cfg_train.activation,
             "controllers": list(CONTROLLERS), "mean": torch.as_tensor(result.mean),
             "std": torch.as_tensor(result.std), "state_dict": result.model.state_dict()}
+    buf = io.BytesIO()  # not the temp path: torch names the archive after the file, which would vary
+    torch.save(blob, buf)
     with atomic_path(path) as tmp:
-        torch.save(blob, tmp)
+        tmp.write_bytes(buf.getvalue())
 
 
 class PolicyFileError(ValueError):

@@ -119,3 +119,11 @@ def test_evaluation_is_deterministic(cfg, tmp_path):
     for name in ("expert", "phi_rand"):
         starts.add(int(read_mission(tmp_path / "a" / name / "mission_0000.mcap").record.attack_start[0]))
     assert len(starts) == 1
+
+
+def test_training_is_deterministic_to_the_byte(cfg, tmp_path):
+    a = tmp_path / "a"
+    b = tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    assert _tiny_policy(cfg, a)[0].read_bytes() == _tiny_policy(cfg, b)[0].read_bytes()
