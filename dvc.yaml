@@ -99,6 +99,7 @@ stages:
     params:
       - robot
       - team
+      - intruders
       - controllers
       - regions
       - noise
@@ -260,6 +261,7 @@ stages:
       - controllers
       - expert
       - noise
+      - mission
       - recording
       - train
       - evaluate

@@ -83,7 +83,7 @@ imm:                        # the IMM filter bank (label stage)
   stay_probability: 0.99    # Pi[i, i] = P(same controller next step); off-diagonal uniform
   method: smoothed          # labels of D_IMM: online (paper's MAP), smoothed (forward-backward) or viterbi
   em_iterations: 0          # Baum-Welch re-estimations of Pi before labelling (0: off)
-  batch_missions: 25        # missions filtered together as one batch
+  batch_missions: 25        # missions filtered together (sorted by length, so little padding)
 
 validation:                 # the paper's figure-4 experiment: random switching, no mission
   n_sequences: 4            # sequences per setting

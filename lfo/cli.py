@@ -77,7 +77,7 @@ def _label(args) -> int:
     from .metrics import accuracy_report
     from .tracking import stage_run
     cfg = config.load(args.params)
-    params = cfg.sections(("robot", "team", "controllers", "regions", "noise", "imm"))
+    params = cfg.sections(("robot", "team", "intruders", "controllers", "regions", "noise", "imm"))
     with stage_run("label", params, args.params) as run:
         t0 = time.perf_counter()
         obs = read_observations(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
@@ -214,7 +214,7 @@ def _evaluate(args) -> int:
     from .tracking import stage_run
     cfg = config.load(args.params)
     sections = ("seed", "arena", "robot", "barrier", "team", "regions", "intruders", "controllers", "expert",
-                "noise", "recording", "train", "evaluate")
+                "noise", "mission", "recording", "train", "evaluate")
     with stage_run("evaluate", cfg.sections(sections), args.params) as run:
         t0 = time.perf_counter()
         demo = read_truth_column(args.truth, "controller")

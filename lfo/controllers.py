@@ -113,6 +113,7 @@ class Library:
 
     def __post_init__(self):
         object.__setattr__(self, "_delta2", tuple(None if d is None else d ** 2 for d in self.delta))
+        object.__setattr__(self, "_cp_linear", self._cyclic_linear_jacobian())
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Library":
@@ -294,20 +295,25 @@ class Library:
         out[..., 0], out[..., 1] = u.real, u.imag
         return out
 
-    def _cyclic_jacobian(self, p: np.ndarray) -> np.ndarray:
-        n, k, rot, phase = self._cyclic_parts()
-        eye = np.eye(2)
-        J = np.zeros(p.shape[:-2] + (n, 2, n, 2))
+    def _cyclic_linear_jacobian(self) -> np.ndarray:
+        """The constant part of cyclic pursuit's Jacobian (rotated pursuit and centring)."""
+        n, k, rot, _ = self._cyclic_parts()
+        J = np.zeros((n, 2, n, 2))
         idx = np.arange(n)
-        J[..., idx, :, (idx + 1) % n, :] += k * rot
-        J[..., idx, :, idx, :] -= k * rot
-        J -= (self.centre_gain / n) * eye[:, None, :]
+        J[idx, :, (idx + 1) % n, :] += k * rot
+        J[idx, :, idx, :] -= k * rot
+        J -= (self.centre_gain / n) * np.eye(2)[:, None, :]
+        return J
+
+    def _cyclic_jacobian(self, p: np.ndarray) -> np.ndarray:
+        n, _, _, phase = self._cyclic_parts()
+        eye = np.eye(2)
         c1 = np.einsum("iba,...ib->...a", phase, p) / n
         r2 = (c1 ** 2).sum(-1)[..., None, None]
         gp = self.radius_gain * ((self.r_cp ** 2 - r2) * eye - 2.0 * c1[..., :, None] * c1[..., None, :])
         # d w_i / d q_m = R(2 pi i/N) g'(c1) R(-2 pi m/N) / N
-        J += np.einsum("iab,...bc,mdc->...iamd", phase, gp, phase) / n
-        return J
+        left = (phase @ gp[..., None, :, :]) / n  # [..., i, a, c]
+        return self._cp_linear + np.einsum("...iac,mdc->...iamd", left, phase)
 
 
 def formation_error(j: int, p: np.ndarray, lib: Library) -> np.ndarray:

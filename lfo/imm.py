@@ -133,7 +133,8 @@ def _moments(w: np.ndarray, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, n
     return mean, cov
 
 
-def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel) -> IMMStep:
+def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
+             combined_covariance: bool = True) -> IMMStep:
     """One IMM cycle: mix, predict with e_hat(k-1), update with z(k).
 
     z: [B, n] (a row of NaN = missing frame), e_hat: [B, n_intruders, 2] (the
@@ -153,7 +154,8 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel)
     Pp = F @ P0 @ np.swapaxes(F, -1, -2) + model.Q
     # 3. EKF updates (H = I), through the Cholesky factor of S
     seen = ~np.isnan(z).any(axis=-1)  # [B]
-    zz = np.where(seen[:, None], z, 0.0)
+    all_seen = bool(seen.all())
+    zz = z if all_seen else np.where(seen[:, None], z, 0.0)
     S = Pp + model.R
     L = linalg.cholesky(S)
     Linv = linalg.lower_inverse(L)
@@ -161,19 +163,27 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel)
     w = (Linv @ y[..., None])[..., 0]  # L^-1 y
     logdet = 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
     log_lik = -0.5 * ((w ** 2).sum(-1) + logdet + n * LOG_2PI)
-    K = Pp @ (np.swapaxes(Linv, -1, -2) @ Linv)  # P^- S^-1
+    Kt = np.swapaxes(Linv, -1, -2) @ (Linv @ Pp)  # (P^- S^-1)^T = S^-1 P^-
+    K = np.swapaxes(Kt, -1, -2)
     IK = eye - K
-    Pu = _sym(IK @ Pp @ np.swapaxes(IK, -1, -2) + K @ model.R @ np.swapaxes(K, -1, -2))
+    Pu = _sym(IK @ Pp @ np.swapaxes(IK, -1, -2) + K @ model.R @ Kt)
     xu = xp + (K @ y[..., None])[..., 0]
-    sm = seen[:, None]
-    x_new = np.where(sm[..., None], xu, xp)
-    P_new = np.where(sm[..., None, None], Pu, Pp)
-    log_lik = np.where(sm, log_lik, 0.0)
+    if all_seen:
+        x_new, P_new = xu, Pu
+    else:
+        sm = seen[:, None]
+        x_new = np.where(sm[..., None], xu, xp)
+        P_new = np.where(sm[..., None, None], Pu, Pp)
+        log_lik = np.where(sm, log_lik, 0.0)
     # 4. mode probabilities
     post = log_lik + log_cbar
     log_mu = post - logsumexp(post, axis=1, keepdims=True)
-    x_hat, P_hat = _moments(np.exp(log_mu)[:, None, :], x_new, P_new)
-    x_hat, P_hat = x_hat[:, 0], P_hat[:, 0]
+    mu = np.exp(log_mu)
+    if combined_covariance:
+        x_hat, P_hat = _moments(mu[:, None, :], x_new, P_new)
+        x_hat, P_hat = x_hat[:, 0], P_hat[:, 0]
+    else:  # the combined mean only (P_hat left empty)
+        x_hat, P_hat = np.einsum("bj,bjn->bn", mu, x_new), np.empty((B, 0, 0))
     return IMMStep(IMMState(x_new, P_new, log_mu), log_cbar, log_lik, x_hat, P_hat)
 
 
@@ -197,7 +207,7 @@ def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarra
     if keep_covariance:
         P_hat[:, 0] = model.R
     for k in range(1, T):
-        step = imm_step(state, z[:, k], e_hat[:, k - 1], model)
+        step = imm_step(state, z[:, k], e_hat[:, k - 1], model, keep_covariance)
         state = step.state
         mu[:, k] = np.exp(state.log_mu)
         log_lik[:, k] = step.log_lik
