@@ -8,6 +8,8 @@ stages:
       - stages/simulate.py
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/simulate.py
       - lfo/config.py
       - lfo/robotarium.py
       - lfo/controllers.py
@@ -47,6 +49,8 @@ stages:
       - data/episodes
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/extract.py
       - lfo/config.py
       - lfo/extract.py
       - lfo/schema.py
@@ -83,6 +87,8 @@ stages:
       - data/observations
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/label.py
       - lfo/config.py
       - lfo/controllers.py
       - lfo/imm.py
@@ -121,6 +127,8 @@ stages:
       - stages/validate.py
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/validate.py
       - lfo/config.py
       - lfo/controllers.py
       - lfo/robotarium.py
@@ -166,6 +174,8 @@ stages:
       - data/observations
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/train.py
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
@@ -197,6 +207,8 @@ stages:
       - data/labels
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/train.py
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
@@ -232,6 +244,8 @@ stages:
       - reports/train/imm.json
       - lfo/__init__.py
       - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/evaluate.py
       - lfo/config.py
       - lfo/robotarium.py
       - lfo/controllers.py

@@ -1,0 +1,23 @@
+"""`lfo extract` (DVC stage extract): MCAP missions -> data/observations/*.parquet."""
+from __future__ import annotations
+
+import time
+
+from .. import config
+from . import workers
+
+
+def run(args) -> int:
+    from ..extract import extract
+    from ..io.reports import write_json
+    from ..tracking import stage_run
+    cfg = config.load(args.params)
+    with stage_run("extract", cfg.sections(config.SIMULATION), args.params) as tracker:
+        t0 = time.perf_counter()
+        metrics = extract(cfg, args.episodes, args.out, workers(args))
+        metrics["wall_seconds"] = time.perf_counter() - t0
+        write_json(args.metrics, metrics)
+        tracker.log_metrics(metrics)
+    print(f"extract: {metrics['missions']} missions, {metrics['rows_observations']} rows, "
+          f"{metrics['wall_seconds']:.1f} s -> {args.out}")
+    return 0

@@ -1,0 +1,53 @@
+"""`lfo label` (DVC stage label): the IMM filter bank labels every step."""
+from __future__ import annotations
+
+import time
+
+from .. import config
+from . import workers
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from .. import plots
+    from ..controllers import CONTROLLERS
+    from ..io.reports import write_json
+    from ..io.tables import read_observations, read_truth_column, write_labels
+    from ..label import METHODS, label_missions
+    from ..metrics import accuracy_report
+    from ..tracking import stage_run
+    cfg = config.load(args.params)
+    params = cfg.sections(("robot", "team", "intruders", "controllers", "regions", "noise", "imm"))
+    with stage_run("label", params, args.params) as tracker:
+        t0 = time.perf_counter()
+        obs = read_observations(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
+        truth = read_truth_column(args.truth, "controller")
+        labels, pis = label_missions(cfg, obs, workers(args))
+        seconds = time.perf_counter() - t0
+        write_labels(args.out, labels, cfg, cfg.imm.method)
+        true = np.concatenate([truth[lab.mission] for lab in labels]).astype(np.int64)
+        metrics = {"method": cfg.imm.method, "steps": int(len(true)), "missions": len(labels),
+                   "wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
+        for m in METHODS:
+            pred = np.concatenate([lab.labels[m] for lab in labels]).astype(np.int64)
+            metrics[m] = accuracy_report(true, pred)
+        metrics["accuracy"] = metrics[cfg.imm.method]["accuracy"]
+        if cfg.imm.em_iterations:
+            metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
+        write_json(args.metrics, metrics)
+        plots.occurrence_bars(args.figure, metrics["online"]["occurrences"],
+                              {m: metrics[m]["correct"] for m in METHODS},
+                              "Inference accuracy per controller (paper fig. 6)")
+        lab0 = labels[0]
+        window = slice(0, min(len(lab0.episode), int(120 / cfg.robot.dt)))
+        t = np.arange(len(lab0.episode))[window] * cfg.robot.dt
+        plots.mode_timeline(args.timeline, t, truth[lab0.mission][window].astype(int),
+                            {m: lab0.labels[m][window].astype(int) for m in ("online", "smoothed")},
+                            f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)")
+        tracker.log_metrics({k: v for k, v in metrics.items() if k != "em_transition_matrix"})
+        for path in (args.metrics, args.figure, args.timeline):
+            tracker.log_artifact(path)
+    print("label: " + ", ".join(f"{m} {metrics[m]['accuracy']:.3f}" for m in METHODS)
+          + f" inference accuracy; {metrics['episode_steps_per_second']:.0f} episode-steps/s -> {args.out}")
+    return 0
