@@ -106,8 +106,8 @@ train:                      # the imitator's policy Phi (paper section IV): an M
   seed: 7
 
 evaluate:                   # closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the same evaluation missions
-  n_missions: 6             # evaluation missions (seeds never used for demonstrations)
-  episodes_per_mission: 20  # 6 x 20 = the paper's 120 episodes per policy
+  n_missions: 12            # evaluation missions (seeds never used for demonstrations)
+  episodes_per_mission: 20  # 12 x 20 = 240 episodes per policy (the paper: 120; 240 tightens the intervals)
   animation_mission: 0      # which evaluation mission the GIF shows (Phi_IMM's run)
   animation_seconds: 40.0   # s of simulated time in the GIF
   animation_every: 6        # steps per GIF frame
