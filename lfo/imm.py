@@ -157,7 +157,7 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
     all_seen = bool(seen.all())
     zz = z if all_seen else np.where(seen[:, None], z, 0.0)
     S = Pp + model.R
-    L = linalg.cholesky(S)
+    L = np.linalg.cholesky(S)
     Linv = linalg.lower_inverse(L)
     y = zz[:, None, :] - xp  # [B, M, n]
     w = (Linv @ y[..., None])[..., 0]  # L^-1 y

@@ -1,28 +1,12 @@
 """Batched small dense linear algebra for the filter bank.
 
-numpy's stacked LAPACK calls cost a few microseconds per matrix; for the IMM's
-thousands of 10x10 matrices per step, a column loop vectorised over the batch is
-several times faster.  Tested against numpy.linalg."""
+numpy's stacked ``inv`` / ``solve`` cost a few microseconds per matrix; for the IMM's
+hundreds of 10x10 triangular factors per step, forward substitution vectorised over
+the batch is 2-3x faster (numpy's stacked ``cholesky`` is already fast and is used
+as is).  Tested against numpy.linalg."""
 from __future__ import annotations
 
 import numpy as np
-
-
-def cholesky(S: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factor of each symmetric positive-definite matrix in ``S [..., n, n]``.
-    Raises numpy.linalg.LinAlgError if a pivot is not positive."""
-    n = S.shape[-1]
-    L = np.zeros_like(S)
-    for j in range(n):
-        row = L[..., j, :j]
-        d = S[..., j, j] - (row * row).sum(-1)
-        if not (d > 0).all():
-            raise np.linalg.LinAlgError("matrix is not positive definite")
-        ljj = np.sqrt(d)
-        L[..., j, j] = ljj
-        if j + 1 < n:
-            L[..., j + 1:, j] = (S[..., j + 1:, j] - (L[..., j + 1:, :j] @ row[..., :, None])[..., 0]) / ljj[..., None]
-    return L
 
 
 def lower_inverse(L: np.ndarray) -> np.ndarray:
