@@ -114,6 +114,9 @@ class Library:
     def __post_init__(self):
         object.__setattr__(self, "_delta2", tuple(None if d is None else d ** 2 for d in self.delta))
         object.__setattr__(self, "_cp_linear", self._cyclic_linear_jacobian())
+        # the four distance-based controllers stacked once, for bank()
+        D = np.stack(self.delta[1:])
+        object.__setattr__(self, "_stacked", (np.stack(self.adjacency[1:]), D, D ** 2))
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Library":
@@ -215,8 +218,8 @@ class Library:
         controllers are computed as one stacked batch."""
         l, k, eye = self.leader, self.goal_gain, np.eye(2)
         pd = p[..., 1:, :, :]
-        A, D = self._stack
-        u_d = self._distance_velocity(A, D ** 2, pd)
+        A, D, D2 = self._stacked
+        u_d = self._distance_velocity(A, D2, pd)
         J_d = self._distance_jacobian_arrays(A, D, pd)
         for idx, j in enumerate(range(1, N_CONTROLLERS)):
             q = pd[..., idx, :, :]
@@ -228,10 +231,6 @@ class Library:
         u = np.concatenate([self._cyclic(p[..., :1, :, :]), u_d], axis=-3)
         J = np.concatenate([self._cyclic_jacobian(p[..., :1, :, :]), J_d], axis=-5)
         return self._saturate(u, J)
-
-    @property
-    def _stack(self) -> tuple[np.ndarray, np.ndarray]:
-        return (np.stack(self.adjacency[1:]), np.stack(self.delta[1:]))
 
     def _saturate(self, u: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """sat(u) and its Jacobian from u and du/dp.  For ||u|| > s:

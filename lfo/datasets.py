@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .imitator import FeatureLayout, features
-from .io.tables import read_table
+from .io.tables import read_table, xy_columns
 
 VARIANTS = ("gt", "imm")
 
@@ -21,11 +21,6 @@ class Dataset(NamedTuple):
     y: np.ndarray  # [row] controller labels of this data set
     truth: np.ndarray  # [row] the expert's true controller (scoring only)
     keys: np.ndarray  # [row] episode key: mission * 1_000_000 + episode
-
-
-def _xy(tbl, prefix: str, count: int) -> np.ndarray:
-    return np.stack([np.stack([tbl.column(f"{prefix}_{a}_{i}").to_numpy() for a in "xy"], -1)
-                     for i in range(count)], axis=1)
 
 
 def _previous(labels: np.ndarray, mission: np.ndarray) -> np.ndarray:
@@ -48,15 +43,15 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     if not np.array_equal(mission, tru.column("mission").to_numpy()):
         raise ValueError(f"{truth}: rows do not match {observations}")
     true_ctrl = tru.column("controller").to_numpy().astype(np.int64)
-    e_hat = _xy(obs, "e_hat", m)
+    e_hat = xy_columns(obs, "e_hat", m)
     if variant == "gt":
-        p, y = _xy(tru, "p", n), true_ctrl
+        p, y = xy_columns(tru, "p", n), true_ctrl
     else:
         if labels is None:
             raise ValueError("the imm variant needs the labels table")
         lab = read_table(labels)
         if not np.array_equal(mission, lab.column("mission").to_numpy()):
             raise ValueError(f"{labels}: rows do not match {observations}")
-        p, y = _xy(lab, "x_hat", n), lab.column("label").to_numpy().astype(np.int64)
+        p, y = xy_columns(lab, "x_hat", n), lab.column("label").to_numpy().astype(np.int64)
     X = features(layout, p, e_hat, _previous(y, mission))
     return Dataset(X, y, true_ctrl, mission.astype(np.int64) * 1_000_000 + episode)

@@ -35,26 +35,23 @@ def _keys(rec: MissionRecord) -> dict[str, np.ndarray]:
             "step": np.arange(n, dtype=np.int32), "t": rec.t}
 
 
+def put_columns(cols: dict[str, np.ndarray], prefix: str, arr: np.ndarray, parts: str | tuple = "xy") -> None:
+    """The inverse of :func:`xy_columns`: arr [row, count, len(parts)] as columns
+    ``{prefix}_{part}_{i}``, all of part 0 first."""
+    for a, part in enumerate(parts):
+        for i in range(arr.shape[1]):
+            cols[f"{prefix}_{part}_{i}"] = arr[:, i, a]
+
+
 def mission_columns(rec: MissionRecord, cfg: Config) -> dict[str, dict[str, np.ndarray]]:
     """The three tables' columns for one mission."""
     obs = _keys(rec)
-    for a, axis in enumerate("xy"):
-        for i in range(rec.z.shape[1]):
-            obs[f"z_{axis}_{i}"] = rec.z[:, i, a]
-    for a, axis in enumerate("xy"):
-        for m in range(rec.e_hat.shape[1]):
-            obs[f"e_hat_{axis}_{m}"] = rec.e_hat[:, m, a]
+    put_columns(obs, "z", rec.z)
+    put_columns(obs, "e_hat", rec.e_hat)
     truth = _keys(rec)
-    for a, part in enumerate(("x", "y", "theta")):
-        for i in range(rec.pose.shape[1]):
-            truth[f"pose_{part}_{i}"] = rec.pose[:, i, a]
-    p = projected_points(rec.pose, cfg.robot.projection_distance)
-    for a, axis in enumerate("xy"):
-        for i in range(p.shape[1]):
-            truth[f"p_{axis}_{i}"] = p[:, i, a]
-    for a, axis in enumerate("xy"):
-        for m in range(rec.intruder_pos.shape[1]):
-            truth[f"intruder_{axis}_{m}"] = rec.intruder_pos[:, m, a]
+    put_columns(truth, "pose", rec.pose, ("x", "y", "theta"))
+    put_columns(truth, "p", projected_points(rec.pose, cfg.robot.projection_distance))
+    put_columns(truth, "intruder", rec.intruder_pos)
     for m in range(rec.intruder_mode.shape[1]):
         truth[f"intruder_mode_{m}"] = rec.intruder_mode[:, m]
     truth.update(controller=rec.controller, expert_choice=rec.expert_choice,
@@ -108,7 +105,8 @@ class MissionObservations(NamedTuple):
     e_hat: np.ndarray  # [time, intruder, 2]
 
 
-def _stack(tbl: pa.Table, prefix: str, count: int) -> np.ndarray:
+def xy_columns(tbl: pa.Table, prefix: str, count: int) -> np.ndarray:
+    """Columns ``{prefix}_x_i, {prefix}_y_i`` (i < count) as an array [row, count, 2]."""
     return np.stack([np.stack([tbl.column(f"{prefix}_{a}_{i}").to_numpy() for a in "xy"], -1)
                      for i in range(count)], axis=1)
 
@@ -132,7 +130,7 @@ def read_observations(path: str | Path, n_robots: int, n_intruders: int) -> list
     out = []
     for mission, part in split_missions(tbl):
         out.append(MissionObservations(mission, part.column("episode").to_numpy(),
-                                       _stack(part, "z", n_robots), _stack(part, "e_hat", n_intruders)))
+                                       xy_columns(part, "z", n_robots), xy_columns(part, "e_hat", n_intruders)))
     return out
 
 
@@ -160,9 +158,7 @@ def write_labels(path: str | Path, labels, cfg: Config, method: str) -> None:
                 for m, v in lab.labels.items():
                     c[f"label_{m}"] = v
                 c["label"] = lab.labels[method]
-                for a, axis in enumerate("xy"):
-                    for i in range(lab.x_hat.shape[1]):
-                        c[f"x_hat_{axis}_{i}"] = lab.x_hat[:, i, a]
+                put_columns(c, "x_hat", lab.x_hat)
                 w.write(c)
         finally:
             w.close()
