@@ -20,7 +20,7 @@ numbers).
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Protocol
+from typing import Any, Callable, NamedTuple, Protocol
 
 import numpy as np
 
@@ -239,3 +239,22 @@ def summarize(rec: MissionRecord, cfg: Config) -> MissionSummary:
         arena_exits=int(out.sum()), min_separation=float(sep.min()) if sep.size else np.inf,
         qp_infeasible=int(rec.qp_infeasible.sum()),
         controller_steps=np.bincount(rec.controller, minlength=N_CONTROLLERS))
+
+
+def aggregate(summaries: list[MissionSummary]) -> dict[str, Any]:
+    """Totals over missions: episodes, steps, attack outcomes, thwart rate (thwarted /
+    decided attacks, censored apart), share of time per controller, safety counts."""
+    from .controllers import CONTROLLERS
+    decided = sum(x.attacks - x.censored for x in summaries)
+    thwarted = sum(x.thwarted for x in summaries)
+    steps = np.sum([x.controller_steps for x in summaries], axis=0)
+    return {
+        "episodes": sum(x.episodes for x in summaries), "steps": int(steps.sum()),
+        "attacks": sum(x.attacks for x in summaries), "thwarted": thwarted,
+        "breached": sum(x.breached for x in summaries), "censored": sum(x.censored for x in summaries),
+        "thwart_rate": thwarted / decided if decided else float("nan"),
+        "controller_share": {name: float(steps[j] / steps.sum()) for j, name in enumerate(CONTROLLERS)},
+        "collisions": sum(x.collisions for x in summaries), "arena_exits": sum(x.arena_exits for x in summaries),
+        "qp_infeasible": sum(x.qp_infeasible for x in summaries),
+        "min_separation": min(x.min_separation for x in summaries),
+    }

@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from .config import Config
-from .controllers import CONTROLLERS, N_CONTROLLERS
+from .controllers import CONTROLLERS
 from .expert import Expert
-from .mission import DEMONSTRATION, run_mission, summarize
+from .mission import DEMONSTRATION, aggregate, run_mission, summarize
 from .parallel import imap_ordered
 from .policies import RandomPolicy, fit_switch_rate, switching_intervals
 
@@ -27,20 +27,7 @@ def _run(mission: int, cfg: Config, kind: str, rate: float):
 
 
 def _aggregate(results) -> dict[str, Any]:
-    s = [r[0] for r in results]
-    decided = sum(x.attacks - x.censored for x in s)
-    thwarted = sum(x.thwarted for x in s)
-    steps = np.sum([x.controller_steps for x in s], axis=0)
-    return {
-        "episodes": sum(x.episodes for x in s), "steps": int(steps.sum()),
-        "attacks": sum(x.attacks for x in s), "thwarted": thwarted,
-        "breached": sum(x.breached for x in s), "censored": sum(x.censored for x in s),
-        "thwart_rate": thwarted / decided if decided else float("nan"),
-        "controller_share": {name: float(steps[j] / steps.sum()) for j, name in enumerate(CONTROLLERS)},
-        "collisions": sum(x.collisions for x in s), "arena_exits": sum(x.arena_exits for x in s),
-        "qp_infeasible": sum(x.qp_infeasible for x in s),
-        "min_separation": min(x.min_separation for x in s),
-    }
+    return aggregate([r[0] for r in results])
 
 
 def scenario_check(cfg: Config, min_episodes: int = 200, workers: int | None = None) -> dict[str, Any]:

@@ -5,13 +5,10 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from .config import Config
-from .controllers import CONTROLLERS
 from .expert import Expert
 from .io.episodes import write_mission
-from .mission import DEMONSTRATION, run_mission, summarize
+from .mission import DEMONSTRATION, aggregate, run_mission, summarize
 from .parallel import imap_ordered
 
 
@@ -37,15 +34,4 @@ def simulate(cfg: Config, out_dir: str | Path, workers: int | None = None) -> di
             stale.unlink()
     summaries = list(imap_ordered(partial(_one, cfg=cfg, out_dir=out_dir), range(cfg.mission.n_missions),
                                   workers, desc="simulate"))
-    steps = np.sum([s.controller_steps for s in summaries], axis=0)
-    decided = sum(s.attacks - s.censored for s in summaries)
-    return {
-        "missions": len(summaries), "episodes": sum(s.episodes for s in summaries),
-        "steps": int(steps.sum()), "attacks": sum(s.attacks for s in summaries),
-        "thwarted": sum(s.thwarted for s in summaries), "breached": sum(s.breached for s in summaries),
-        "censored": sum(s.censored for s in summaries),
-        "thwart_rate": sum(s.thwarted for s in summaries) / decided if decided else float("nan"),
-        "collisions": sum(s.collisions for s in summaries), "arena_exits": sum(s.arena_exits for s in summaries),
-        "qp_infeasible": sum(s.qp_infeasible for s in summaries),
-        "controller_share": {name: float(steps[j] / steps.sum()) for j, name in enumerate(CONTROLLERS)},
-    }
+    return {"missions": len(summaries), **aggregate(summaries)}
