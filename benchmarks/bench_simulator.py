@@ -38,20 +38,31 @@ def _time(cfg, world, missions):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--missions", type=int, default=2)
+    ap.add_argument("--missions", type=int, default=1, help="missions per timed round")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds, each timing both simulators back to back (the machine's load drifts)")
     ap.add_argument("--params", default="params.yaml")
     args = ap.parse_args()
     cfg = config.load(args.params)
-    rows = []
-    for name, world in [("lfo (quadprog, exact)", World(cfg)),
-                        ("robotarium-style cvxopt (1e-2, 50 it)", World(cfg, barrier=cvxopt_barrier))]:
-        steps, sec = _time(cfg, world, args.missions)
-        rows.append((name, steps, sec, steps / sec))
-    print(f"{'simulator':40s}{'steps':>10s}{'seconds':>10s}{'steps/s':>12s}")
-    for name, steps, sec, rate in rows:
-        print(f"{name:40s}{steps:>10d}{sec:>10.2f}{rate:>12.0f}")
-    print(f"speed-up of lfo over the cvxopt baseline: {rows[0][3] / rows[1][3]:.1f}x "
-          f"(target >= 10x); one 5-robot mission, {cfg.team.n_robots} robots, barrier certificates on")
+    sims = [("lfo (quadprog, exact)", World(cfg)),
+            ("robotarium-style cvxopt (1e-2, 50 it)", World(cfg, barrier=cvxopt_barrier))]
+    rates: dict[str, list[float]] = {name: [] for name, _ in sims}
+    steps: dict[str, int] = {}
+    for _ in range(args.rounds):
+        for name, world in sims:
+            n, sec = _time(cfg, world, args.missions)
+            rates[name].append(n / sec)
+            steps[name] = n
+    print(f"{'simulator':40s}{'steps':>8s}{'median steps/s':>16s}{'best':>10s}{'worst':>10s}")
+    for name, _ in sims:
+        r = rates[name]
+        print(f"{name:40s}{steps[name]:>8d}{np.median(r):>16.0f}{max(r):>10.0f}{min(r):>10.0f}")
+    ours, ref = (np.array(rates[name]) for name, _ in sims)
+    per_round = ours / ref
+    print(f"speed-up of lfo over the cvxopt baseline: {np.median(ours) / np.median(ref):.1f}x median "
+          f"(per round {', '.join(f'{x:.1f}' for x in per_round)}; target >= 10x); "
+          f"{args.missions} mission(s) per round, {cfg.team.n_robots} robots, barrier certificates on, "
+          f"whole mission step (expert, controllers, barrier QP, unicycle, intruders, noise, recording)")
 
 
 if __name__ == "__main__":

@@ -59,8 +59,8 @@ N_CONTROLLERS = len(CONTROLLERS)
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """v scaled down (along the last axis) so that its norm is at most ``limit``."""
-    n = np.sqrt((v ** 2).sum(axis=-1, keepdims=True))
-    return v * np.minimum(1.0, limit / np.maximum(n, 1e-300))
+    n = np.hypot(v[..., 0], v[..., 1])
+    return v * np.minimum(1.0, limit / np.maximum(n, 1e-300))[..., None]
 
 
 def _rot(a: float) -> np.ndarray:
@@ -117,6 +117,10 @@ class Library:
         # the four distance-based controllers stacked once, for bank()
         D = np.stack(self.delta[1:])
         object.__setattr__(self, "_stacked", (np.stack(self.adjacency[1:]), D, D ** 2))
+        # cyclic pursuit's constants: omega^i, exp(-i pi/N) k, the successor index
+        omega = np.exp(2j * np.pi * np.arange(self.n) / self.n)
+        object.__setattr__(self, "_cp_const", (omega, omega.conj(), self.pursuit_gain * np.exp(-1j * np.pi / self.n),
+                                               np.roll(np.arange(self.n), -1)))
 
     @classmethod
     def from_config(cls, cfg: Config) -> "Library":
@@ -144,16 +148,16 @@ class Library:
     def goal(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
         """g_j(p, e): the point controller j steers its leader to, ``[..., 2]``."""
         if j == CIRCLE:
-            return p[..., self.leader, :] - p.mean(axis=-2)
+            return p[..., self.leader, :] - p.sum(axis=-2) / p.shape[-2]
         if j == CYCLIC_PURSUIT or e.shape[-2] == 0:
             return np.zeros(p.shape[:-2] + (2,))
         d2 = (e ** 2).sum(axis=-1)  # [..., intruder]
         if j == WEDGE and e.ndim == 2:  # one state: the simulator's per-step path
-            inside = d2 <= self.r_R ** 2
-            if inside.any():
-                band = e[inside].mean(axis=0)
-            else:
-                band = e[np.argsort(d2)[:2]].mean(axis=0)
+            d2l = d2.tolist()
+            near = [m for m, x in enumerate(d2l) if x <= self.r_R ** 2]
+            if not near:  # the two intruders nearest to c_B
+                near = sorted(range(len(d2l)), key=d2l.__getitem__)[:2]
+            band = e[near].sum(axis=0) / len(near)
             return _clip_norm(band, self.r_block)
         if j == WEDGE:
             inside = d2 <= self.r_R ** 2
@@ -254,11 +258,14 @@ class Library:
         return self._distance_jacobian_arrays(self.adjacency[j], self.delta[j], p)
 
     def _distance_velocity(self, A: np.ndarray, D2: np.ndarray, p: np.ndarray) -> np.ndarray:
-        # u_i = k sum_j W_ij (p_j - p_i) = k (W p - rowsum(W) p_i), W_ij = A_ij (||p_i - p_j||^2 - delta_ij^2)
-        sq = (p ** 2).sum(axis=-1)
-        gram = p @ np.swapaxes(p, -1, -2)
-        W = A * (sq[..., :, None] + sq[..., None, :] - 2.0 * gram - D2)
-        return self.formation_gain * (W @ p - W.sum(axis=-1)[..., None] * p)
+        # u_i = k sum_j W_ij (p_j - p_i), W_ij = A_ij (||p_i - p_j||^2 - delta_ij^2)
+        x, y = p[..., 0], p[..., 1]
+        dx, dy = x[..., None, :] - x[..., :, None], y[..., None, :] - y[..., :, None]
+        W = A * (dx * dx + dy * dy - D2)
+        out = np.empty(p.shape)
+        out[..., 0] = self.formation_gain * (W * dx).sum(axis=-1)
+        out[..., 1] = self.formation_gain * (W * dy).sum(axis=-1)
+        return out
 
     def _distance_jacobian_arrays(self, A: np.ndarray, D: np.ndarray, p: np.ndarray) -> np.ndarray:
         d = p[..., None, :, :] - p[..., :, None, :]
@@ -283,13 +290,12 @@ class Library:
 
     def _cyclic(self, p: np.ndarray) -> np.ndarray:
         # complex form: q_i = x_i + i y_i (c_B = origin), omega = exp(2 pi i / N)
-        n = self.n
-        omega = np.exp(2j * np.pi * np.arange(n) / n)
+        omega, omega_conj, k_rot, succ = self._cp_const
         q = p[..., 0] + 1j * p[..., 1]
-        u = (self.pursuit_gain * np.exp(-1j * np.pi / n)) * (np.roll(q, -1, axis=-1) - q)
+        u = k_rot * (q[..., succ] - q)
         u -= self.centre_gain * q.mean(axis=-1, keepdims=True)
-        c1 = (q * omega.conj()).mean(axis=-1, keepdims=True)
-        u += (self.radius_gain * (self.r_cp ** 2 - (c1 * c1.conj()).real)) * c1 * omega
+        c1 = (q @ omega_conj)[..., None] / self.n
+        u += (self.radius_gain * (self.r_cp ** 2 - (c1.real ** 2 + c1.imag ** 2))) * c1 * omega
         out = np.empty(p.shape)
         out[..., 0], out[..., 1] = u.real, u.imag
         return out

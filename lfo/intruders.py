@@ -65,12 +65,14 @@ def init_intruders(rng: np.random.Generator, cfg: Config) -> IntruderState:
     return IntruderState(pos, np.full(n, LOITER, dtype=np.int8), target)
 
 
-def _toward(pos: np.ndarray, goal: np.ndarray, dist: float) -> tuple[np.ndarray, bool]:
-    gap = goal - pos
-    n = math.hypot(gap[0], gap[1])
+def _toward(x: float, y: float, gx: float, gy: float, dist: float) -> tuple[float, float, bool]:
+    """Move (x, y) at most ``dist`` towards (gx, gy); True when it arrives."""
+    dx, dy = gx - x, gy - y
+    n = math.hypot(dx, dy)
     if n <= dist:
-        return goal.copy(), True
-    return pos + gap * (dist / n), False
+        return gx, gy, True
+    f = dist / n
+    return x + dx * f, y + dy * f, False
 
 
 def launch(state: IntruderState, which: np.ndarray) -> IntruderState:
@@ -85,25 +87,31 @@ def step_intruders(state: IntruderState, centres: np.ndarray, cfg: Config,
     """Advance every intruder one time step; ``centres`` are the defenders' robot
     centres [robot, 2] after their own step.  Returns the new state and the attack
     outcomes that happened, as (intruder, THWARTED | BREACHED)."""
+    # plain floats: three intruders, and numpy's per-call cost would dominate
     ic, dt = cfg.intruders, cfg.robot.dt
     pos, mode, target = state.pos.copy(), state.mode.copy(), state.target.copy()
+    cx, cy = centres[:, 0].tolist(), centres[:, 1].tolist()
+    cap2, rB = ic.capture_radius ** 2, cfg.regions.r_B
     events: list[tuple[int, int]] = []
-    for m in range(len(pos)):
-        if mode[m] == LOITER:
-            pos[m], reached = _toward(pos[m], target[m], ic.speed_loiter * dt)
+    for m, (x, y, md, (gx, gy)) in enumerate(zip(pos[:, 0].tolist(), pos[:, 1].tolist(),
+                                                   mode.tolist(), target.tolist())):
+        if md == LOITER:
+            x, y, reached = _toward(x, y, gx, gy, ic.speed_loiter * dt)
+            pos[m] = x, y
             if reached:
                 target[m] = sample_S(rng, cfg, near=pos[m])
-        elif mode[m] == RETREAT:
-            pos[m], reached = _toward(pos[m], target[m], ic.speed_retreat * dt)
+        elif md == RETREAT:
+            x, y, reached = _toward(x, y, gx, gy, ic.speed_retreat * dt)
+            pos[m] = x, y
             if reached:
                 mode[m] = LOITER
                 target[m] = sample_S(rng, cfg, near=pos[m])
         else:
-            pos[m], _ = _toward(pos[m], np.zeros(2), ic.speed_attack * dt)
-            gap = centres - pos[m]
-            if ((gap * gap).sum(axis=1) < ic.capture_radius ** 2).any():
+            x, y, _ = _toward(x, y, 0.0, 0.0, ic.speed_attack * dt)
+            pos[m] = x, y
+            if any((a - x) ** 2 + (b - y) ** 2 < cap2 for a, b in zip(cx, cy)):
                 outcome = THWARTED
-            elif np.hypot(pos[m, 0], pos[m, 1]) <= cfg.regions.r_B:
+            elif math.hypot(x, y) <= rB:
                 outcome = BREACHED
             else:
                 continue

@@ -28,8 +28,7 @@ from . import intruders as intr
 from .config import Config
 from .controllers import N_CONTROLLERS, Library
 from .expert import Expert, expert_policy
-from .robotarium import (QP_INFEASIBLE, barrier_filter, projected_points, saturate_wheels,
-                         si_to_unicycle, unicycle_step)
+from .robotarium import QP_INFEASIBLE, barrier_filter, drive, projected_points
 
 #: spawn_key purposes: demonstration data, closed-loop evaluation, IMM validation.
 DEMONSTRATION, EVALUATION, VALIDATION = 0, 1, 2
@@ -110,8 +109,7 @@ class World:
         p = projected_points(pose, d) if p is None else p
         u_nom = self.library.saturated(j, p, e_hat)
         res = self.barrier(u_nom, p, cfg.barrier, cfg.arena)
-        vw = saturate_wheels(si_to_unicycle(res.u, pose, d), cfg.robot)
-        return unicycle_step(pose, vw, cfg.robot.dt), res
+        return drive(pose, res.u, cfg.robot), res
 
 
 def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONSTRATION,

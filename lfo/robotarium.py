@@ -7,6 +7,7 @@ returns new arrays and never mutates its inputs.
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -69,6 +70,27 @@ def unicycle_step(pose: np.ndarray, vw: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
+def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
+    """One step of the robots under SI command ``u``:
+    ``unicycle_step(pose, saturate_wheels(si_to_unicycle(u, pose, d), robot), dt)``
+    fused (the heading's cosine and sine computed once).  The simulator's step."""
+    th = pose[..., 2]
+    c, s = np.cos(th), np.sin(th)
+    ux, uy = u[..., 0], u[..., 1]
+    r, half, lim = robot.wheel_radius, robot.base_length / 2.0, robot.wheel_speed_max
+    v = (c * ux + s * uy) / r  # wheel-speed units
+    w = (c * uy - s * ux) * (half / (robot.projection_distance * r))
+    right = np.minimum(np.maximum(v + w, -lim), lim)
+    left = np.minimum(np.maximum(v - w, -lim), lim)
+    step = robot.dt * r / 2.0
+    v = step * (right + left)  # dt * linear speed
+    out = np.empty_like(pose)
+    out[..., 0] = pose[..., 0] + v * c
+    out[..., 1] = pose[..., 1] + v * s
+    out[..., 2] = wrap_angle(th + (step / half) * (right - left))
+    return out
+
+
 def saturate_norm(u: np.ndarray, limit: float) -> np.ndarray:
     """sat(u): scale each robot's velocity so that its norm is at most ``limit`` (a copy)."""
     norm = np.linalg.norm(u, axis=-1, keepdims=True)
@@ -84,10 +106,9 @@ class BarrierQP(NamedTuple):
 
 
 class _Layout(NamedTuple):
-    ii: np.ndarray
-    jj: np.ndarray
-    inc_x: np.ndarray  # [pair, 2N]: +1 at robot i's x column, -1 at robot j's
-    inc_y: np.ndarray  # [pair, 2N]: the same for the y columns
+    ii: np.ndarray  # [pair] first robot of each pair (i < j)
+    jj: np.ndarray  # [pair] second robot
+    rows: np.ndarray  # [pair] 0..pair-1
     walls: np.ndarray  # [4N, 2N] wall rows
 
 
@@ -98,19 +119,21 @@ def _layout(n: int) -> _Layout:
     lay = _LAYOUTS.get(n)
     if lay is None:
         ii, jj = np.triu_indices(n, k=1)
-        rows = np.arange(len(ii))
-        inc = np.zeros((2, len(ii), 2 * n))
-        for c in (0, 1):
-            inc[c, rows, 2 * ii + c] = 1.0
-            inc[c, rows, 2 * jj + c] = -1.0
         walls = np.zeros((4 * n, 2 * n))
         r = np.arange(n)
         walls[r, 2 * r] = 1.0
         walls[n + r, 2 * r] = -1.0
         walls[2 * n + r, 2 * r + 1] = 1.0
         walls[3 * n + r, 2 * r + 1] = -1.0
-        lay = _LAYOUTS.setdefault(n, _Layout(ii, jj, inc[0], inc[1], walls))
+        lay = _LAYOUTS.setdefault(n, _Layout(ii, jj, np.arange(len(ii)), walls))
     return lay
+
+
+@functools.lru_cache(maxsize=16)
+def _wall_limits(barrier: Barrier, arena: Arena) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) upper and lower limits of the SI points: the walls less wall_margin."""
+    m = barrier.wall_margin
+    return np.array([arena.x_max - m, arena.y_max - m]), np.array([arena.x_min + m, arena.y_min + m])
 
 
 def barrier_constraints(p: np.ndarray, barrier: Barrier, arena: Arena) -> BarrierQP:
@@ -121,19 +144,18 @@ def barrier_constraints(p: np.ndarray, barrier: Barrier, arena: Arena) -> Barrie
     n = p.shape[0]
     lay = _layout(n)
     diff = p[lay.ii] - p[lay.jj]  # [pair, 2]
-    h = diff[:, 0] ** 2 + diff[:, 1] ** 2 - barrier.safety_radius ** 2
-    n_pair = len(h)
-    A = np.empty((n_pair + 4 * n, 2 * n))
-    A[:n_pair] = lay.inc_x * (-2.0 * diff[:, :1]) + lay.inc_y * (-2.0 * diff[:, 1:])
+    n_pair = len(diff)
+    A = np.zeros((n_pair + 4 * n, n, 2))
+    A[lay.rows, lay.ii] = -2.0 * diff
+    A[lay.rows, lay.jj] = 2.0 * diff
+    A = A.reshape(n_pair + 4 * n, 2 * n)
     A[n_pair:] = lay.walls
-    m = barrier.wall_margin
+    hi, lo = _wall_limits(barrier, arena)
     b = np.empty(n_pair + 4 * n)
-    b[:n_pair] = barrier.gamma * h ** 3
+    b[:n_pair] = barrier.gamma * ((diff * diff).sum(axis=1) - barrier.safety_radius ** 2) ** 3
     w = b[n_pair:].reshape(4, n)
-    w[0] = arena.x_max - m - p[:, 0]
-    w[1] = p[:, 0] - (arena.x_min + m)
-    w[2] = arena.y_max - m - p[:, 1]
-    w[3] = p[:, 1] - (arena.y_min + m)
+    w[0::2] = (hi - p).T  # +x, +y
+    w[1::2] = (p - lo).T  # -x, -y
     b[n_pair:] = barrier.wall_gamma * b[n_pair:] ** 3
     return BarrierQP(A, b)
 
@@ -148,27 +170,27 @@ _EYE_CACHE: dict[int, np.ndarray] = {}
 
 
 def _nominal_is_safe(u: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Arena) -> bool:
-    """The constraints of :func:`barrier_constraints` evaluated at u without building A
-    (all ordered pairs at once; the diagonal is masked by a large h)."""
-    n = p.shape[0]
-    diff = p[:, None, :] - p[None, :, :]
-    h = (diff * diff).sum(axis=2) + _diag_mask(n) - barrier.safety_radius ** 2
-    if not (-2.0 * (diff * (u[:, None, :] - u[None, :, :])).sum(axis=2) <= barrier.gamma * h ** 3).all():
-        return False
-    m = barrier.wall_margin
-    hi = np.array([arena.x_max - m, arena.y_max - m]) - p
-    lo = p - np.array([arena.x_min + m, arena.y_min + m])
-    return bool((u <= barrier.wall_gamma * hi ** 3).all() and (-u <= barrier.wall_gamma * lo ** 3).all())
+    """The constraints of :func:`barrier_constraints` evaluated at u without building A.
 
-
-_DIAG: dict[int, np.ndarray] = {}
-
-
-def _diag_mask(n: int) -> np.ndarray:
-    mask = _DIAG.get(n)
-    if mask is None:
-        mask = _DIAG.setdefault(n, np.eye(n) * 1e6)
-    return mask
+    Plain floats: for one team's state this is three times faster than the same
+    test in numpy (whose per-call cost dominates at these sizes); tested equal to
+    ``A u <= b`` on random states."""
+    P, U = p.tolist(), u.tolist()
+    n, g, r2 = len(P), barrier.gamma, barrier.safety_radius ** 2
+    for i in range(n):
+        (xi, yi), (ui, vi) = P[i], U[i]
+        for j in range(i + 1, n):
+            dx, dy = xi - P[j][0], yi - P[j][1]
+            h = dx * dx + dy * dy - r2
+            if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > g * h ** 3:
+                return False
+    m, wg = barrier.wall_margin, barrier.wall_gamma
+    x1, x0, y1, y0 = arena.x_max - m, arena.x_min + m, arena.y_max - m, arena.y_min + m
+    for (x, y), (ux, uy) in zip(P, U):
+        if (ux > wg * (x1 - x) ** 3 or -ux > wg * (x - x0) ** 3
+                or uy > wg * (y1 - y) ** 3 or -uy > wg * (y - y0) ** 3):
+            return False
+    return True
 
 
 def barrier_filter(u_nom: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Arena,

@@ -5,8 +5,8 @@ import pytest
 from cvxopt import matrix, solvers
 
 from lfo.mission import initial_poses
-from lfo.robotarium import (QP_INFEASIBLE, QP_OK, barrier_constraints, barrier_filter,
-                            projected_points, saturate_wheels, si_to_unicycle, unicycle_step,
+from lfo.robotarium import (QP_INFEASIBLE, QP_OK, _nominal_is_safe, barrier_constraints,
+                            barrier_filter, drive, projected_points, saturate_wheels, si_to_unicycle, unicycle_step,
                             wrap_angle)
 
 
@@ -39,6 +39,33 @@ def test_wheel_saturation_clips_each_wheel(cfg):
     assert np.all(np.abs(left) <= r.wheel_speed_max + 1e-12)
     np.testing.assert_allclose(out[2], vw[2])  # within limits: untouched
     assert out[0, 0] == pytest.approx(r.wheel_speed_max * r.wheel_radius)
+
+
+def test_drive_is_the_composed_robot_model(cfg):
+    """drive() fuses SI -> unicycle, wheel saturation and Euler; it must equal them composed,
+    inside and far outside the wheel limits, also over a leading batch axis."""
+    rng = np.random.default_rng(3)
+    r = cfg.robot
+    pose = np.concatenate([rng.uniform(-1, 1, (50, 5, 2)), rng.uniform(-np.pi, np.pi, (50, 5, 1))], -1)
+    for scale in (0.01, 0.3, 5.0):
+        u = rng.normal(0, scale, (50, 5, 2))
+        composed = unicycle_step(pose, saturate_wheels(si_to_unicycle(u, pose, r.projection_distance), r), r.dt)
+        np.testing.assert_allclose(drive(pose, u, r), composed, rtol=0, atol=1e-13)
+
+
+def test_nominal_safety_shortcut_equals_the_constraint_matrix(cfg):
+    """barrier_filter skips the QP when u_nom already satisfies A u <= b; the float test
+    must agree with the matrix form on random states, on both sides of the boundary."""
+    rng = np.random.default_rng(4)
+    a = cfg.arena
+    verdicts = []
+    for _ in range(3000):
+        p = np.stack([rng.uniform(a.x_min, a.x_max, 5), rng.uniform(a.y_min, a.y_max, 5)], -1)
+        u = rng.normal(0, 0.1, (5, 2))
+        qp = barrier_constraints(p, cfg.barrier, cfg.arena)
+        verdicts.append(_nominal_is_safe(u, p, cfg.barrier, cfg.arena))
+        assert verdicts[-1] == bool(np.all(qp.A @ u.reshape(-1) <= qp.b))
+    assert 0.2 < np.mean(verdicts) < 0.8  # both outcomes exercised
 
 
 def _cvxopt_solve(u_nom, qp):
@@ -102,8 +129,7 @@ def test_barrier_keeps_robots_apart_and_inside(cfg, attack):
                 u = -heading * 0.2 + 0.3 * (p.mean(0) - p)
             u = 0.2 * u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
             res = barrier_filter(u, p, cfg.barrier, cfg.arena)
-            vw = saturate_wheels(si_to_unicycle(res.u, pose, d), cfg.robot)
-            pose = unicycle_step(pose, vw, cfg.robot.dt)
+            pose = drive(pose, res.u, cfg.robot)
             xy = pose[:, :2]
             sep = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(5) * 9
             worst = min(worst, sep.min())
