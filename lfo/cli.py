@@ -58,6 +58,18 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--train-reports", default="reports/train")
     ev.add_argument("--episodes-out", default="data/evaluate", help="evaluation missions as MCAP")
     ev.add_argument("--out", default="reports/evaluate")
+    swp = cmd("sweep", "sweep", "ablations: queue and run one DVC experiment per sweep point, then compare")
+    swp.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
+    swp.add_argument("--jobs", type=int, default=1, help="experiments run at once (dvc queue start -j)")
+    swp.add_argument("--queue-only", action="store_true", help="only queue; run with `dvc queue start`")
+    swp.add_argument("--no-compare", action="store_true", help="do not gather the tables afterwards")
+    swp.add_argument("--poll", type=float, default=5.0, help="s between two looks at the queue")
+    swp.add_argument("--out", default="reports/ablations")
+    swp.add_argument("--exp-json", default=None, help=argparse.SUPPRESS)
+    cmp_ = cmd("compare", "compare", "ablations: gather finished sweep experiments into reports/ablations")
+    cmp_.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
+    cmp_.add_argument("--out", default="reports/ablations")
+    cmp_.add_argument("--exp-json", default=None, help="read a saved `dvc exp show --json --all-commits`")
     args = ap.parse_args(argv)
     if args.command == "train":
         args.out = args.out or f"data/models/{args.variant}"
@@ -65,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         args.curve = args.curve or f"reports/train/{args.variant}_curve.png"
     try:
         return importlib.import_module(f"lfo.commands.{args.module}").run(args)
-    except (config.ConfigError, ValueError) as exc:
+    except (config.ConfigError, ValueError, RuntimeError) as exc:
         print(f"lfo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -156,3 +156,33 @@ def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: flo
     with atomic_path(path) as tmp:
         anim.save(str(tmp), writer=PillowWriter(fps=int(round(1 / (dt * every)))))
     plt.close(fig)
+
+
+def ablation(path: str | Path, sweep, rows) -> None:
+    """One subplot per panel of a sweep: each column's value against the swept key
+    (a numeric axis) or the point labels (categories), with intervals as error bars."""
+    panels = sweep.panels
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.6), squeeze=False)
+    numeric = sweep.plot_x != "label"
+    xs = [float(r.point.value(sweep.plot_x)) for r in rows] if numeric else list(range(len(rows)))
+    for ax, (title, cols) in zip(axes[0], panels):
+        for c in cols:
+            ys = np.array([np.nan if r.values[c] is None else r.values[c] for r in rows], float)
+            ci = [r.intervals[c] for r in rows]
+            if any(v is not None for v in ci):
+                lo = np.array([y - v[0] if v else 0.0 for y, v in zip(ys, ci)])
+                hi = np.array([v[1] - y if v else 0.0 for y, v in zip(ys, ci)])
+                ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=c)
+            else:
+                ax.plot(xs, ys, marker="o", label=c)
+        if numeric:
+            ax.set_xlabel(sweep.plot_x)
+            if sweep.log_x:
+                ax.set_xscale("log")
+        else:
+            ax.set_xticks(xs, [r.point.label for r in rows], rotation=20, ha="right", fontsize=8)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{sweep.study}: {sweep.question}", fontsize=9, wrap=True)
+    _save(fig, path)

@@ -1,0 +1,59 @@
+"""`lfo compare`: gather the finished experiments of sweep files from
+``dvc exp show --json --all-commits`` into ``<out>/<study>/``: table.md, table.csv,
+points.csv (every override of every point), sweep.yaml (the definition) and plot.png;
+and ``<out>/README.md`` indexing every study there.  Reads only stored experiments, so
+it can be re-run alone at any time (or on a saved ``--exp-json``)."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+
+def _csv(header, rows) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(["" if v is None else v for v in r] for r in rows)
+    return buf.getvalue()
+
+
+def write_index(out: Path) -> None:
+    from ..io.atomic import write_text
+    lines = ["# Ablation studies", "", "Made by `lfo sweep sweeps/<study>.yaml` (re-gathered by `lfo compare`); "
+             "each folder holds the table (markdown, CSV), the plot, the sweep definition and every point's "
+             "overrides.", ""]
+    for d in sorted(p.parent for p in out.glob("*/table.md")):
+        question = d.joinpath("table.md").read_text().splitlines()[2]
+        lines.append(f"* [{d.name}]({d.name}/table.md): {question}")
+    write_text(out / "README.md", "\n".join(lines) + "\n")
+
+
+def run(args) -> int:
+    from .. import plots
+    from .. import sweep as sw
+    from ..io.atomic import write_text
+    from .sweep import dvc
+    sweeps = [sw.load(path, args.params) for path in args.sweeps]
+    if args.exp_json:
+        exp_show = json.loads(Path(args.exp_json).read_text())
+    else:
+        exp_show = json.loads(dvc("exp", "show", "--json", "--all-commits"))
+    out = Path(args.out)
+    for s in sweeps:
+        rows = sw.gather(s, exp_show)
+        folder = out / s.study
+        write_text(folder / "table.md", sw.markdown(s, rows))
+        write_text(folder / "table.csv", _csv(*sw.csv_rows(s, rows)))
+        keys = list(dict.fromkeys(k for p in s.points for k, _ in p.overrides))
+        write_text(folder / "points.csv", _csv(["point", "experiment", "rev", *keys],
+                                               [[r.point.label, r.experiment, r.rev,
+                                                 *(sw._format(r.point.value(k)) for k in keys)] for r in rows]))
+        write_text(folder / "sweep.yaml", Path(s.path).read_text())
+        plots.ablation(folder / "plot.png", s, rows)
+        print(f"lfo compare: {s.study}: {len(rows)} points -> {folder}/table.md", file=sys.stderr)
+        print(sw.markdown_table(s, rows))
+    write_index(out)
+    return 0
