@@ -293,6 +293,18 @@ class Config:
         inner = min(-a.x_min, a.x_max, -a.y_min, a.y_max)
         chk.require(r.r_R < inner, "regions.r_R", r.r_R,
                     f"the outer alarm disc must fit in the arena (half-width {inner})")
+        # every formation must keep its robots' SI points apart by the barrier's safety
+        # radius, or the certificates forbid it (closest pair of each template, any N)
+        n, c, R = self.team.n_robots, self.controllers, self.barrier.safety_radius
+        closest = {"controllers.r_cp": 2 * c.r_cp * math.sin(math.pi / n),
+                   "controllers.r_circle": 2 * c.r_circle * math.sin(math.pi / n),
+                   "controllers.r_star": c.r_star * min(1.0, 2 * math.sin(math.pi / (n - 1))),
+                   "controllers.wedge_spacing": c.wedge_spacing * min(
+                       1.0, 2 * math.sin(math.radians(c.wedge_half_angle)))}
+        for key, gap in closest.items():
+            value = getattr(c, key.split(".")[1])
+            chk.require(gap >= R, key, value, f"puts the closest two of {n} robots {gap:.3f} m apart, less than "
+                        f"barrier.safety_radius {R}: the barrier certificates forbid this formation")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -412,3 +424,23 @@ def replace(cfg: Config, **overrides: Any) -> Config:
             raise ConfigError(f"<override>: unknown key {key}")
         node[last] = list(value) if isinstance(value, tuple) else value
     return from_dict(data, "<override>")
+
+
+def for_team(cfg: Config, n: int, margin: float = 1.3) -> Config:
+    """``cfg`` for a team of ``n`` robots: the formation radii grown (never shrunk) so that
+    each formation's closest pair is at least ``margin`` safety radii apart, the chain
+    and wedge spacings shrunk to keep their lengths, and ``expert.r_gather`` kept beyond
+    the cyclic-pursuit polygon.  A starting point for
+    other team sizes (the benchmarks and the N = 8 tests use it)."""
+    c, want, n0 = cfg.controllers, margin * cfg.barrier.safety_radius, cfg.team.n_robots
+    r_cp = max(c.r_cp, want / (2 * math.sin(math.pi / n)))
+    wing = lambda k: k // 2  # robots on the longer wedge wing: ceil((k - 1) / 2)  # noqa: E731
+    return replace(cfg, **{
+        "team.n_robots": n, "controllers.r_cp": r_cp,
+        # the leader-follower chain and the wedge's wings keep their length (so they fit
+        # in the arena), down to ``margin`` safety radii between neighbours
+        "controllers.delta_f": max(want, min(c.delta_f, c.delta_f * (n0 - 1) / (n - 1))),
+        "controllers.wedge_spacing": max(want, min(c.wedge_spacing, c.wedge_spacing * wing(n0) / wing(n))),
+        "controllers.r_circle": max(c.r_circle, want / (2 * math.sin(math.pi / n))),
+        "controllers.r_star": max(c.r_star, want / min(1.0, 2 * math.sin(math.pi / (n - 1)))),
+        "expert.r_gather": max(cfg.expert.r_gather, r_cp + 0.15)})

@@ -18,9 +18,10 @@ import numpy as np
 from .config import Config, replace
 from .controllers import CONTROLLERS
 from .expert import Expert
-from .imitator import MLPPolicy, layout_from_config
+from .imitator import MLPPolicy, PolicyFileError, layout_from_config
 from .intruders import BREACHED, CENSORED, THWARTED
-from .io.episodes import write_mission
+from .io.atomic import write_bytes
+from .io.episodes import encode_mission
 from .metrics import accuracy_report, wilson_interval
 from .mission import EVALUATION, MissionRecord, run_mission, summarize
 from .parallel import imap_ordered
@@ -40,37 +41,48 @@ def random_rate(controllers_by_mission: list[np.ndarray], dt: float) -> float:
     return fit_switch_rate(np.concatenate(intervals))
 
 
-def make_policy(name: str, cfg: Config, models: dict[str, str], rate: float):
+def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], rate: float):
+    """``models``: variant -> (policy file name, its bytes)."""
     if name == "expert":
         return Expert(cfg)
     if name == "phi_rand":
         return RandomPolicy(rate, cfg.robot.dt)
-    variant = name.split("_", 1)[1]
-    return MLPPolicy(models[variant], layout_from_config(cfg), name=name)
+    path, data = models[name.split("_", 1)[1]]
+    return MLPPolicy(path, layout_from_config(cfg), name=name, data=data)
 
 
-def _run(task: tuple[str, int], cfg: Config, models: dict[str, str], rate: float, out_dir: str | None):
+def _run(task: tuple[str, int], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float, record: bool):
+    """Pure task: one policy on one evaluation mission -> (record, MCAP bytes or None)."""
     name, mission = task
     ecfg = evaluation_config(cfg)
     policy = make_policy(name, ecfg, models, rate)
     rec = run_mission(ecfg, mission, policy, EVALUATION)
-    if out_dir is not None:
-        label = lambda k: f"F: {CONTROLLERS[rec.expert_choice[k]]}   {name}: {CONTROLLERS[rec.controller[k]]}"  # noqa
-        write_mission(Path(out_dir) / name / f"mission_{mission:04d}.mcap", rec, ecfg, name,
-                      cfg.recording.scene_every, label)
-    return rec
+    if not record:
+        return rec, None
+    label = lambda k: f"F: {CONTROLLERS[rec.expert_choice[k]]}   {name}: {CONTROLLERS[rec.controller[k]]}"  # noqa
+    return rec, encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
 
 
-def evaluate(cfg: Config, models: dict[str, str], rate: float, out_dir: str | None = None,
+def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str | None = None,
              workers: int | None = None, keep: tuple[str, int] | None = None) -> tuple[dict[str, Any], Any]:
-    """Run every policy on every evaluation mission; return (metrics, kept record)."""
+    """Run every policy on every evaluation mission; return (metrics, kept record).
+    ``model_paths``: variant (gt, imm) -> policy file."""
+    models = {}
+    for v, p in model_paths.items():
+        try:
+            models[v] = (str(p), Path(p).read_bytes())
+        except OSError as exc:
+            raise PolicyFileError(f"{p}: cannot read policy: {exc}") from exc
+    for v, (p, data) in models.items():  # fail here, naming the file, not in a worker
+        MLPPolicy(p, layout_from_config(cfg), data=data)
     tasks = [(p, m) for p in POLICIES for m in range(cfg.evaluate.n_missions)]
     summaries: dict[str, list] = {p: [] for p in POLICIES}
     choices: dict[str, list] = {p: [] for p in POLICIES}
     kept = None
-    for (name, mission), rec in zip(tasks, imap_ordered(partial(_run, cfg=cfg, models=models, rate=rate,
-                                                                out_dir=out_dir), tasks, workers,
-                                                        desc="evaluate")):
+    run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
+    for (name, mission), (rec, data) in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate")):
+        if data is not None:
+            write_bytes(Path(out_dir) / name / f"mission_{mission:04d}.mcap", data)
         summaries[name].append(summarize(rec, evaluation_config(cfg)))
         choices[name].append((rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
                               int(rec.barrier_intervened.sum())))

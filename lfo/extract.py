@@ -13,8 +13,15 @@ from .parallel import imap_ordered
 from .simulate import mission_path
 
 
-def _read(path: Path, cfg: Config):
-    return read_mission(path, cfg).record
+def _decode(task: tuple[str, bytes], cfg: Config):
+    """Pure task: (file name, MCAP bytes) -> the mission's record."""
+    path, data = task
+    return read_mission(path, cfg, data).record
+
+
+def _files(paths: list[Path]):
+    for p in paths:  # read lazily: the executor's window bounds the bytes in memory
+        yield str(p), p.read_bytes()
 
 
 def mission_files(cfg: Config, episodes_dir: str | Path) -> list[Path]:
@@ -41,7 +48,8 @@ def extract(cfg: Config, episodes_dir: str | Path, out_dir: str | Path,
     with AtomicGroup() as group:
         writers = {t: TableWriter(group.path(out_dir / f"{t}.parquet"), columns_for(t, cfg), meta) for t in TABLES}
         try:
-            for rec in imap_ordered(partial(_read, cfg=cfg), paths, workers, desc="extract"):
+            for rec in imap_ordered(partial(_decode, cfg=cfg), _files(paths), workers, desc="extract",
+                                    total=len(paths)):
                 for table, cols in mission_columns(rec, cfg).items():
                     writers[table].write(cols)
                     rows[table] += len(next(iter(cols.values())))

@@ -179,10 +179,12 @@ class MLPPolicy:
     """A trained Phi as a mission policy: Phi(p, e_hat[, previous]) -> controller index.
     Inference in numpy (identical argmax to the torch model; tested)."""
 
-    def __init__(self, path: str | Path, expected: FeatureLayout | None = None, name: str | None = None):
+    def __init__(self, path: str | Path, expected: FeatureLayout | None = None, name: str | None = None,
+                 data: bytes | None = None):
+        """Load ``path`` (or ``data``, the file's bytes, when given: ``path`` then only names it)."""
         path = Path(path)
         try:
-            blob = torch.load(path, map_location="cpu", weights_only=True)
+            blob = torch.load(path if data is None else io.BytesIO(data), map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - any unreadable file
             raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:

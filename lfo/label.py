@@ -4,14 +4,14 @@ label with every method (online MAP, smoothed MAP, Viterbi)."""
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
+from typing import Iterator, NamedTuple
 
 import numpy as np
 
 from . import imm
 from .config import Config
 from .controllers import N_CONTROLLERS, Library
-from .io.tables import MissionObservations
+from .io.tables import MissionObservations, ObservationReader
 from .parallel import imap_ordered
 
 METHODS = ("online", "smoothed", "viterbi")
@@ -62,17 +62,43 @@ def label_batch(batch: list[MissionObservations], cfg: Config) -> tuple[list[Mis
     return out, np.exp(lab.log_pi)
 
 
-def label_missions(cfg: Config, observations: list[MissionObservations], workers: int | None = None):
-    """Labels for every mission, in order; batches of ``imm.batch_missions``.
-    Returns (labels, transition matrices used per batch)."""
+def label_missions(cfg: Config, observations: ObservationReader | list[MissionObservations],
+                   workers: int | None = None) -> Iterator[tuple[MissionLabels, np.ndarray]]:
+    """(labels, transition matrix used) for every mission, in order, streamed.
+
+    Missions are taken in windows of ``4 * imm.batch_missions`` (in order); inside a
+    window they are sorted by length and filtered in batches of ``imm.batch_missions``
+    (less padding).  Batching is a function of the data and params only, so the
+    labels do not depend on the executor or the worker count; at most one window of
+    labels (and the executor's in-flight batches of observations) is in memory."""
+    if isinstance(observations, ObservationReader):
+        missions, lengths, fetch = observations.missions, observations.lengths, observations.read
+    else:
+        by_id = {o.mission: o for o in observations}
+        missions, lengths = list(by_id), {o.mission: len(o.z) for o in observations}
+        fetch = lambda ids: [by_id[i] for i in ids]  # noqa: E731
     size = cfg.imm.batch_missions
-    # batch missions of similar length together (less padding); the order is a
-    # function of the data only, so the bytes do not depend on the worker count
-    order = sorted(range(len(observations)), key=lambda i: (len(observations[i].z), i))
-    batches = [[observations[i] for i in order[s:s + size]] for s in range(0, len(order), size)]
-    by_mission, pis = {}, []
-    for res, pi in imap_ordered(partial(label_batch, cfg=cfg), batches, workers, desc="label", unit="batch"):
+    windows = [missions[s:s + 4 * size] for s in range(0, len(missions), 4 * size)]
+    position = {m: k for k, m in enumerate(missions)}
+    plan = []  # (window, batch of mission ids)
+    for w, ids in enumerate(windows):
+        order = sorted(ids, key=lambda i: (lengths[i], position[i]))
+        plan += [(w, order[s:s + size]) for s in range(0, len(order), size)]
+
+    def tasks():
+        for _, ids in plan:
+            yield fetch(ids)
+
+    done: dict[int, tuple[MissionLabels, np.ndarray]] = {}
+    current = 0
+    results = imap_ordered(partial(label_batch, cfg=cfg), tasks(), workers, desc="label", unit="batch",
+                           total=len(plan))
+    for (w, _), (res, pi) in zip(plan, results):
+        while w > current:  # a window is complete: hand it on in mission order
+            yield from (done.pop(i) for i in windows[current])
+            current += 1
         for lab in res:
-            by_mission[lab.mission] = lab
-        pis.append(pi)
-    return [by_mission[o.mission] for o in observations], pis
+            done[lab.mission] = (lab, pi)
+    while current < len(windows):
+        yield from (done.pop(i) for i in windows[current])
+        current += 1

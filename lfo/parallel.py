@@ -1,12 +1,27 @@
-"""Mission-sharded parallel map: the one place that runs work in worker processes.
+"""Mission-sharded parallel map: the one place that runs work in other processes.
 
-Results come back in input order whatever the number of workers, and each task
-seeds itself from its mission index, so outputs do not depend on ``workers``.
+Stages hand pure tasks (a mission, a batch of missions) to an executor and get the
+results back in input order, whatever ran them: so outputs do not depend on the
+executor or the number of workers.  The executor is
+
+* this process, for ``workers <= 1`` (or a single task);
+* a local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers`` processes
+  (the default: all cores);
+* a Dask cluster when ``$LFO_DASK_SCHEDULER`` names a scheduler address
+  (``tcp://host:8786``): ``dask.distributed.Client(address).get_executor()``, which
+  speaks concurrent.futures.  Needs the optional extra: ``pip install '.[dask]'``.
+  Tasks carry their inputs and return their outputs (no shared disk needed); the
+  stage process writes every file.
+
+At most ``window`` tasks are in flight (default: twice the workers), so a stage holds
+a bounded number of results however many missions it runs.
 """
 from __future__ import annotations
 
+import contextlib
 import os
-from concurrent.futures import ProcessPoolExecutor
+from collections import deque
+from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Callable, Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
@@ -14,26 +29,70 @@ from tqdm import tqdm
 T = TypeVar("T")
 R = TypeVar("R")
 
+#: environment variable naming a Dask scheduler address
+SCHEDULER_ENV = "LFO_DASK_SCHEDULER"
+
 
 def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
-def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None = None,
-                 desc: str | None = None, unit: str = "mission") -> Iterator[R]:
-    """Yield ``fn(item)`` for each item, in order, computed by ``workers`` processes
-    (0 or 1: in this process), with a progress bar on stderr."""
-    items = list(items)
+@contextlib.contextmanager
+def executor(workers: int | None = None) -> Iterator[tuple[Executor | None, int]]:
+    """(executor, worker count) for the current environment; ``None`` means: run here."""
+    address = os.environ.get(SCHEDULER_ENV, "").strip()
+    if address:
+        try:
+            from dask.distributed import Client
+        except ImportError as exc:
+            raise RuntimeError(f"${SCHEDULER_ENV}={address} needs dask.distributed: "
+                               "pip install 'lfo[dask]' (or '.[dask]' in the repository)") from exc
+        try:
+            client = Client(address, set_as_default=False, timeout="20s")
+        except OSError as exc:
+            raise RuntimeError(f"${SCHEDULER_ENV}={address}: cannot reach the Dask scheduler ({exc})") from exc
+        with client:
+            n = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
+            yield client.get_executor(pure=False), n
+        return
     workers = default_workers() if workers is None else workers
-    bar = tqdm(total=len(items), desc=desc, unit=unit, disable=desc is None, leave=False)
+    if workers <= 1:
+        yield None, 1
+        return
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        yield ex, workers
+
+
+def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None = None,
+                 desc: str | None = None, unit: str = "mission", window: int | None = None,
+                 total: int | None = None) -> Iterator[R]:
+    """Yield ``fn(item)`` for each item, in order, with at most ``window`` tasks in
+    flight, and a progress bar on stderr.  ``items`` is consumed lazily (a generator
+    keeps the inputs out of memory too); ``total`` sizes the bar when it has no len()."""
+    total = len(items) if hasattr(items, "__len__") else total
+    bar = tqdm(total=total, desc=desc, unit=unit, disable=desc is None, leave=False)
+    local = (total is not None and total <= 1) or (
+        workers is not None and workers <= 1 and not os.environ.get(SCHEDULER_ENV))
     try:
-        if workers <= 1 or len(items) <= 1:
-            for it in items:
-                yield fn(it)
-                bar.update()
-            return
-        with ProcessPoolExecutor(max_workers=min(workers, len(items))) as ex:
-            for res in ex.map(fn, items):
+        with contextlib.nullcontext((None, 1)) if local else executor(workers) as (ex, n):
+            if ex is None:
+                for it in items:
+                    yield fn(it)
+                    bar.update()
+                return
+            limit = max(1, window or 2 * n)
+            todo, pending = iter(items), deque()
+
+            def fill() -> None:
+                for it in todo:
+                    pending.append(ex.submit(fn, it))
+                    if len(pending) >= limit:
+                        return
+
+            fill()
+            while pending:
+                res = pending.popleft().result()
+                fill()
                 yield res
                 bar.update()
     finally:

@@ -7,7 +7,8 @@ from typing import Any
 
 from .config import Config
 from .expert import Expert
-from .io.episodes import write_mission
+from .io.atomic import write_bytes
+from .io.episodes import encode_mission
 from .mission import DEMONSTRATION, aggregate, run_mission, summarize
 from .parallel import imap_ordered
 
@@ -16,10 +17,10 @@ def mission_path(out_dir: Path, mission: int) -> Path:
     return Path(out_dir) / f"mission_{mission:04d}.mcap"
 
 
-def _one(mission: int, cfg: Config, out_dir: Path):
+def simulate_mission(mission: int, cfg: Config):
+    """Pure task: one expert mission -> (its MCAP bytes, its summary)."""
     rec = run_mission(cfg, mission, Expert(cfg), DEMONSTRATION)
-    write_mission(mission_path(out_dir, mission), rec, cfg, "expert", cfg.recording.scene_every)
-    return summarize(rec, cfg)
+    return encode_mission(rec, cfg, "expert", cfg.recording.scene_every), summarize(rec, cfg)
 
 
 def simulate(cfg: Config, out_dir: str | Path, workers: int | None = None) -> dict[str, Any]:
@@ -32,6 +33,9 @@ def simulate(cfg: Config, out_dir: str | Path, workers: int | None = None) -> di
     for stale in out_dir.glob("mission_*.mcap"):
         if stale.name not in wanted:
             stale.unlink()
-    summaries = list(imap_ordered(partial(_one, cfg=cfg, out_dir=out_dir), range(cfg.mission.n_missions),
-                                  workers, desc="simulate"))
+    summaries = []
+    for mission, (data, summary) in enumerate(imap_ordered(partial(simulate_mission, cfg=cfg),
+                                                           range(cfg.mission.n_missions), workers, desc="simulate")):
+        write_bytes(mission_path(out_dir, mission), data)  # streamed: one mission in memory at a time
+        summaries.append(summary)
     return {"missions": len(summaries), **aggregate(summaries)}

@@ -23,3 +23,9 @@ def cfg():
 def tiny_cfg(cfg):
     """Short missions for fast end-to-end checks."""
     return config.replace(cfg, **{"mission.episodes_per_mission": 2, "mission.n_missions": 3})
+
+
+@pytest.fixture(scope="session", params=[5, 8], ids=lambda n: f"N{n}")
+def team_cfg(request, cfg):
+    """The default team and a team of 8 (radii grown by config.for_team)."""
+    return config.for_team(cfg, request.param)

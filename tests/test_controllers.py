@@ -19,11 +19,12 @@ def _fd_jacobian(fn, p, eps=1e-6):
 
 
 @pytest.mark.parametrize("j", range(N_CONTROLLERS))
-def test_jacobian_matches_central_differences(cfg, j):
+def test_jacobian_matches_central_differences(team_cfg, j):
+    cfg = team_cfg
     lib = Library.from_config(cfg)
     rng = np.random.default_rng(j)
     for _ in range(5):
-        p = rng.uniform(-0.8, 0.8, (5, 2))
+        p = rng.uniform(-0.8, 0.8, (cfg.team.n_robots, 2))
         e = rng.uniform(-1.2, 1.2, (3, 2))
         for f, jac in [(lib.velocity, lib.jacobian), (lib.saturated, lib.saturated_jacobian)]:
             J = jac(j, p, e)
@@ -55,23 +56,43 @@ TOL = 0.02  # m, max pairwise-distance (and radius) error at the end
 # params: star 5 of 12 starts, circle 2 of 12).  They are tested from random starts
 # near the formation: a random rigid motion of the template, each robot displaced
 # uniformly by up to NEAR m, random headings.
+# With 8 robots the rigid formations have many more local minima and the barrier can
+# lock cyclic pursuit and the chain into loops (measured from the 4 uniform starts
+# below over 120 s: cyclic pursuit 3 of 4, leader-follower 3 of 4, wedge 0 of 4), so
+# at N = 8 every controller is tested from near its formation.
 NEAR = 0.1
 GLOBAL = {"cyclic_pursuit", "leader_follower", "wedge"}
 
 
+def _shape(cfg, j):
+    n, c = cfg.team.n_robots, cfg.controllers
+    if CONTROLLERS[j] == "cyclic_pursuit":  # the N-gon of radius r_cp, in index order
+        ang = 2 * np.pi * np.arange(n) / n
+        return c.r_cp * np.stack([np.cos(ang), np.sin(ang)], -1)
+    if CONTROLLERS[j] == "leader_follower":  # a straight chain, delta_f apart
+        order = [cfg.team.leader] + [i for i in range(n) if i != cfg.team.leader]
+        t = np.zeros((n, 2))
+        t[order, 0] = c.delta_f * (np.arange(n) - (n - 1) / 2)
+        return t
+    return template(CONTROLLERS[j], n, cfg.team.leader, cfg)
+
+
 def _start(cfg, lib, j, rng):
-    if CONTROLLERS[j] in GLOBAL:
+    if CONTROLLERS[j] in GLOBAL and cfg.team.n_robots == 5:
         return initial_poses(rng, cfg)
     ang = rng.uniform(-np.pi, np.pi)
+    if CONTROLLERS[j] == "wedge":  # 8 robots: the wedge only fits along the arena's long side
+        ang = rng.choice([0.0, np.pi]) + rng.uniform(-0.3, 0.3)
     rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    t = template(CONTROLLERS[j], cfg.team.n_robots, cfg.team.leader, cfg) @ rot.T
+    t = _shape(cfg, j) @ rot.T
     xy = t - t.mean(0) + rng.uniform(-0.5, 0.5, 2) + rng.uniform(-NEAR, NEAR, t.shape)
     return np.concatenate([xy, rng.uniform(-np.pi, np.pi, (len(xy), 1))], axis=1)
 
 
 @pytest.mark.parametrize("j", range(N_CONTROLLERS))
-def test_each_controller_converges_from_random_starts(cfg, j):
-    """Full simulator (unicycles, wheel limits, barriers), no intruders."""
+def test_each_controller_converges_from_random_starts(team_cfg, j):
+    """Full simulator (unicycles, wheel limits, barriers), no intruders; 5 and 8 robots."""
+    cfg = team_cfg
     world = World(cfg)
     lib = world.library
     no_intruders = np.zeros((0, 2))
@@ -100,10 +121,10 @@ def test_each_controller_converges_from_random_starts(cfg, j):
             assert np.linalg.norm(p.mean(axis=0)) < TOL
 
 
-def test_bank_equals_each_controller(cfg):
-    lib = Library.from_config(cfg)
+def test_bank_equals_each_controller(team_cfg):
+    lib = Library.from_config(team_cfg)
     rng = np.random.default_rng(3)
-    p = rng.uniform(-1, 1, (7, N_CONTROLLERS, 5, 2))
+    p = rng.uniform(-1, 1, (7, N_CONTROLLERS, team_cfg.team.n_robots, 2))
     e = rng.uniform(-1.2, 1.2, (7, 3, 2))
     u, J = lib.bank(p, e)
     for j in range(N_CONTROLLERS):

@@ -102,3 +102,50 @@ def test_second_repro_is_a_noop_and_params_invalidate_downstream(repo):
     (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     status = json.loads(_run(["dvc", "status", "--json"], dst, env).strip().splitlines()[-1])
     assert set(status) == {"train_gt", "train_imm", "evaluate"}
+
+
+TINY_SWEEP = """\
+study: tiny
+question: Does the stay probability matter at tiny scale?
+stages: [label]
+vary:
+  imm.stay_probability: [0.9, 0.999]
+columns:
+  - {name: online MAP, metric: "reports/label/metrics.json:online.accuracy"}
+  - {name: smoothed, metric: "reports/label/metrics.json:smoothed.accuracy"}
+plot:
+  x: imm.stay_probability
+"""
+
+
+def test_a_two_point_sweep_queues_runs_and_compares(repo):
+    """lfo sweep: two queued DVC experiments, run by the queue, gathered into a table;
+    lfo compare alone rebuilds the same table from the stored experiments; each point
+    is an MLflow run carrying its swept value."""
+    dst, env, _ = repo
+    git = ["git", "-c", "user.name=lfo-test", "-c", "user.email=test@lfo"]
+    _run(["git", "checkout", "--", "params.yaml"], dst, env)
+    (dst / "sweeps").mkdir(exist_ok=True)
+    (dst / "sweeps" / "tiny.yaml").write_text(TINY_SWEEP)
+    _run(git + ["add", "sweeps/tiny.yaml"], dst, env)
+    _run(git + ["commit", "-qm", "tiny sweep"], dst, env)
+    _run(["lfo", "sweep", "sweeps/tiny.yaml", "--poll", "1"], dst, env)
+    out = dst / "reports" / "ablations" / "tiny"
+    table = (out / "table.csv").read_text().splitlines()
+    assert table[0] == "point,experiment,imm.stay_probability,online MAP,smoothed"
+    assert [line.split(",")[1:3] for line in table[1:]] == [["tiny-0", "0.9"], ["tiny-1", "0.999"]]
+    for line in table[1:]:
+        assert all(0.0 <= float(v) <= 1.0 for v in line.split(",")[3:])
+    assert (out / "plot.png").stat().st_size > 0 and "tiny" in (out.parent / "README.md").read_text()
+    first = {f: (out / f).read_bytes() for f in ("table.csv", "table.md", "points.csv")}
+    for f in first:
+        (out / f).unlink()
+    _run(["lfo", "compare", "sweeps/tiny.yaml"], dst, env)
+    assert {f: (out / f).read_bytes() for f in first} == first
+    import mlflow
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{dst / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("lfo")
+    for name, value in (("tiny-0", "0.9"), ("tiny-1", "0.999")):
+        runs = client.search_runs([exp.experiment_id], f"tags.dvc_exp = '{name}' and tags.stage = 'label'")
+        assert len(runs) == 1 and runs[0].data.params["imm.stay_probability"] == value
+        assert "smoothed.accuracy" in runs[0].data.metrics

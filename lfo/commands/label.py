@@ -13,7 +13,7 @@ def run(args) -> int:
     from .. import plots
     from ..controllers import CONTROLLERS
     from ..io.reports import write_json
-    from ..io.tables import read_observations, read_truth_column, write_labels
+    from ..io.tables import ObservationReader, read_truth_column, write_labels
     from ..label import METHODS, label_missions
     from ..metrics import accuracy_report
     from ..tracking import stage_run
@@ -21,17 +21,29 @@ def run(args) -> int:
     params = cfg.sections(("robot", "team", "intruders", "controllers", "regions", "noise", "imm"))
     with stage_run("label", params, args.params) as tracker:
         t0 = time.perf_counter()
-        obs = read_observations(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
+        obs = ObservationReader(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
         truth = read_truth_column(args.truth, "controller")
-        labels, pis = label_missions(cfg, obs, workers(args))
+        pred: dict[str, list[np.ndarray]] = {m: [] for m in METHODS}
+        true, pis, first = [], [], []
+
+        def stream():  # write each mission as it comes; keep only its labels for scoring
+            for lab, pi in label_missions(cfg, obs, workers(args)):
+                true.append(truth[lab.mission])
+                for m in METHODS:
+                    pred[m].append(lab.labels[m])
+                if not first:
+                    first.append(lab)
+                if not any(pi is q for q in pis):  # one per batch, by its first mission
+                    pis.append(pi)
+                yield lab
+
+        write_labels(args.out, stream(), cfg, cfg.imm.method)
         seconds = time.perf_counter() - t0
-        write_labels(args.out, labels, cfg, cfg.imm.method)
-        true = np.concatenate([truth[lab.mission] for lab in labels]).astype(np.int64)
-        metrics = {"method": cfg.imm.method, "steps": int(len(true)), "missions": len(labels),
+        true = np.concatenate(true).astype(np.int64)
+        metrics = {"method": cfg.imm.method, "steps": int(len(true)), "missions": len(obs.missions),
                    "wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
         for m in METHODS:
-            pred = np.concatenate([lab.labels[m] for lab in labels]).astype(np.int64)
-            metrics[m] = accuracy_report(true, pred)
+            metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64))
         metrics["accuracy"] = metrics[cfg.imm.method]["accuracy"]
         if cfg.imm.em_iterations:
             metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
@@ -39,7 +51,7 @@ def run(args) -> int:
         plots.occurrence_bars(args.figure, metrics["online"]["occurrences"],
                               {m: metrics[m]["correct"] for m in METHODS},
                               "Inference accuracy per controller (paper fig. 6)")
-        lab0 = labels[0]
+        lab0 = first[0]
         window = slice(0, min(len(lab0.episode), int(120 / cfg.robot.dt)))
         t = np.arange(len(lab0.episode))[window] * cfg.robot.dt
         plots.mode_timeline(args.timeline, t, truth[lab0.mission][window].astype(int),

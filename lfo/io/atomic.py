@@ -46,6 +46,11 @@ def write_text(target: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
+def write_bytes(target: str | Path, data: bytes) -> None:
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(data)
+
+
 class AtomicGroup:
     """Several outputs that appear together or not at all: ``path(name)`` gives a temp
     path for each target; ``commit()`` renames them all; ``abort()`` removes them."""

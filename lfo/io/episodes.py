@@ -9,6 +9,7 @@ controller's name), ``/defenders`` (foxglove.PosesInFrame every step).
 """
 from __future__ import annotations
 
+import io
 import json
 import struct
 from pathlib import Path
@@ -40,7 +41,7 @@ from ..controllers import CONTROLLERS
 from ..intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
 from ..mission import MissionRecord
 from . import messages as msg
-from .atomic import atomic_path
+from .atomic import write_bytes
 
 FRAME = "arena"
 METADATA = "lfo"
@@ -128,54 +129,61 @@ def params_json(cfg: Config) -> str:
 
 def write_mission(path: str | Path, rec: MissionRecord, cfg: Config, policy: str = "expert",
                   scene_every: int = 3, label=None) -> None:
-    """Write one mission atomically.  ``label(k)`` may give the scene's text at step k
-    (default: the controller in use)."""
+    """Write one mission atomically (see :func:`encode_mission`)."""
+    write_bytes(path, encode_mission(rec, cfg, policy, scene_every, label))
+
+
+def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scene_every: int = 3,
+                   label=None) -> bytes:
+    """One mission as the bytes of an MCAP file.  ``label(k)`` may give the scene's text
+    at step k (default: the controller in use)."""
     dt = cfg.robot.dt
     n_steps = len(rec.t)
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        w = Writer(fh)
-        w.add_metadata(METADATA, {
-            "params": params_json(cfg), "mission": str(rec.mission), "seed": json.dumps(list(rec.seed)),
-            "policy": policy, "n_steps": str(n_steps), "lfo_version": __version__,
-            "schema_version": msg.SCHEMA_VERSION, "controllers": json.dumps(list(CONTROLLERS))})
-        w.write_message("/arena", _arena_scene(cfg), 0, 0)
-        starts = {int(s) for s in np.flatnonzero(np.diff(rec.episode)) + 1}
-        attack_at: dict[int, list[int]] = {}
-        end_at: dict[int, list[int]] = {}
-        for a, (s, e) in enumerate(zip(rec.attack_start, rec.attack_end)):
-            attack_at.setdefault(int(s), []).append(a)
-            end_at.setdefault(int(e) if e >= 0 else n_steps, []).append(a)
-        for k in range(n_steps + 1):
-            ns = _ns(k, dt)
-            for a in end_at.get(k, ()):
-                w.write_message("/lfo/attack", msg.AttackEvent(
-                    step=k, attack=a, intruder=int(rec.attack_intruder[a]), episode=int(rec.attack_episode[a]),
-                    kind=OUTCOMES[int(rec.attack_outcome[a])]), ns, ns)
-            if k == n_steps:
-                break
-            if k == 0 or k in starts:
-                w.write_message("/lfo/episode", msg.Episode(step=k, episode=int(rec.episode[k])), ns, ns)
-            for a in attack_at.get(k, ()):
-                w.write_message("/lfo/attack", msg.AttackEvent(
-                    step=k, attack=a, intruder=int(rec.attack_intruder[a]), episode=int(rec.attack_episode[a]),
-                    kind="initiated"), ns, ns)
-            j = int(rec.controller[k])
-            w.write_message("/lfo/controller", msg.Controller(
-                step=k, index=j, name=CONTROLLERS[j], expert_choice=int(rec.expert_choice[k]), policy=policy), ns, ns)
-            w.write_message("/lfo/team", msg.Team(
-                step=k, pose=rec.pose[k].reshape(-1), barrier_intervened=bool(rec.barrier_intervened[k]),
-                qp_infeasible=bool(rec.qp_infeasible[k])), ns, ns)
-            w.write_message("/lfo/intruders", msg.Intruders(
-                step=k, position=rec.intruder_pos[k].reshape(-1), mode=rec.intruder_mode[k].tolist()), ns, ns)
-            w.write_message("/lfo/observation", msg.Observation(
-                step=k, z=rec.z[k].reshape(-1), e_hat=rec.e_hat[k].reshape(-1)), ns, ns)
-            w.write_message("/defenders", PosesInFrame(
-                timestamp=_stamp(ns), frame_id=FRAME,
-                poses=[Pose(position=Vector3(x=x, y=y), orientation=_yaw(th)) for x, y, th in rec.pose[k]]), ns, ns)
-            if k % scene_every == 0:
-                text = label(k) if label is not None else f"{policy}: {CONTROLLERS[j]}"
-                w.write_message("/scene", _scene(cfg, rec, k, ns, text), ns, ns)
-        w.finish()
+    fh = io.BytesIO()
+    w = Writer(fh)
+    w.add_metadata(METADATA, {
+        "params": params_json(cfg), "mission": str(rec.mission), "seed": json.dumps(list(rec.seed)),
+        "policy": policy, "n_steps": str(n_steps), "lfo_version": __version__,
+        "schema_version": msg.SCHEMA_VERSION, "controllers": json.dumps(list(CONTROLLERS))})
+    w.write_message("/arena", _arena_scene(cfg), 0, 0)
+    starts = {int(s) for s in np.flatnonzero(np.diff(rec.episode)) + 1}
+    attack_at: dict[int, list[int]] = {}
+    end_at: dict[int, list[int]] = {}
+    for a, (s, e) in enumerate(zip(rec.attack_start, rec.attack_end)):
+        attack_at.setdefault(int(s), []).append(a)
+        end_at.setdefault(int(e) if e >= 0 else n_steps, []).append(a)
+    for k in range(n_steps + 1):
+        ns = _ns(k, dt)
+        for a in end_at.get(k, ()):
+            w.write_message("/lfo/attack", msg.AttackEvent(
+                step=k, attack=a, intruder=int(rec.attack_intruder[a]), episode=int(rec.attack_episode[a]),
+                kind=OUTCOMES[int(rec.attack_outcome[a])]), ns, ns)
+        if k == n_steps:
+            break
+        if k == 0 or k in starts:
+            w.write_message("/lfo/episode", msg.Episode(step=k, episode=int(rec.episode[k])), ns, ns)
+        for a in attack_at.get(k, ()):
+            w.write_message("/lfo/attack", msg.AttackEvent(
+                step=k, attack=a, intruder=int(rec.attack_intruder[a]), episode=int(rec.attack_episode[a]),
+                kind="initiated"), ns, ns)
+        j = int(rec.controller[k])
+        w.write_message("/lfo/controller", msg.Controller(
+            step=k, index=j, name=CONTROLLERS[j], expert_choice=int(rec.expert_choice[k]), policy=policy), ns, ns)
+        w.write_message("/lfo/team", msg.Team(
+            step=k, pose=rec.pose[k].reshape(-1), barrier_intervened=bool(rec.barrier_intervened[k]),
+            qp_infeasible=bool(rec.qp_infeasible[k])), ns, ns)
+        w.write_message("/lfo/intruders", msg.Intruders(
+            step=k, position=rec.intruder_pos[k].reshape(-1), mode=rec.intruder_mode[k].tolist()), ns, ns)
+        w.write_message("/lfo/observation", msg.Observation(
+            step=k, z=rec.z[k].reshape(-1), e_hat=rec.e_hat[k].reshape(-1)), ns, ns)
+        w.write_message("/defenders", PosesInFrame(
+            timestamp=_stamp(ns), frame_id=FRAME,
+            poses=[Pose(position=Vector3(x=x, y=y), orientation=_yaw(th)) for x, y, th in rec.pose[k]]), ns, ns)
+        if k % scene_every == 0:
+            text = label(k) if label is not None else f"{policy}: {CONTROLLERS[j]}"
+            w.write_message("/scene", _scene(cfg, rec, k, ns, text), ns, ns)
+    w.finish()
+    return fh.getvalue()
 
 
 def _fail(path: Path, problem: str) -> EpisodeFileError:
@@ -194,14 +202,15 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
     return "" if a == b else prefix.rstrip(".")
 
 
-def read_mission(path: str | Path, cfg: Config | None = None) -> MissionFile:
-    """Read a mission written by :func:`write_mission`.  With ``cfg``, the file must have
-    been written under the same params.  Raises :class:`EpisodeFileError` naming the
-    file and the problem (truncated or corrupted file, missing channel, other params,
+def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None = None) -> MissionFile:
+    """Read a mission written by :func:`write_mission` (from ``data``, the file's bytes,
+    when given: ``path`` then only names it).  With ``cfg``, the file must have been
+    written under the same params.  Raises :class:`EpisodeFileError` naming the file
+    and the problem (truncated or corrupted file, missing channel, other params,
     inconsistent steps)."""
     path = Path(path)
     try:
-        with open(path, "rb") as fh:
+        with (open(path, "rb") if data is None else io.BytesIO(data)) as fh:
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
             summary = reader.get_summary()
             if summary is None:

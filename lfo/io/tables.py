@@ -120,18 +120,46 @@ def split_missions(tbl: pa.Table) -> list[tuple[int, pa.Table]]:
     return [(int(m[s]), tbl.slice(s, e - s)) for s, e in zip(starts, ends)]
 
 
+def _observations(tbl: pa.Table, n_robots: int, n_intruders: int) -> list[MissionObservations]:
+    return [MissionObservations(mission, part.column("episode").to_numpy(), xy_columns(part, "z", n_robots),
+                                xy_columns(part, "e_hat", n_intruders)) for mission, part in split_missions(tbl)]
+
+
+class ObservationReader:
+    """The observations table, read a few missions at a time (row groups are skipped by
+    their statistics), so that a stage need not hold the whole data set."""
+
+    def __init__(self, path: str | Path, n_robots: int, n_intruders: int):
+        self.path, self.n_robots, self.n_intruders = Path(path), n_robots, n_intruders
+        try:
+            names = pq.read_schema(self.path).names
+        except (OSError, pa.ArrowException) as exc:
+            raise ValueError(f"{path}: cannot read parquet table: {exc}") from exc
+        missing = [c for c in [f"z_x_{n_robots - 1}", f"e_hat_y_{n_intruders - 1}", "mission", "step"]
+                   if c not in names]
+        if missing:
+            raise ValueError(f"{path}: missing column {missing[0]} (written for another team size?)")
+        m = read_table(self.path, ["mission"]).column("mission").to_numpy()
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(m)) + 1]) if len(m) else np.zeros(0, int)
+        #: mission ids in file order, and their numbers of steps
+        self.missions = [int(x) for x in m[starts]]
+        self.lengths = dict(zip(self.missions, np.diff(np.append(starts, len(m))).tolist()))
+        if len(set(self.missions)) != len(self.missions):
+            raise ValueError(f"{path}: the rows of a mission are not contiguous")
+
+    def read(self, missions: list[int]) -> list[MissionObservations]:
+        """The given missions, in file order."""
+        try:
+            tbl = pq.read_table(self.path, filters=[("mission", "in", [int(x) for x in missions])])
+        except (OSError, pa.ArrowException) as exc:
+            raise ValueError(f"{self.path}: cannot read parquet table: {exc}") from exc
+        return _observations(tbl, self.n_robots, self.n_intruders)
+
+
 def read_observations(path: str | Path, n_robots: int, n_intruders: int) -> list[MissionObservations]:
-    """The imitator's view, mission by mission."""
-    tbl = read_table(path)
-    missing = [c for c in [f"z_x_{n_robots - 1}", f"e_hat_y_{n_intruders - 1}", "mission", "step"]
-               if c not in tbl.column_names]
-    if missing:
-        raise ValueError(f"{path}: missing column {missing[0]} (written for another team size?)")
-    out = []
-    for mission, part in split_missions(tbl):
-        out.append(MissionObservations(mission, part.column("episode").to_numpy(),
-                                       xy_columns(part, "z", n_robots), xy_columns(part, "e_hat", n_intruders)))
-    return out
+    """The imitator's view, mission by mission (all of it: see :class:`ObservationReader`)."""
+    reader = ObservationReader(path, n_robots, n_intruders)
+    return reader.read(reader.missions)
 
 
 def read_truth_column(path: str | Path, column: str) -> dict[int, np.ndarray]:
@@ -141,7 +169,8 @@ def read_truth_column(path: str | Path, column: str) -> dict[int, np.ndarray]:
 
 
 def write_labels(path: str | Path, labels, cfg: Config, method: str) -> None:
-    """data/labels/labels.parquet: one row group per mission (atomic)."""
+    """data/labels/labels.parquet: one row group per mission (atomic).  ``labels`` may be
+    a generator: each mission is written as it comes."""
     from ..controllers import CONTROLLERS
     from .atomic import atomic_path
     cols = label_columns(cfg.team.n_robots)
