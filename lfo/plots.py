@@ -165,20 +165,25 @@ def ablation(path: str | Path, sweep, rows) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.6), squeeze=False)
     numeric = sweep.plot_x != "label"
     xs = [float(r.point.value(sweep.plot_x)) for r in rows] if numeric else list(range(len(rows)))
+    span = (max(xs) - min(xs)) or 1.0
     for ax, (title, cols) in zip(axes[0], panels):
-        for c in cols:
+        for i, c in enumerate(cols):
             ys = np.array([np.nan if r.values[c] is None else r.values[c] for r in rows], float)
             ci = [r.intervals[c] for r in rows]
-            if any(v is not None for v in ci):
+            if any(v is not None for v in ci):  # dodge the series so that the bars do not overlap
+                shift = (i - (len(cols) - 1) / 2) * 0.025
+                xd = [x * (1 + shift) for x in xs] if numeric and sweep.log_x else [x + shift * span for x in xs]
                 lo = np.array([y - v[0] if v else 0.0 for y, v in zip(ys, ci)])
                 hi = np.array([v[1] - y if v else 0.0 for y, v in zip(ys, ci)])
-                ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=c)
+                ax.errorbar(xd, ys, yerr=[lo, hi], marker="o", capsize=3, label=c)
             else:
                 ax.plot(xs, ys, marker="o", label=c)
         if numeric:
             ax.set_xlabel(sweep.plot_x)
             if sweep.log_x:
                 ax.set_xscale("log")
+            ax.set_xticks(xs, [f"{x:g}" for x in xs])
+            ax.minorticks_off()
         else:
             ax.set_xticks(xs, [r.point.label for r in rows], rotation=20, ha="right", fontsize=8)
         ax.set_title(title, fontsize=10)

@@ -15,7 +15,9 @@ A sweep file::
     columns:                      # the table: a name per metric, "<metrics file>:<dotted key>"
       - {name: smoothed, metric: "reports/label/metrics.json:smoothed.accuracy"}
       - {name: Phi_IMM, metric: "...:policies.phi_imm.mission_performance",
-         ci: "...:policies.phi_imm.ci95"}            # optional [low, high] interval
+         wilson: ["...:policies.phi_imm.thwarted", "...:policies.phi_imm.breached"]}
+                                  # optional: a Wilson 95% interval from (successes, failures)
+                                  # (dvc exp show drops list-valued metrics such as ci95)
     plot:
       x: noise.sigma_z            # a swept key (numeric axis) or "label" (categories)
       log_x: true
@@ -37,6 +39,7 @@ from typing import Any, Mapping
 import yaml
 
 from . import config
+from .metrics import wilson_interval
 
 _TOP = {"study", "question", "stages", "base", "vary", "points", "columns", "plot"}
 _PLOT = {"x", "log_x", "panels"}
@@ -50,7 +53,7 @@ class SweepError(ValueError):
 class Column:
     name: str
     metric: str  # "<metrics file>:<dotted key>"
-    ci: str | None = None
+    wilson: tuple[str, str] | None = None  # (successes, failures) metrics of a Wilson interval
 
 
 @dataclass(frozen=True)
@@ -173,12 +176,15 @@ def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
                   if len({_format(p.value(k)) for p in points}) > 1)
     columns = []
     for i, c in enumerate(raw["columns"] or []):
-        if not isinstance(c, dict) or set(c) - {"name", "metric", "ci"} or not {"name", "metric"} <= set(c):
-            raise SweepError(f"{path}: columns[{i}] must be {{name, metric[, ci]}}")
-        for key in ("metric", "ci"):
-            if key in c and ":" not in str(c[key]):
-                raise SweepError(f"{path}: columns[{i}].{key} {c[key]!r} must be '<metrics file>:<dotted key>'")
-        columns.append(Column(str(c["name"]), str(c["metric"]), c.get("ci")))
+        if not isinstance(c, dict) or set(c) - {"name", "metric", "wilson"} or not {"name", "metric"} <= set(c):
+            raise SweepError(f"{path}: columns[{i}] must be {{name, metric[, wilson]}}")
+        w = c.get("wilson")
+        if w is not None and (not isinstance(w, list) or len(w) != 2):
+            raise SweepError(f"{path}: columns[{i}].wilson must be [successes metric, failures metric]")
+        for spec in [c["metric"], *(w or [])]:
+            if ":" not in str(spec):
+                raise SweepError(f"{path}: columns[{i}]: {spec!r} must be '<metrics file>:<dotted key>'")
+        columns.append(Column(str(c["name"]), str(c["metric"]), tuple(map(str, w)) if w else None))
     names = [c.name for c in columns]
     plot = raw["plot"] or {}
     if set(plot) - _PLOT:
@@ -256,8 +262,11 @@ def gather(sweep: Sweep, exp_show: list[dict]) -> list[Row]:
         for c in sweep.columns:
             v = _lookup(data, c.metric)
             values[c.name] = float(v) if isinstance(v, (int, float)) else None
-            ci = _lookup(data, c.ci) if c.ci else None
-            intervals[c.name] = (float(ci[0]), float(ci[1])) if isinstance(ci, list) and len(ci) == 2 else None
+            intervals[c.name] = None
+            if c.wilson:
+                k, f = (_lookup(data, spec) for spec in c.wilson)
+                if isinstance(k, (int, float)) and isinstance(f, (int, float)):
+                    intervals[c.name] = wilson_interval(int(k), int(k) + int(f))
         rows.append(Row(p, name, data.get("rev"), values, intervals))
     if missing:
         raise SweepError(f"{sweep.path}: no finished experiment for {', '.join(missing)} "
@@ -300,14 +309,14 @@ def csv_rows(sweep: Sweep, rows: list[Row]) -> tuple[list[str], list[list[Any]]]
     header = ["point", "experiment", *sweep.swept]
     for c in sweep.columns:
         header.append(c.name)
-        if c.ci:
+        if c.wilson:
             header += [f"{c.name}_lo", f"{c.name}_hi"]
     out = []
     for r in rows:
         line: list[Any] = [r.point.label, r.experiment, *(_format(r.point.value(k)) for k in sweep.swept)]
         for c in sweep.columns:
             line.append(r.values[c.name])
-            if c.ci:
+            if c.wilson:
                 line += list(r.intervals[c.name] or (None, None))
         out.append(line)
     return header, out

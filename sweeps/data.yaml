@@ -13,9 +13,9 @@ columns:
   - {name: Phi_GT imitation, metric: "reports/evaluate/metrics.json:policies.phi_gt.imitation_accuracy"}
   - {name: Phi_IMM imitation, metric: "reports/evaluate/metrics.json:policies.phi_imm.imitation_accuracy"}
   - {name: Phi_GT mission, metric: "reports/evaluate/metrics.json:policies.phi_gt.mission_performance",
-     ci: "reports/evaluate/metrics.json:policies.phi_gt.ci95"}
+     wilson: ["reports/evaluate/metrics.json:policies.phi_gt.thwarted", "reports/evaluate/metrics.json:policies.phi_gt.breached"]}
   - {name: Phi_IMM mission, metric: "reports/evaluate/metrics.json:policies.phi_imm.mission_performance",
-     ci: "reports/evaluate/metrics.json:policies.phi_imm.ci95"}
+     wilson: ["reports/evaluate/metrics.json:policies.phi_imm.thwarted", "reports/evaluate/metrics.json:policies.phi_imm.breached"]}
   - {name: expert mission, metric: "reports/evaluate/metrics.json:policies.expert.mission_performance"}
 plot:
   x: mission.n_missions

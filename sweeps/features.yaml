@@ -17,7 +17,7 @@ columns:
   - {name: Phi_GT imitation, metric: "reports/evaluate/metrics.json:policies.phi_gt.imitation_accuracy"}
   - {name: Phi_IMM imitation, metric: "reports/evaluate/metrics.json:policies.phi_imm.imitation_accuracy"}
   - {name: Phi_IMM mission, metric: "reports/evaluate/metrics.json:policies.phi_imm.mission_performance",
-     ci: "reports/evaluate/metrics.json:policies.phi_imm.ci95"}
+     wilson: ["reports/evaluate/metrics.json:policies.phi_imm.thwarted", "reports/evaluate/metrics.json:policies.phi_imm.breached"]}
 plot:
   x: label
   panels:

@@ -14,9 +14,9 @@ columns:
   - {name: Phi_IMM validation, metric: "reports/train/imm.json:validation_accuracy_vs_truth"}
   - {name: Phi_IMM imitation, metric: "reports/evaluate/metrics.json:policies.phi_imm.imitation_accuracy"}
   - {name: Phi_IMM mission, metric: "reports/evaluate/metrics.json:policies.phi_imm.mission_performance",
-     ci: "reports/evaluate/metrics.json:policies.phi_imm.ci95"}
+     wilson: ["reports/evaluate/metrics.json:policies.phi_imm.thwarted", "reports/evaluate/metrics.json:policies.phi_imm.breached"]}
   - {name: expert mission, metric: "reports/evaluate/metrics.json:policies.expert.mission_performance",
-     ci: "reports/evaluate/metrics.json:policies.expert.ci95"}
+     wilson: ["reports/evaluate/metrics.json:policies.expert.thwarted", "reports/evaluate/metrics.json:policies.expert.breached"]}
 plot:
   x: noise.sigma_z
   log_x: true

@@ -3,6 +3,7 @@ file gets, and gathering rows from `dvc exp show --json` output."""
 import pytest
 
 from lfo import sweep as sw
+from lfo.metrics import wilson_interval
 
 from .conftest import ROOT
 
@@ -16,7 +17,7 @@ vary: {noise.sigma_z: [0.01, 0.02], train.features: [[team, intruders], [team]]}
 columns:
   - {name: acc, metric: "reports/label/metrics.json:smoothed.accuracy"}
   - {name: mp, metric: "reports/evaluate/metrics.json:policies.phi_imm.mission_performance",
-     ci: "reports/evaluate/metrics.json:policies.phi_imm.ci95"}
+     wilson: ["reports/evaluate/metrics.json:policies.phi_imm.thwarted", "reports/evaluate/metrics.json:policies.phi_imm.breached"]}
 plot: {x: noise.sigma_z}
 """
 
@@ -39,7 +40,7 @@ def test_grid_expands_to_named_points_with_override_syntax(tmp_path):
     (("noise.sigma_z:", "noise.sigma_zz:"), "'noise.sigma_zz' is not a key of params.yaml"),
     (("[0.01, 0.02]", "[0.01, -0.02]"), "noise.sigma_z"),
     (("plot: {x: noise.sigma_z}", "plot: {x: imm.method}"), "plot.x"),
-    (("metrics.json:smoothed", "metrics.json smoothed"), "columns\\[0\\].metric"),
+    (("metrics.json:smoothed", "metrics.json smoothed"), "columns\\[0\\]: .*dotted key"),
     (("stages: [label]\n", ""), "missing key 'stages'"),
 ])
 def test_bad_definitions_name_the_file_and_the_key(tmp_path, change, message):
@@ -56,7 +57,8 @@ def _exp(name, sigma, acc, features=("team",), ts="2026-12-13T10:00:00"):
                                             "train": {"features": list(features)}}}},
         "metrics": {"reports/label/metrics.json": {"data": {"smoothed": {"accuracy": acc}}},
                     "reports/evaluate/metrics.json": {"data": {"policies": {"phi_imm": {
-                        "mission_performance": 0.9, "ci95": [0.8, 0.95]}}}}}}}]}
+                        "mission_performance": 0.9, "thwarted": 90, "breached": 10,
+                        "ci95": [0.83, 0.94]}}}}}}}]}  # dvc exp show drops lists; wilson recomputes it
 
 
 def test_gather_builds_one_row_per_point_and_refuses_gaps(tmp_path):
@@ -68,10 +70,11 @@ def test_gather_builds_one_row_per_point_and_refuses_gaps(tmp_path):
     old = _exp("demo-0", 0.01, 0.0, feats[0], ts="2026-01-01T00:00:00")
     rows = sw.gather(s, [{"experiments": exps}, {"experiments": [old]}])
     assert [r.values["acc"] for r in rows] == [0.5, 0.6, 0.7, 0.8]
-    assert rows[0].intervals["mp"] == (0.8, 0.95)
+    lo, hi = wilson_interval(90, 100)
+    assert rows[0].intervals["mp"] == (lo, hi) and 0.82 < lo < 0.83 and 0.94 < hi < 0.95
     header, cells = sw.table(s, rows)
     assert header == ["point", "noise.sigma_z", "train.features", "acc", "mp"]
-    assert cells[3][-1] == "0.900 [0.800, 0.950]"
+    assert cells[3][-1] == f"0.900 [{lo:.3f}, {hi:.3f}]"
     with pytest.raises(sw.SweepError, match="no finished experiment for demo-3"):
         sw.gather(s, [{"experiments": exps[:3]}])
     wrong = [*exps[:3], _exp("demo-3", 0.04, 0.8, feats[3])]

@@ -25,9 +25,14 @@ def dvc(*args: str, check: bool = True) -> str:
     return out.stdout
 
 
-def finished_experiments() -> set[str]:
-    """Names of the experiments of the current commit."""
-    return {line.strip() for line in dvc("exp", "list", "--name-only").splitlines() if line.strip()}
+def finished_experiments(baseline: str = "HEAD") -> set[str]:
+    """Names of the finished experiments of a baseline commit."""
+    return {line.strip() for line in dvc("exp", "list", "--rev", baseline, "--name-only").splitlines()
+            if line.strip()}
+
+
+def head() -> str:
+    return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
 
 
 def queue_busy() -> bool:
@@ -61,7 +66,8 @@ def run(args) -> int:
             {n for n in names if names.count(n) > 1})))
     if queue_busy():
         raise RuntimeError("the DVC experiment queue is busy (`dvc queue status`); wait or `dvc queue kill`")
-    stale = sorted(finished_experiments() & set(names))
+    baseline = head()  # the experiments hang off this commit, even if HEAD moves meanwhile
+    stale = sorted(finished_experiments(baseline) & set(names))
     if stale:
         dvc("exp", "remove", *stale)
     for s in sweeps:
@@ -78,14 +84,15 @@ def run(args) -> int:
     done: set[str] = set()
     while True:
         time.sleep(args.poll)
-        now = finished_experiments() & set(names)
+        now = finished_experiments(baseline) & set(names)
         bar.update(len(now - done))
         done = now
         if done == set(names) or (worker.poll() is not None and not queue_busy()):
             break
     bar.close()
     worker.wait()
-    failed = [n for n in names if n not in finished_experiments()]
+    finished = finished_experiments(baseline)
+    failed = [n for n in names if n not in finished]
     if failed:
         for n in failed:
             print(f"lfo sweep: experiment {n} failed; its log (`dvc queue logs {n}`):\n"
