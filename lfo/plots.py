@@ -179,7 +179,7 @@ def ablation(path: str | Path, sweep, rows) -> None:
             else:
                 ax.plot(xs, ys, marker="o", label=c)
         if numeric:
-            ax.set_xlabel(sweep.plot_x)
+            ax.set_xlabel(sweep.x_label)
             if sweep.log_x:
                 ax.set_xscale("log")
             ax.set_xticks(xs, [f"{x:g}" for x in xs])
@@ -189,5 +189,7 @@ def ablation(path: str | Path, sweep, rows) -> None:
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"{sweep.study}: {sweep.question}", fontsize=9, wrap=True)
+    import textwrap
+    lines = textwrap.wrap(f"{sweep.study}: {sweep.question}", 60 * len(panels))
+    fig.suptitle("\n".join(lines), fontsize=9, y=1.0 + 0.045 * len(lines))
     _save(fig, path)

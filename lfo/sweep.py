@@ -20,6 +20,7 @@ A sweep file::
                                   # (dvc exp show drops list-valued metrics such as ci95)
     plot:
       x: noise.sigma_z            # a swept key (numeric axis) or "label" (categories)
+      x_label: sigma_z [m]        # optional axis title (default: x)
       log_x: true
       panels: {"Inference accuracy": [smoothed, ...]}  # one subplot per panel
 
@@ -42,7 +43,7 @@ from . import config
 from .metrics import wilson_interval
 
 _TOP = {"study", "question", "stages", "base", "vary", "points", "columns", "plot"}
-_PLOT = {"x", "log_x", "panels"}
+_PLOT = {"x", "x_label", "log_x", "panels"}
 
 
 class SweepError(ValueError):
@@ -77,6 +78,7 @@ class Sweep:
     swept: tuple[str, ...]  # the keys that differ between points
     columns: tuple[Column, ...]
     plot_x: str
+    x_label: str
     log_x: bool
     panels: tuple[tuple[str, tuple[str, ...]], ...]
 
@@ -202,7 +204,7 @@ def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
     if isinstance(stages, str):
         stages = [stages]
     return Sweep(str(path), study, str(raw["question"]).strip(), tuple(stages), tuple(points), swept,
-                 tuple(columns), x, bool(plot.get("log_x", False)), tuple(panels))
+                 tuple(columns), x, str(plot.get("x_label", x)), bool(plot.get("log_x", False)), tuple(panels))
 
 
 # --------------------------------------------------------------------- gathering
@@ -240,6 +242,7 @@ class Row:
     rev: str | None
     values: dict[str, float | None]
     intervals: dict[str, tuple[float, float] | None]
+    params: dict  # the experiment's params.yaml
 
 
 def gather(sweep: Sweep, exp_show: list[dict]) -> list[Row]:
@@ -267,7 +270,7 @@ def gather(sweep: Sweep, exp_show: list[dict]) -> list[Row]:
                 k, f = (_lookup(data, spec) for spec in c.wilson)
                 if isinstance(k, (int, float)) and isinstance(f, (int, float)):
                     intervals[c.name] = wilson_interval(int(k), int(k) + int(f))
-        rows.append(Row(p, name, data.get("rev"), values, intervals))
+        rows.append(Row(p, name, data.get("rev"), values, intervals, params))
     if missing:
         raise SweepError(f"{sweep.path}: no finished experiment for {', '.join(missing)} "
                          f"(run `lfo sweep {sweep.path}`)")

@@ -8,6 +8,8 @@
   and ``pipeline``: one id shared by all stages of one pipeline execution
   (``LFO_PIPELINE_ID`` if set, else a hash of the git commit, params.yaml and the DVC
   experiment name), so that the UI finds them together (search ``tags.pipeline = '...'``).
+* ``lfo compare`` adds one run per sweep experiment (tag ``stage = sweep``, ``study``,
+  ``dvc_exp``) with all its params and the study's metrics.
 * ``LFO_TRACKING=0`` turns tracking off (the stage still writes its outputs).
 """
 from __future__ import annotations
@@ -103,6 +105,40 @@ class _Run:
             self.mlflow.log_artifact(str(path))
 
 
+def _open_store(mlflow) -> Path:
+    root = repo_root()
+    mlflow.set_tracking_uri(tracking_uri())
+    if mlflow.get_experiment_by_name(EXPERIMENT) is None:
+        art = None if os.environ.get("MLFLOW_TRACKING_URI") else (root / "mlartifacts").as_uri()
+        mlflow.create_experiment(EXPERIMENT, artifact_location=art)
+    mlflow.set_experiment(EXPERIMENT)
+    return root
+
+
+def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mapping[str, Any],
+                    metrics: Mapping[str, Any]) -> bool:
+    """One MLflow run per finished sweep experiment (tag ``stage = sweep``): all its
+    params flattened and the study's metrics, so that the UI's compare view has every
+    point even when the DVC run-cache restored a stage instead of running it.  Logged
+    once per (experiment, commit); returns whether a run was written."""
+    if os.environ.get("LFO_TRACKING", "1") == "0":
+        return False
+    import mlflow
+    _open_store(mlflow)
+    exp = mlflow.get_experiment_by_name(EXPERIMENT)
+    key = f"{experiment}@{rev or 'unknown'}"
+    if mlflow.search_runs([exp.experiment_id], f"tags.sweep_point = '{key}'", output_format="list"):
+        return False
+    with mlflow.start_run(run_name=experiment, tags={"stage": "sweep", "study": study, "dvc_exp": experiment,
+                                                     "dvc_rev": rev or "unknown", "sweep_point": key}):
+        flat = {k: str(v) for k, v in flatten(params).items()}
+        items = list(flat.items())
+        for i in range(0, len(items), 100):  # mlflow's batch limit
+            mlflow.log_params(dict(items[i:i + 100]))
+        mlflow.log_metrics(numeric(metrics))
+    return True
+
+
 @contextlib.contextmanager
 def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = "params.yaml") -> Iterator[Any]:
     """An MLflow run for one stage execution, with ``params`` logged flattened."""
@@ -111,13 +147,7 @@ def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = "
         return
     import mlflow
 
-    root = repo_root()
-    mlflow.set_tracking_uri(tracking_uri())
-    exp = mlflow.get_experiment_by_name(EXPERIMENT)
-    if exp is None:
-        art = None if os.environ.get("MLFLOW_TRACKING_URI") else (root / "mlartifacts").as_uri()
-        mlflow.create_experiment(EXPERIMENT, artifact_location=art)
-    mlflow.set_experiment(EXPERIMENT)
+    root = _open_store(mlflow)
     tags = {"stage": stage, "git_commit": git_commit(root),
             "pipeline": pipeline_id(root, root / Path(params_path).name)}
     for env, tag in (("DVC_EXP_NAME", "dvc_exp"), ("DVC_EXP_BASELINE_REV", "dvc_baseline")):

@@ -5,8 +5,12 @@ stages: [evaluate]
 base:
   mission.episodes_per_mission: 10   # 10 episodes per mission, so that n_missions x 10 = 50 ... 1000
   evaluate.n_missions: 6             # 120 evaluation episodes per policy
-vary:
-  mission.n_missions: [5, 10, 25, 50, 100]
+points:
+  - {label: "50 episodes", set: {mission.n_missions: 5}}
+  - {label: "100 episodes", set: {mission.n_missions: 10}}
+  - {label: "250 episodes", set: {mission.n_missions: 25}}
+  - {label: "500 episodes", set: {mission.n_missions: 50}}
+  - {label: "1000 episodes", set: {mission.n_missions: 100}}
 columns:
   - {name: Phi_GT validation, metric: "reports/train/gt.json:validation_accuracy"}
   - {name: Phi_IMM validation, metric: "reports/train/imm.json:validation_accuracy_vs_truth"}
@@ -19,6 +23,7 @@ columns:
   - {name: expert mission, metric: "reports/evaluate/metrics.json:policies.expert.mission_performance"}
 plot:
   x: mission.n_missions
+  x_label: demonstration missions (10 episodes each)
   log_x: true
   panels:
     "Accuracy vs the expert's choice": [Phi_GT validation, Phi_IMM validation, Phi_GT imitation, Phi_IMM imitation]

@@ -19,6 +19,7 @@ columns:
      wilson: ["reports/evaluate/metrics.json:policies.expert.thwarted", "reports/evaluate/metrics.json:policies.expert.breached"]}
 plot:
   x: noise.sigma_z
+  x_label: observation noise sigma_z [m]
   log_x: true
   panels:
     "Inference accuracy (labels vs the true controller)": [online MAP, smoothed, Viterbi]

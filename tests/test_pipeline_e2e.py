@@ -149,3 +149,9 @@ def test_a_two_point_sweep_queues_runs_and_compares(repo):
         runs = client.search_runs([exp.experiment_id], f"tags.dvc_exp = '{name}' and tags.stage = 'label'")
         assert len(runs) == 1 and runs[0].data.params["imm.stay_probability"] == value
         assert "smoothed.accuracy" in runs[0].data.metrics
+    # one summary run per sweep point, however DVC's run-cache served its stages; not
+    # duplicated by the second compare
+    sweep_runs = client.search_runs([exp.experiment_id], "tags.stage = 'sweep' and tags.study = 'tiny'")
+    assert sorted(r.data.tags["dvc_exp"] for r in sweep_runs) == ["tiny-0", "tiny-1"]
+    for r in sweep_runs:
+        assert r.data.params["imm.stay_probability"] in ("0.9", "0.999") and "smoothed" in r.data.metrics

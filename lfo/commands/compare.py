@@ -35,6 +35,7 @@ def run(args) -> int:
     from .. import plots
     from .. import sweep as sw
     from ..io.atomic import write_text
+    from ..tracking import log_sweep_point
     from .sweep import dvc
     sweeps = [sw.load(path, args.params) for path in args.sweeps]
     if args.exp_json:
@@ -53,7 +54,15 @@ def run(args) -> int:
                                                  *(sw._format(r.point.value(k)) for k in keys)] for r in rows]))
         write_text(folder / "sweep.yaml", Path(s.path).read_text())
         plots.ablation(folder / "plot.png", s, rows)
-        print(f"lfo compare: {s.study}: {len(rows)} points -> {folder}/table.md", file=sys.stderr)
+        logged = 0
+        for r in rows:
+            metrics = {k: v for k, v in r.values.items() if v is not None}
+            for k, ci in r.intervals.items():
+                if ci is not None:
+                    metrics[f"{k} lo"], metrics[f"{k} hi"] = ci
+            logged += log_sweep_point(s.study, r.experiment, r.rev, r.params, metrics)
+        print(f"lfo compare: {s.study}: {len(rows)} points -> {folder}/table.md"
+              f" ({logged} new MLflow sweep runs)", file=sys.stderr)
         print(sw.markdown_table(s, rows))
     write_index(out)
     return 0
