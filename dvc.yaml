@@ -237,7 +237,11 @@ stages:
     cmd: python stages/evaluate.py
     deps:
       - stages/evaluate.py
-      - data/observations/truth.parquet
+      # the whole directory, though evaluate reads only truth.parquet: a dep on a file
+      # inside another stage's directory output makes DVC 3.67 fail an experiment whose
+      # every stage the run-cache restores, when the baseline's outputs are not in the
+      # cache (e.g. a sweep point repeated across studies, in a fresh clone)
+      - data/observations
       - data/models/gt
       - data/models/imm
       - reports/train/gt.json
