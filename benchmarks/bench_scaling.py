@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -73,7 +74,9 @@ def episode_curve(cfg, sizes, workdir: Path):
         row["steps"] = json.loads((d / "sim.json").read_text())["steps"]
         rows.append(row)
         print(f"  {row['episodes']:>6d} episodes done", file=sys.stderr)
-        subprocess.run(["rm", "-rf", f"{d}/episodes", f"{d}/obs", f"{d}/labels.parquet"])
+        for big in ("episodes", "obs"):  # the next size needs the disk more than these
+            shutil.rmtree(d / big)
+        (d / "labels.parquet").unlink()
     return rows
 
 

@@ -26,6 +26,7 @@ from .metrics import accuracy_report, wilson_interval
 from .mission import EVALUATION, MissionRecord, run_mission, summarize
 from .parallel import imap_ordered
 from .policies import RandomPolicy, fit_switch_rate, switching_intervals
+from .simulate import mission_path
 
 POLICIES = ("expert", "phi_gt", "phi_imm", "phi_rand")
 
@@ -79,11 +80,12 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
     summaries: dict[str, list] = {p: [] for p in POLICIES}
     choices: dict[str, list] = {p: [] for p in POLICIES}
     kept = None
+    ecfg = evaluation_config(cfg)
     run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
     for (name, mission), (rec, data) in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate")):
         if data is not None:
-            write_bytes(Path(out_dir) / name / f"mission_{mission:04d}.mcap", data)
-        summaries[name].append(summarize(rec, evaluation_config(cfg)))
+            write_bytes(mission_path(Path(out_dir) / name, mission), data)
+        summaries[name].append(summarize(rec, ecfg))
         choices[name].append((rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
                               int(rec.barrier_intervened.sum())))
         if keep == (name, mission):

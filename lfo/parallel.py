@@ -71,10 +71,9 @@ def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None =
     keeps the inputs out of memory too); ``total`` sizes the bar when it has no len()."""
     total = len(items) if hasattr(items, "__len__") else total
     bar = tqdm(total=total, desc=desc, unit=unit, disable=desc is None, leave=False)
-    local = (total is not None and total <= 1) or (
-        workers is not None and workers <= 1 and not os.environ.get(SCHEDULER_ENV))
+    single = total is not None and total <= 1
     try:
-        with contextlib.nullcontext((None, 1)) if local else executor(workers) as (ex, n):
+        with contextlib.nullcontext((None, 1)) if single else executor(workers) as (ex, n):
             if ex is None:
                 for it in items:
                     yield fn(it)

@@ -91,13 +91,6 @@ def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
     return out
 
 
-def saturate_norm(u: np.ndarray, limit: float) -> np.ndarray:
-    """sat(u): scale each robot's velocity so that its norm is at most ``limit`` (a copy)."""
-    norm = np.linalg.norm(u, axis=-1, keepdims=True)
-    scale = np.minimum(1.0, limit / np.maximum(norm, 1e-300))
-    return u * scale
-
-
 class BarrierQP(NamedTuple):
     """The barrier QP  min ||u - u_nom||^2  s.t.  A u <= b  (u flattened robot-major)."""
 
@@ -184,8 +177,8 @@ def _nominal_is_safe(u: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Aren
             h = dx * dx + dy * dy - r2
             if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > g * h ** 3:
                 return False
-    m, wg = barrier.wall_margin, barrier.wall_gamma
-    x1, x0, y1, y0 = arena.x_max - m, arena.x_min + m, arena.y_max - m, arena.y_min + m
+    wg = barrier.wall_gamma
+    (x1, y1), (x0, y0) = (lim.tolist() for lim in _wall_limits(barrier, arena))
     for (x, y), (ux, uy) in zip(P, U):
         if (ux > wg * (x1 - x) ** 3 or -ux > wg * (x - x0) ** 3
                 or uy > wg * (y1 - y) ** 3 or -uy > wg * (y - y0) ** 3):

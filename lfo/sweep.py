@@ -62,10 +62,10 @@ class Point:
     index: int
     label: str
     overrides: tuple[tuple[str, Any], ...]  # base then the point's own, in order
-    resolved: tuple[tuple[str, Any], ...] = ()  # every key any point sets, as this point has it
+    resolved: tuple[tuple[str, Any], ...]  # every key any point sets, as this point has it
 
     def value(self, key: str) -> Any:
-        return dict(self.resolved).get(key, dict(self.overrides).get(key))
+        return dict(self.resolved).get(key)
 
 
 @dataclass(frozen=True)
@@ -174,8 +174,7 @@ def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
         except config.ConfigError as exc:
             raise SweepError(str(exc)) from exc
         points.append(Point(i, label, tuple(merged.items()), tuple((k, _get(full, k)) for k in every)))
-    swept = tuple(k for k in dict.fromkeys(k for p in points for k, _ in p.overrides)
-                  if len({_format(p.value(k)) for p in points}) > 1)
+    swept = tuple(k for k in every if len({_format(p.value(k)) for p in points}) > 1)
     columns = []
     for i, c in enumerate(raw["columns"] or []):
         if not isinstance(c, dict) or set(c) - {"name", "metric", "wilson"} or not {"name", "metric"} <= set(c):
@@ -211,12 +210,7 @@ def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
 def _lookup(data: Mapping[str, Any], spec: str) -> Any:
     """``"<file>:<a.b.c>"`` in one experiment's ``data`` of ``dvc exp show --json``."""
     file, _, dotted = spec.partition(":")
-    node: Any = ((data.get("metrics") or {}).get(file) or {}).get("data")
-    for part in dotted.split("."):
-        if not isinstance(node, Mapping) or part not in node:
-            return None
-        node = node[part]
-    return node
+    return _get(((data.get("metrics") or {}).get(file) or {}).get("data"), dotted)
 
 
 def experiments(exp_show: list[dict]) -> dict[str, dict]:
@@ -307,19 +301,26 @@ def markdown(sweep: Sweep, rows: list[Row]) -> str:
     return "\n".join(out)
 
 
-def csv_rows(sweep: Sweep, rows: list[Row]) -> tuple[list[str], list[list[Any]]]:
-    """Unformatted numbers for the CSV (intervals as <name>_lo / <name>_hi)."""
-    header = ["point", "experiment", *sweep.swept]
+def row_numbers(sweep: Sweep, row: Row) -> dict[str, float | None]:
+    """A row's unformatted numbers by column name, intervals as <name>_lo / <name>_hi."""
+    out: dict[str, float | None] = {}
     for c in sweep.columns:
-        header.append(c.name)
+        out[c.name] = row.values[c.name]
         if c.wilson:
-            header += [f"{c.name}_lo", f"{c.name}_hi"]
-    out = []
-    for r in rows:
-        line: list[Any] = [r.point.label, r.experiment, *(_format(r.point.value(k)) for k in sweep.swept)]
-        for c in sweep.columns:
-            line.append(r.values[c.name])
-            if c.wilson:
-                line += list(r.intervals[c.name] or (None, None))
-        out.append(line)
-    return header, out
+            out[f"{c.name}_lo"], out[f"{c.name}_hi"] = row.intervals[c.name] or (None, None)
+    return out
+
+
+def csv_rows(sweep: Sweep, rows: list[Row]) -> tuple[list[str], list[list[Any]]]:
+    """Unformatted numbers for the CSV."""
+    numbers = [row_numbers(sweep, r) for r in rows]
+    header = ["point", "experiment", *sweep.swept, *(numbers[0] if numbers else [])]
+    return header, [[r.point.label, r.experiment, *(_format(r.point.value(k)) for k in sweep.swept), *n.values()]
+                    for r, n in zip(rows, numbers)]
+
+
+def points_rows(sweep: Sweep, rows: list[Row]) -> tuple[list[str], list[list[Any]]]:
+    """Every key any point sets, as each experiment had it, with its commit."""
+    keys = [k for k, _ in sweep.points[0].resolved]
+    return (["point", "experiment", "rev", *keys],
+            [[r.point.label, r.experiment, r.rev, *(_format(r.point.value(k)) for k in keys)] for r in rows])

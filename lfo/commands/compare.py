@@ -48,19 +48,12 @@ def run(args) -> int:
         folder = out / s.study
         write_text(folder / "table.md", sw.markdown(s, rows))
         write_text(folder / "table.csv", _csv(*sw.csv_rows(s, rows)))
-        keys = list(dict.fromkeys(k for p in s.points for k, _ in p.overrides))
-        write_text(folder / "points.csv", _csv(["point", "experiment", "rev", *keys],
-                                               [[r.point.label, r.experiment, r.rev,
-                                                 *(sw._format(r.point.value(k)) for k in keys)] for r in rows]))
+        write_text(folder / "points.csv", _csv(*sw.points_rows(s, rows)))
         write_text(folder / "sweep.yaml", Path(s.path).read_text())
         plots.ablation(folder / "plot.png", s, rows)
-        logged = 0
-        for r in rows:
-            metrics = {k: v for k, v in r.values.items() if v is not None}
-            for k, ci in r.intervals.items():
-                if ci is not None:
-                    metrics[f"{k} lo"], metrics[f"{k} hi"] = ci
-            logged += log_sweep_point(s.study, r.experiment, r.rev, r.params, metrics)
+        logged = sum(log_sweep_point(s.study, r.experiment, r.rev, r.params,
+                                     {k: v for k, v in sw.row_numbers(s, r).items() if v is not None})
+                     for r in rows)
         print(f"lfo compare: {s.study}: {len(rows)} points -> {folder}/table.md"
               f" ({logged} new MLflow sweep runs)", file=sys.stderr)
         print(sw.markdown_table(s, rows))

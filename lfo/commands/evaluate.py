@@ -15,8 +15,7 @@ def run(args) -> int:
     from ..io.tables import read_truth_column
     from ..tracking import stage_run
     cfg = config.load(args.params)
-    sections = ("seed", "arena", "robot", "barrier", "team", "regions", "intruders", "controllers", "expert",
-                "noise", "mission", "recording", "train", "evaluate")
+    sections = config.SIMULATION + ("train", "evaluate")
     with stage_run("evaluate", cfg.sections(sections), args.params) as tracker:
         t0 = time.perf_counter()
         demo = read_truth_column(args.truth, "controller")

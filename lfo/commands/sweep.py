@@ -31,10 +31,6 @@ def finished_experiments(baseline: str = "HEAD") -> set[str]:
             if line.strip()}
 
 
-def head() -> str:
-    return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-
-
 def queue_busy() -> bool:
     """Some task of the DVC queue is still queued or running."""
     for line in dvc("queue", "status").splitlines():
@@ -53,6 +49,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from .. import sweep as sw
+    from ..tracking import git_commit
     from . import compare
     sweeps = [sw.load(path, args.params) for path in args.sweeps]  # all checked before anything runs
     known = stage_names()
@@ -66,7 +63,9 @@ def run(args) -> int:
             {n for n in names if names.count(n) > 1})))
     if queue_busy():
         raise RuntimeError("the DVC experiment queue is busy (`dvc queue status`); wait or `dvc queue kill`")
-    baseline = head()  # the experiments hang off this commit, even if HEAD moves meanwhile
+    baseline = git_commit(Path.cwd())  # the experiments hang off this commit, even if HEAD moves
+    if baseline == "unknown":
+        raise RuntimeError("lfo sweep needs a git repository with a commit: DVC experiments hang off one")
     stale = sorted(finished_experiments(baseline) & set(names))
     if stale:
         dvc("exp", "remove", *stale)

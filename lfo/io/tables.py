@@ -111,13 +111,16 @@ def xy_columns(tbl: pa.Table, prefix: str, count: int) -> np.ndarray:
                      for i in range(count)], axis=1)
 
 
+def _runs(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends) of the runs of equal values in the mission column ``m``."""
+    bounds = np.flatnonzero(np.diff(m)) + 1
+    return np.concatenate([[0], bounds]).astype(int), np.concatenate([bounds, [len(m)]]).astype(int)
+
+
 def split_missions(tbl: pa.Table) -> list[tuple[int, pa.Table]]:
     """Rows grouped by mission, in file order (the table is written mission by mission)."""
     m = tbl.column("mission").to_numpy()
-    bounds = np.flatnonzero(np.diff(m)) + 1
-    starts = np.concatenate([[0], bounds])
-    ends = np.concatenate([bounds, [len(m)]])
-    return [(int(m[s]), tbl.slice(s, e - s)) for s, e in zip(starts, ends)]
+    return [(int(m[s]), tbl.slice(s, e - s)) for s, e in zip(*_runs(m))]
 
 
 def _observations(tbl: pa.Table, n_robots: int, n_intruders: int) -> list[MissionObservations]:
@@ -140,10 +143,10 @@ class ObservationReader:
         if missing:
             raise ValueError(f"{path}: missing column {missing[0]} (written for another team size?)")
         m = read_table(self.path, ["mission"]).column("mission").to_numpy()
-        starts = np.concatenate([[0], np.flatnonzero(np.diff(m)) + 1]) if len(m) else np.zeros(0, int)
+        starts, ends = _runs(m) if len(m) else (np.zeros(0, int), np.zeros(0, int))
         #: mission ids in file order, and their numbers of steps
         self.missions = [int(x) for x in m[starts]]
-        self.lengths = dict(zip(self.missions, np.diff(np.append(starts, len(m))).tolist()))
+        self.lengths = dict(zip(self.missions, (ends - starts).tolist()))
         if len(set(self.missions)) != len(self.missions):
             raise ValueError(f"{path}: the rows of a mission are not contiguous")
 
@@ -154,12 +157,6 @@ class ObservationReader:
         except (OSError, pa.ArrowException) as exc:
             raise ValueError(f"{self.path}: cannot read parquet table: {exc}") from exc
         return _observations(tbl, self.n_robots, self.n_intruders)
-
-
-def read_observations(path: str | Path, n_robots: int, n_intruders: int) -> list[MissionObservations]:
-    """The imitator's view, mission by mission (all of it: see :class:`ObservationReader`)."""
-    reader = ObservationReader(path, n_robots, n_intruders)
-    return reader.read(reader.missions)
 
 
 def read_truth_column(path: str | Path, column: str) -> dict[int, np.ndarray]:
