@@ -1,4 +1,5 @@
 import dataclasses
+import zlib
 
 import numpy as np
 import pytest
@@ -111,7 +112,7 @@ def test_infeasible_qp_stops_and_reports(cfg):
 def test_barrier_keeps_robots_apart_and_inside(cfg, attack):
     """Adversarial nominal commands through the whole robot model (SI -> unicycle, wheel
     limits, Euler): centres never closer than one diameter, bodies never outside."""
-    rng = np.random.default_rng(hash(attack) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(attack.encode()))  # hash() of a str varies per process
     d, a, rad = cfg.robot.projection_distance, cfg.arena, cfg.robot.diameter / 2
     worst = np.inf
     for rollout in range(6):
