@@ -18,13 +18,14 @@ robot:                      # GRITSbot-like differential drive
   wheel_speed_max: 12.5     # rad/s, each wheel clipped to +-this (= v_max / wheel_radius)
   projection_distance: 0.05 # m, SI point = centre + d * heading (near-identity diffeomorphism)
 
-barrier:                    # barrier certificates on the projected SI points (QP, exact solver)
+barrier:                    # barrier certificates (QP, exact solver): pairs on the projected SI points,
+                            # walls on the robot centres, plus the wheel limits (see README)
   gamma: 100.0              # 1/(m^6 s), pair constraint -2 dp.du <= gamma * h^3
   safety_radius: 0.22       # m between projected points: diameter + 2*projection_distance, so the
                             # robot centres stay >= one diameter apart whatever the headings
                             # (the Robotarium's SI example uses 0.17, which only guarantees 0.07 m)
-  wall_gamma: 40.0          # 1/(m^2 s), wall constraint n.u <= wall_gamma * h^3
-  wall_margin: 0.11         # m, projected point kept this far inside each wall (d + radius)
+  wall_gamma: 40.0          # 1/(m^2 s), wall constraint n.(dc/dt) <= wall_gamma * h^3 (c: robot centre)
+  wall_margin: 0.065        # m, robot centre kept this far inside each wall (>= radius 0.055)
 
 team:
   n_robots: 5               # defenders (expert and imitator teams alike)

@@ -17,10 +17,11 @@ from lfo.mission import World, run_mission
 from lfo.robotarium import QP_INFEASIBLE, QP_OK, BarrierResult, barrier_constraints
 
 
-def cvxopt_barrier(u_nom, p, barrier, arena):
-    """The Robotarium reference: cvxopt at loose tolerances, every step."""
+def cvxopt_barrier(u_nom, pose, barrier, arena, robot):
+    """The Robotarium reference: the same QP (pair, wall and wheel rows), solved by
+    cvxopt at loose tolerances, every step."""
     solvers.options.update({"show_progress": False, "reltol": 1e-2, "feastol": 1e-2, "maxiters": 50})
-    qp = barrier_constraints(p, barrier, arena)
+    qp = barrier_constraints(pose, barrier, arena, robot)
     n = u_nom.size
     sol = solvers.qp(matrix(2.0 * np.eye(n)), matrix(-2.0 * u_nom.reshape(-1)), matrix(qp.A), matrix(qp.b))
     if sol["status"] != "optimal":

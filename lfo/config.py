@@ -56,7 +56,7 @@ class Barrier:
     gamma: float  #: pair barrier gain
     safety_radius: float  #: m, between projected points
     wall_gamma: float  #: wall barrier gain
-    wall_margin: float  #: m
+    wall_margin: float  #: m, robot centre to wall
 
     def _check(self, chk: "_Checker") -> None:
         for name in ("gamma", "safety_radius", "wall_gamma"):
@@ -293,6 +293,10 @@ class Config:
         inner = min(-a.x_min, a.x_max, -a.y_min, a.y_max)
         chk.require(r.r_R < inner, "regions.r_R", r.r_R,
                     f"the outer alarm disc must fit in the arena (half-width {inner})")
+        half = self.robot.diameter / 2
+        chk.require(self.barrier.wall_margin >= half, "barrier.wall_margin", self.barrier.wall_margin,
+                    f"the wall rows hold robot centres this far inside the walls; less than the robot "
+                    f"radius {half} lets a body leave the arena")
         # every formation must keep its robots' SI points apart by the barrier's safety
         # radius, or the certificates forbid it (closest pair of each template, any N)
         n, c, R = self.team.n_robots, self.controllers, self.barrier.safety_radius

@@ -99,7 +99,7 @@ class World:
     def __init__(self, cfg: Config, barrier: Callable = barrier_filter):
         self.cfg = cfg
         self.library = Library.from_config(cfg)
-        self.barrier = barrier  # (u_nom, p, barrier, arena) -> BarrierResult
+        self.barrier = barrier  # (u_nom, pose, barrier, arena, robot) -> BarrierResult
 
     def team_step(self, pose: np.ndarray, j: int, e_hat: np.ndarray, p: np.ndarray | None = None):
         """One step of the defenders under controller j: returns (new pose, barrier result).
@@ -108,7 +108,7 @@ class World:
         d = cfg.robot.projection_distance
         p = projected_points(pose, d) if p is None else p
         u_nom = self.library.saturated(j, p, e_hat)
-        res = self.barrier(u_nom, p, cfg.barrier, cfg.arena)
+        res = self.barrier(u_nom, pose, cfg.barrier, cfg.arena, cfg.robot)
         return drive(pose, res.u, cfg.robot), res
 
 

@@ -8,6 +8,7 @@ returns new arrays and never mutates its inputs.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -73,22 +74,60 @@ def unicycle_step(pose: np.ndarray, vw: np.ndarray, dt: float) -> np.ndarray:
 def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
     """One step of the robots under SI command ``u``:
     ``unicycle_step(pose, saturate_wheels(si_to_unicycle(u, pose, d), robot), dt)``
-    fused (the heading's cosine and sine computed once).  The simulator's step."""
+    fused (the heading's cosine and sine computed once).  The simulator's step.
+    One team ([robot, 3]) is stepped on plain floats, where numpy's per-call cost
+    would dominate; both paths are tested equal to the composed maps."""
+    r, half, lim = robot.wheel_radius, robot.base_length / 2.0, robot.wheel_speed_max
+    kw = half / (robot.projection_distance * r)
+    step = robot.dt * r / 2.0
+    turn = step / half
+    if pose.ndim == 2:
+        out = []
+        for (x, y, th), (ux, uy) in zip(pose.tolist(), u.tolist()):
+            c, s = math.cos(th), math.sin(th)
+            v, w = (c * ux + s * uy) / r, (c * uy - s * ux) * kw  # wheel-speed units
+            right, left = min(max(v + w, -lim), lim), min(max(v - w, -lim), lim)
+            v = step * (right + left)  # dt * linear speed
+            th = th + turn * (right - left)
+            out.append((x + v * c, y + v * s, math.pi - (math.pi - th) % (2.0 * math.pi)))
+        return np.array(out)
     th = pose[..., 2]
     c, s = np.cos(th), np.sin(th)
     ux, uy = u[..., 0], u[..., 1]
-    r, half, lim = robot.wheel_radius, robot.base_length / 2.0, robot.wheel_speed_max
     v = (c * ux + s * uy) / r  # wheel-speed units
-    w = (c * uy - s * ux) * (half / (robot.projection_distance * r))
+    w = (c * uy - s * ux) * kw
     right = np.minimum(np.maximum(v + w, -lim), lim)
     left = np.minimum(np.maximum(v - w, -lim), lim)
-    step = robot.dt * r / 2.0
     v = step * (right + left)  # dt * linear speed
     out = np.empty_like(pose)
     out[..., 0] = pose[..., 0] + v * c
     out[..., 1] = pose[..., 1] + v * s
-    out[..., 2] = wrap_angle(th + (step / half) * (right - left))
+    out[..., 2] = wrap_angle(th + turn * (right - left))
     return out
+
+
+def project_to_wheels(u: np.ndarray, theta: np.ndarray, robot: Robot) -> np.ndarray:
+    """The SI command closest to ``u`` (Euclidean, per robot) that both wheels realise
+    within +-wheel_speed_max at headings ``theta``; commands already within the limits
+    are returned as they are.
+
+    In the robot's frame, (v, l) = (h.u, h_perp.u) with h the heading, the wheels'
+    limits are the rhombus |v| + k |l| <= r * wheel_speed_max with k = base_length / 2d
+    (max(|v + k l|, |v - k l|) = |v| + k |l|); the frame is orthonormal, so the
+    projection onto the rhombus, done there in closed form, is the projection of u.
+    It is what the barrier QP's wheel rows alone give (tested against a QP solver),
+    and what :func:`barrier_filter` certifies whenever it satisfies the barrier rows."""
+    c, s = np.cos(theta), np.sin(theta)
+    k = robot.base_length / (2.0 * robot.projection_distance)
+    cap = robot.wheel_radius * robot.wheel_speed_max
+    v, lat = c * u[..., 0] + s * u[..., 1], c * u[..., 1] - s * u[..., 0]
+    x, y = np.abs(v), np.abs(lat)
+    outside = x + k * y > cap
+    t = np.maximum(x + k * y - cap, 0.0) / (1.0 + k * k)
+    a, b = x - t, y - k * t  # onto the edge a + k b = cap ...
+    a, b = np.where(b < 0.0, cap, np.where(a < 0.0, 0.0, a)), np.where(b < 0.0, 0.0, np.where(a < 0.0, cap / k, b))
+    a, b = np.copysign(a, v), np.copysign(b, lat)  # ... or its nearer vertex
+    return np.where(outside[..., None], np.stack([c * a - s * b, s * a + c * b], -1), u)
 
 
 class BarrierQP(NamedTuple):
@@ -102,102 +141,156 @@ class _Layout(NamedTuple):
     ii: np.ndarray  # [pair] first robot of each pair (i < j)
     jj: np.ndarray  # [pair] second robot
     rows: np.ndarray  # [pair] 0..pair-1
-    walls: np.ndarray  # [4N, 2N] wall rows
+    unit_rows: np.ndarray  # [8N] row of each wall (wall-major) then wheel (robot-major) entry
+    unit_robots: np.ndarray  # [8N] the robot whose u that entry multiplies
 
 
 _LAYOUTS: dict[int, _Layout] = {}
+_WALL_AXIS = np.array([0, 0, 1, 1])  # +x, -x, +y, -y
+_WALL_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+_WHEEL_H = np.array([1.0, -1.0, 1.0, -1.0])  # wheel rows: +right, -right, +left, -left
+_WHEEL_P = np.array([1.0, -1.0, -1.0, 1.0])  # (right = h + k h_perp, left = h - k h_perp)
 
 
 def _layout(n: int) -> _Layout:
     lay = _LAYOUTS.get(n)
     if lay is None:
         ii, jj = np.triu_indices(n, k=1)
-        walls = np.zeros((4 * n, 2 * n))
-        r = np.arange(n)
-        walls[r, 2 * r] = 1.0
-        walls[n + r, 2 * r] = -1.0
-        walls[2 * n + r, 2 * r + 1] = 1.0
-        walls[3 * n + r, 2 * r + 1] = -1.0
-        lay = _LAYOUTS.setdefault(n, _Layout(ii, jj, np.arange(len(ii)), walls))
+        n_pair, r = len(ii), np.arange(n)
+        rows = np.concatenate([n_pair + np.arange(4 * n),  # wall w, robot i: n_pair + w n + i
+                               n_pair + 4 * n + np.arange(4 * n)])  # robot i, wheel row q: ... + 4 i + q
+        robots = np.concatenate([np.tile(r, 4), np.repeat(r, 4)])
+        lay = _LAYOUTS.setdefault(n, _Layout(ii, jj, np.arange(n_pair), rows, robots))
     return lay
 
 
 @functools.lru_cache(maxsize=16)
-def _wall_limits(barrier: Barrier, arena: Arena) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y) upper and lower limits of the SI points: the walls less wall_margin."""
+def _wall_limits(barrier: Barrier, arena: Arena) -> np.ndarray:
+    """Limits of the robot centres, the walls less wall_margin, in the wall order
+    (+x, -x, +y, -y): [x_max - m, x_min + m, y_max - m, y_min + m]."""
     m = barrier.wall_margin
-    return np.array([arena.x_max - m, arena.y_max - m]), np.array([arena.x_min + m, arena.y_min + m])
+    return np.array([arena.x_max - m, arena.x_min + m, arena.y_max - m, arena.y_min + m])
 
 
-def barrier_constraints(p: np.ndarray, barrier: Barrier, arena: Arena) -> BarrierQP:
-    """Pair constraints -2 (p_i - p_j).(u_i - u_j) <= gamma h_ij^3 with
-    h_ij = ||p_i - p_j||^2 - R^2, and one constraint per robot per wall:
-    n.u_i <= wall_gamma * h^3 with h the distance of p_i to the wall less wall_margin
-    (walls in the order +x, -x, +y, -y)."""
-    n = p.shape[0]
+def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot) -> BarrierQP:
+    """The rows of the barrier QP at ``pose`` [robot, 3], in this order:
+
+    - pairs, on the projected points p: -2 (p_i - p_j).(u_i - u_j) <= gamma h_ij^3 with
+      h_ij = ||p_i - p_j||^2 - R^2;
+    - walls, on the robot centres c_i (one per robot per wall, in the order +x, -x, +y,
+      -y; 4N rows, wall-major): n.(dc_i/dt) <= wall_gamma * max(h, 0)^3 with h the
+      distance of c_i to the wall less wall_margin.  The centre moves at
+      dc_i/dt = v_i h_i = h_i h_i^T u_i, which is linear in u_i and is exactly the
+      robot's forward-Euler step, so the row holds in discrete time too;
+    - wheels (4N rows, robot-major): +-right_i and +-left_i <= wheel_speed_max (times
+      wheel_radius, in m/s), linear in u_i at heading theta_i.  They make the certified
+      command one the robot realises unclipped.
+
+    The safe stop u = 0 satisfies the wall and wheel rows in every state (hence the
+    max(h, 0): a centre pushed past its limit by process noise is held, not made
+    infeasible), and the pair rows whenever the pairs are apart."""
+    n = pose.shape[0]
     lay = _layout(n)
+    d = robot.projection_distance
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    heading, perp = np.empty((n, 2)), np.empty((n, 2))
+    heading[:, 0], heading[:, 1], perp[:, 0], perp[:, 1] = c, s, -s, c
+    centre = pose[:, :2]
+    p = centre + d * heading
     diff = p[lay.ii] - p[lay.jj]  # [pair, 2]
     n_pair = len(diff)
-    A = np.zeros((n_pair + 4 * n, n, 2))
+    A = np.zeros((n_pair + 8 * n, n, 2))
     A[lay.rows, lay.ii] = -2.0 * diff
     A[lay.rows, lay.jj] = 2.0 * diff
-    A = A.reshape(n_pair + 4 * n, 2 * n)
-    A[n_pair:] = lay.walls
-    hi, lo = _wall_limits(barrier, arena)
-    b = np.empty(n_pair + 4 * n)
+    unit = np.empty((8 * n, 2))
+    # walls [wall, robot, 2]: sign * h_axis * h;  wheels [robot, row, 2]: +-(h +- k h_perp)
+    unit[:4 * n] = ((_WALL_SIGN[:, None] * heading.T[_WALL_AXIS])[:, :, None] * heading).reshape(-1, 2)
+    k = robot.base_length / (2.0 * d)
+    unit[4 * n:] = (_WHEEL_H[:, None] * heading[:, None, :] + (k * _WHEEL_P)[:, None] * perp[:, None, :]).reshape(-1, 2)
+    A[lay.unit_rows, lay.unit_robots] = unit
+    b = np.empty(n_pair + 8 * n)
     b[:n_pair] = barrier.gamma * ((diff * diff).sum(axis=1) - barrier.safety_radius ** 2) ** 3
-    w = b[n_pair:].reshape(4, n)
-    w[0::2] = (hi - p).T  # +x, +y
-    w[1::2] = (p - lo).T  # -x, -y
-    b[n_pair:] = barrier.wall_gamma * b[n_pair:] ** 3
-    return BarrierQP(A, b)
+    gaps = _WALL_SIGN[:, None] * (_wall_limits(barrier, arena)[:, None] - centre.T[_WALL_AXIS])  # [wall, robot]
+    b[n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(-1), 0.0) ** 3
+    b[n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
+    return BarrierQP(A.reshape(n_pair + 8 * n, 2 * n), b)
 
 
 class BarrierResult(NamedTuple):
-    u: np.ndarray  # [robot, 2] safe SI velocities
+    u: np.ndarray  # [robot, 2] safe SI velocities, within the wheel limits
     status: int  # QP_OK or QP_INFEASIBLE (then u is the safe stop, all zeros)
-    intervened: bool  # the certificate changed the nominal command
+    intervened: bool  # a pair or wall row changed the (wheel-projected) nominal command
 
 
 _EYE_CACHE: dict[int, np.ndarray] = {}
 
 
-def _nominal_is_safe(u: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Arena) -> bool:
-    """The constraints of :func:`barrier_constraints` evaluated at u without building A.
+def _projected_nominal(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
+                       robot: Robot) -> tuple[list, bool]:
+    """:func:`project_to_wheels` of ``u`` (as nested lists) and whether it satisfies the
+    pair and wall rows of :func:`barrier_constraints` (the wheel rows it satisfies by
+    construction), without building A.
 
-    Plain floats: for one team's state this is three times faster than the same
-    test in numpy (whose per-call cost dominates at these sizes); tested equal to
-    ``A u <= b`` on random states."""
-    P, U = p.tolist(), u.tolist()
+    Plain floats: for one team's state this is several times faster than the same
+    steps in numpy (whose per-call cost dominates at these sizes); tested equal to
+    ``project_to_wheels`` and to those rows of ``A u <= b`` on random states."""
+    X, d = pose.tolist(), robot.projection_distance
+    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+    kk, wg = 1.0 + k * k, barrier.wall_gamma
+    x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
+    P, U, safe = [], [], True
+    for (x, y, th), (ux, uy) in zip(X, u.tolist()):
+        c, s = math.cos(th), math.sin(th)
+        v, lat = c * ux + s * uy, c * uy - s * ux
+        ax, ay = abs(v), abs(lat)
+        if ax + k * ay > cap:  # outside the wheels' rhombus: onto its edge or a vertex
+            t = (ax + k * ay - cap) / kk
+            ax, ay = ax - t, ay - k * t
+            if ay < 0.0:
+                ax, ay = cap, 0.0
+            elif ax < 0.0:
+                ax, ay = 0.0, cap / k
+            v, lat = math.copysign(ax, v), math.copysign(ay, lat)
+            ux, uy = c * v - s * lat, s * v + c * lat
+        P.append((x + d * c, y + d * s))
+        U.append([ux, uy])
+        if safe:  # the centre's velocity v h against the wall it heads for: <= wg max(gap, 0)^3
+            vx, vy = v * c, v * s
+            gx = x1 - x if vx > 0.0 else x - x0
+            gy = y1 - y if vy > 0.0 else y - y0
+            safe = ((vx == 0.0 or (gx > 0.0 and abs(vx) <= wg * gx * gx * gx))
+                    and (vy == 0.0 or (gy > 0.0 and abs(vy) <= wg * gy * gy * gy)))
+    if not safe:
+        return U, False
     n, g, r2 = len(P), barrier.gamma, barrier.safety_radius ** 2
     for i in range(n):
         (xi, yi), (ui, vi) = P[i], U[i]
         for j in range(i + 1, n):
             dx, dy = xi - P[j][0], yi - P[j][1]
             h = dx * dx + dy * dy - r2
-            if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > g * h ** 3:
-                return False
-    wg = barrier.wall_gamma
-    (x1, y1), (x0, y0) = (lim.tolist() for lim in _wall_limits(barrier, arena))
-    for (x, y), (ux, uy) in zip(P, U):
-        if (ux > wg * (x1 - x) ** 3 or -ux > wg * (x - x0) ** 3
-                or uy > wg * (y1 - y) ** 3 or -uy > wg * (y - y0) ** 3):
-            return False
-    return True
+            if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > g * h * h * h:
+                return U, False
+    return U, True
 
 
-def barrier_filter(u_nom: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Arena,
-                   tol: float = 1e-7) -> BarrierResult:
-    """Minimally modify ``u_nom`` so that the barrier constraints hold (exact QP, quadprog).
+def barrier_filter(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
+                   robot: Robot, tol: float = 1e-7) -> BarrierResult:
+    """Minimally modify ``u_nom`` (SI velocities of the projected points) so that the
+    barrier constraints hold at ``pose`` and the robot can realise the command (exact
+    QP, quadprog).
 
-    The solver status is checked and the solution verified against the constraints;
-    an infeasible QP (or a solution that violates them beyond ``tol``) yields the
-    safe command: stop.  The inputs are not modified.
+    ``u_nom`` is first projected onto the wheel limits (:func:`project_to_wheels`); if
+    that satisfies the pair and wall rows it is the QP's solution, otherwise the QP of
+    :func:`barrier_constraints` is solved (objective still ||u - u_nom||^2).  The solver status is checked and
+    the solution verified against every row; an infeasible QP (or a solution that
+    violates a row beyond ``tol``) yields the safe command: stop.  The inputs are not
+    modified.
     """
-    n = p.shape[0]
-    if _nominal_is_safe(u_nom, p, barrier, arena):  # then it is the QP's solution
-        return BarrierResult(u_nom.copy(), QP_OK, False)
-    qp = barrier_constraints(p, barrier, arena)
+    n = pose.shape[0]
+    projected, safe = _projected_nominal(u_nom, pose, barrier, arena, robot)
+    if safe:  # then it is the QP's solution
+        return BarrierResult(np.array(projected), QP_OK, False)
+    qp = barrier_constraints(pose, barrier, arena, robot)
     a = np.ascontiguousarray(u_nom, dtype=float).reshape(-1)
     G = _EYE_CACHE.get(n)
     if G is None:
@@ -205,8 +298,8 @@ def barrier_filter(u_nom: np.ndarray, p: np.ndarray, barrier: Barrier, arena: Ar
     try:
         sol = quadprog.solve_qp(G, a, -qp.A.T, -qp.b, 0)[0]
     except ValueError:  # quadprog: "constraints are inconsistent, no solution"
-        return BarrierResult(np.zeros_like(u_nom), QP_INFEASIBLE, True)
+        return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
     scale = 1.0 + np.abs(qp.b)
     if not np.all(qp.A @ sol - qp.b <= tol * scale):
-        return BarrierResult(np.zeros_like(u_nom), QP_INFEASIBLE, True)
+        return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
     return BarrierResult(sol.reshape(n, 2), QP_OK, True)

@@ -31,6 +31,7 @@ def test_defaults_load(cfg):
     (lambda d: d["noise"].__setitem__("dropout_rate", 1.5), "noise.dropout_rate", "1.5"),
     (lambda d: d["noise"].__setitem__("sigma_z", "small"), "noise.sigma_z", "'small'"),
     (lambda d: d["intruders"].__setitem__("n_intruders", True), "intruders.n_intruders", "True"),
+    (lambda d: d["barrier"].__setitem__("wall_margin", 0.05), "barrier.wall_margin", "0.05"),
 ])
 def test_bad_params_are_named(mutate, key, value):
     raw = copy.deepcopy(_raw())
