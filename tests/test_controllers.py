@@ -63,8 +63,8 @@ TOL = 0.02  # m, max pairwise-distance (and radius) error at the end
 # lock cyclic pursuit and the chain into loops (measured from the 4 uniform starts
 # below over 120 s: cyclic pursuit 3 of 4, leader-follower 3 of 4, wedge 0 of 4), so
 # at N = 8 every controller is tested from near its formation.
-# Measured rates (python /tmp-style loops over seeds 100.., 40 s, README "Controller
-# convergence"): N = 5 from uniform starts, cyclic pursuit 7 of 12 (37 of 40 within
+# Measured rates (python benchmarks/controller_convergence.py: seeds 100-111, 40 s):
+# N = 5 from uniform starts, cyclic pursuit 7 of 12 (37 of 40 within
 # 120 s; the rest are knotted by the barrier: a robot trapped inside the ring), the
 # chain 11 of 12, wedge 12 of 12; N = 8 near the formation, 12 of 12 except the chain,
 # 11 of 12: its 2.0 m chain does not fit between c_B and a wall, and when its tail
