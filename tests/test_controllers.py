@@ -66,7 +66,7 @@ TOL = 0.02  # m, max pairwise-distance (and radius) error at the end
 # Measured rates (python benchmarks/controller_convergence.py: seeds 100-111, 40 s):
 # N = 5 from uniform starts, cyclic pursuit 7 of 12 (37 of 40 within
 # 120 s; the rest are knotted by the barrier: a robot trapped inside the ring), the
-# chain 11 of 12, wedge 12 of 12; N = 8 near the formation, 12 of 12 except the chain,
+# chain 11 of 12 (38 of 40 within 120 s), wedge 12 of 12; N = 8 near the formation, 12 of 12 except the chain,
 # 11 of 12: its 2.0 m chain does not fit between c_B and a wall, and when its tail
 # meets a wall head-on the follower's gradient pins it there.  TRAPS is how many of
 # the 4 starts below may miss for that reason (and the test names each miss).
