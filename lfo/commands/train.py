@@ -18,7 +18,7 @@ def run(args) -> int:
     from ..tracking import stage_run
     import torch
     cfg = config.load(args.params)
-    torch.set_num_threads(1)  # same bytes on every machine
+    torch.set_num_threads(1)  # same bytes run to run on one machine (not across CPU types)
     torch.use_deterministic_algorithms(True)
     variant = args.variant
     sections = ("team", "intruders", "train") + (("imm",) if variant == "imm" else ())
