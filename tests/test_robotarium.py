@@ -137,8 +137,10 @@ def test_nominal_safety_shortcut_equals_the_constraint_matrix(cfg):
 
 
 def _cvxopt_solve(u_nom, qp):
-    solvers.options.update({"show_progress": False, "abstol": 1e-13, "reltol": 1e-13,
-                            "feastol": 1e-13, "maxiters": 200})
+    # tight, but reachable: at 1e-13 cvxopt's interior point stalls ("unknown") on 2 of
+    # this test's 40 states on an AVX-512 machine; at these it agrees to ~2e-9 with quadprog
+    solvers.options.update({"show_progress": False, "abstol": 1e-11, "reltol": 1e-11,
+                            "feastol": 1e-10, "maxiters": 200})
     n = u_nom.size
     sol = solvers.qp(matrix(2.0 * np.eye(n)), matrix(-2.0 * u_nom.reshape(-1)), matrix(qp.A),
                      matrix(qp.b))
