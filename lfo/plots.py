@@ -1,6 +1,7 @@
 """The paper's figures (matplotlib, written as PNG through the io layer's atomic paths)."""
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -189,7 +190,6 @@ def ablation(path: str | Path, sweep, rows) -> None:
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    import textwrap
     lines = textwrap.wrap(f"{sweep.study}: {sweep.question}", 60 * len(panels))
     fig.suptitle("\n".join(lines), fontsize=9, y=1.0 + 0.045 * len(lines))
     _save(fig, path)

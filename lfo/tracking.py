@@ -105,14 +105,14 @@ class _Run:
             self.mlflow.log_artifact(str(path))
 
 
-def _open_store(mlflow) -> Path:
+def _open_store(mlflow) -> tuple[Path, str]:
+    """Point ``mlflow`` at the project's store and experiment: (repo root, experiment id)."""
     root = repo_root()
     mlflow.set_tracking_uri(tracking_uri())
     if mlflow.get_experiment_by_name(EXPERIMENT) is None:
         art = None if os.environ.get("MLFLOW_TRACKING_URI") else (root / "mlartifacts").as_uri()
         mlflow.create_experiment(EXPERIMENT, artifact_location=art)
-    mlflow.set_experiment(EXPERIMENT)
-    return root
+    return root, mlflow.set_experiment(EXPERIMENT).experiment_id
 
 
 def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mapping[str, Any],
@@ -124,10 +124,9 @@ def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mappin
     if os.environ.get("LFO_TRACKING", "1") == "0":
         return False
     import mlflow
-    _open_store(mlflow)
-    exp = mlflow.get_experiment_by_name(EXPERIMENT)
+    _, exp_id = _open_store(mlflow)
     key = f"{experiment}@{rev or 'unknown'}"
-    if mlflow.search_runs([exp.experiment_id], f"tags.sweep_point = '{key}'", output_format="list"):
+    if mlflow.search_runs([exp_id], f"tags.sweep_point = '{key}'", output_format="list"):
         return False
     with mlflow.start_run(run_name=experiment, tags={"stage": "sweep", "study": study, "dvc_exp": experiment,
                                                      "dvc_rev": rev or "unknown", "sweep_point": key}):
@@ -147,7 +146,7 @@ def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = "
         return
     import mlflow
 
-    root = _open_store(mlflow)
+    root, _ = _open_store(mlflow)
     tags = {"stage": stage, "git_commit": git_commit(root),
             "pipeline": pipeline_id(root, root / Path(params_path).name)}
     for env, tag in (("DVC_EXP_NAME", "dvc_exp"), ("DVC_EXP_BASELINE_REV", "dvc_baseline")):
