@@ -21,6 +21,7 @@ from .label import build_model
 from .metrics import accuracy_report
 from .mission import VALIDATION, World, initial_poses
 from .parallel import imap_ordered
+from .policies import redraw_other
 from .robotarium import projected_points
 
 
@@ -47,7 +48,7 @@ def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: flo
     far = np.full((n, 2), 1e9)  # no captures: nobody attacks
     for k in range(T):
         if k * dt >= next_switch:
-            j = int((j + 1 + r_switch.integers(N_CONTROLLERS - 1)) % N_CONTROLLERS)
+            j = redraw_other(j, r_switch)
             next_switch = k * dt + min_sojourn_s + r_switch.exponential(1.0 / rate)
         p = projected_points(pose, d)
         e_hat[k] = state.pos + r_e.normal(0.0, cfg.noise.sigma_e, state.pos.shape)

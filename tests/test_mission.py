@@ -5,7 +5,6 @@ import numpy as np
 from lfo.expert import Expert
 from lfo.mission import EVALUATION, run_mission
 from lfo.parallel import imap_ordered
-from lfo.policies import RandomPolicy, fit_switch_rate, switching_intervals
 
 
 def _equal(a, b):
@@ -48,21 +47,3 @@ def test_records_hold_noisy_observations(tiny_cfg):
     np.testing.assert_allclose((rec.z - p).std(), tiny_cfg.noise.sigma_z, rtol=0.1)
     np.testing.assert_allclose((rec.e_hat - rec.intruder_pos).std(), tiny_cfg.noise.sigma_e, rtol=0.1)
     np.testing.assert_array_equal(rec.controller, rec.expert_choice)  # the expert drove
-
-
-def test_random_policy_rate_and_uniformity(cfg):
-    pol = RandomPolicy(rate=2.0, dt=cfg.robot.dt)
-    rng = np.random.default_rng(0)
-
-    class Inp:
-        previous = -1
-    seq = []
-    for _ in range(60000):
-        Inp.previous = pol(Inp, rng)
-        seq.append(Inp.previous)
-    counts = np.bincount(seq, minlength=5) / len(seq)
-    np.testing.assert_allclose(counts, 0.2, atol=0.02)
-    # switches (to any controller, possibly the same) happen at rate 2/s; visible changes at 2 * 4/5
-    iv, _ = switching_intervals(np.array(seq), cfg.robot.dt)
-    assert fit_switch_rate(iv) == np.float64(len(iv) / iv.sum())
-    assert abs(fit_switch_rate(iv) - 2.0 * 0.8) < 0.1

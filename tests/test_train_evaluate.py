@@ -9,7 +9,6 @@ from lfo.evaluate import evaluate
 from lfo.imitator import (FeatureLayout, MLPPolicy, PolicyFileError, features, layout_from_config,
                           save_policy, split_by_episode, train_policy)
 from lfo.metrics import wilson_interval
-from lfo.policies import fit_switch_rate, switching_intervals
 
 
 def _train_cfg(cfg, **kw):
@@ -75,20 +74,6 @@ def test_policy_for_another_layout_is_refused(cfg, tmp_path):
     junk.write_bytes(b"nope")
     with pytest.raises(PolicyFileError, match="junk.pt"):
         MLPPolicy(junk)
-
-
-def test_random_rate_is_the_mle():
-    rng = np.random.default_rng(2)
-    intervals = rng.exponential(1 / 0.7, 500)
-    assert fit_switch_rate(intervals) == pytest.approx(len(intervals) / intervals.sum(), rel=1e-15)
-    # from a controller sequence: the complete sojourns only (first and last are censored)
-    seq = np.repeat([0, 1, 2, 1, 3], [5, 10, 20, 30, 7])
-    iv, censored = switching_intervals(seq, 0.5)
-    np.testing.assert_allclose(iv, [5.0, 10.0, 15.0])
-    assert censored == 12
-    assert fit_switch_rate(iv) == pytest.approx(3 / 30.0)
-    with pytest.raises(ValueError):
-        fit_switch_rate(np.zeros(0))
 
 
 def test_wilson_interval_known_values():

@@ -1,0 +1,83 @@
+"""Phi_RAND and the held-controller baselines (paper section V-B)."""
+import numpy as np
+import pytest
+
+from lfo.controllers import N_CONTROLLERS
+from lfo.policies import FixedPolicy, RandomPolicy, fit_switch_rate, redraw_other, switching_intervals
+
+
+class _Inp:
+    previous = -1
+
+
+def _roll(policy, steps, seed=0):
+    rng = np.random.default_rng(seed)
+    inp = _Inp()
+    inp.previous = -1
+    out = np.empty(steps, np.int64)
+    for k in range(steps):
+        inp.previous = out[k] = policy(inp, rng)
+    return out
+
+
+def test_random_policy_switches_visibly_at_the_given_rate(cfg):
+    """The MLE of the *visible* sojourns (what fit_switch_rate measures on the expert)
+    equals the given rate within sampling error (4 standard errors of the MLE)."""
+    rate, dt = 2.0, cfg.robot.dt
+    seq = _roll(RandomPolicy(rate, dt), 60000)
+    iv, _ = switching_intervals(seq, dt)
+    se = rate / np.sqrt(len(iv))
+    assert len(iv) > 3000
+    assert abs(fit_switch_rate(iv) - rate) < 4 * se, (fit_switch_rate(iv), rate, se)
+
+
+def test_no_random_switch_keeps_the_controller(cfg):
+    """At one switch per step every step must change the controller."""
+    seq = _roll(RandomPolicy(1.0 / cfg.robot.dt, cfg.robot.dt), 5000, seed=3)
+    assert (np.diff(seq) != 0).all()
+    # ... to each of the other controllers equally often, and every controller equally used
+    T = np.zeros((N_CONTROLLERS, N_CONTROLLERS))
+    np.add.at(T, (seq[:-1], seq[1:]), 1)
+    assert np.trace(T) == 0
+    off = T[~np.eye(N_CONTROLLERS, dtype=bool)].reshape(N_CONTROLLERS, N_CONTROLLERS - 1)
+    np.testing.assert_allclose(off / off.sum(axis=1, keepdims=True), 0.25, atol=0.05)
+    np.testing.assert_allclose(np.bincount(seq, minlength=5) / len(seq), 0.2, atol=0.02)
+
+
+def test_redraw_other_is_uniform_over_the_others():
+    rng = np.random.default_rng(5)
+    for current in range(N_CONTROLLERS):
+        draws = np.array([redraw_other(current, rng) for _ in range(4000)])
+        assert not (draws == current).any()
+        freq = np.bincount(draws, minlength=N_CONTROLLERS) / len(draws)
+        np.testing.assert_allclose(np.delete(freq, current), 0.25, atol=0.03)
+
+
+def test_random_policy_refuses_rates_it_cannot_realise(cfg):
+    with pytest.raises(ValueError, match="positive"):
+        RandomPolicy(0.0, cfg.robot.dt)
+    with pytest.raises(ValueError, match="one switch per step"):
+        RandomPolicy(2.0 / cfg.robot.dt, cfg.robot.dt)
+
+
+def test_fixed_policy_holds_its_controller():
+    seq = _roll(FixedPolicy(3), 50)
+    assert (seq == 3).all()
+    with pytest.raises(ValueError, match="controller 7"):
+        FixedPolicy(7)
+
+
+def test_switching_intervals_drop_the_censored_ends():
+    seq = np.repeat([0, 1, 2, 1, 3], [5, 10, 20, 30, 7])
+    iv, censored = switching_intervals(seq, 0.5)
+    np.testing.assert_allclose(iv, [5.0, 10.0, 15.0])
+    assert censored == 12
+    with pytest.raises(ValueError, match="no complete switching interval"):
+        fit_switch_rate(np.zeros(0))
+
+
+def test_fitted_rate_recovers_an_exponential_rate():
+    """Independent of the estimator's formula: exponential draws at a known rate."""
+    rng = np.random.default_rng(2)
+    iv = rng.exponential(1 / 0.7, 20000)
+    assert fit_switch_rate(iv) == pytest.approx(0.7, rel=0.03)

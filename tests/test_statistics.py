@@ -1,0 +1,91 @@
+"""Mission-level (cluster) bootstrap and the paired difference, against brute force."""
+import itertools
+
+import numpy as np
+import pytest
+
+from lfo.metrics import mission_bootstrap, paired_bootstrap, thwart_rate, wilson_interval
+
+# four missions of unequal size: per-mission thwarted and decided attacks
+TH = np.array([9, 4, 10, 2])
+DEC = np.array([10, 7, 10, 6])
+
+
+def _exact(values_weights):
+    """Quantiles 2.5% / 97.5% of a discrete distribution given (value, probability) pairs."""
+    vals = np.array([v for v, _ in values_weights])
+    w = np.array([p for _, p in values_weights])
+    order = np.argsort(vals, kind="stable")
+    vals, cdf = vals[order], np.cumsum(w[order])
+    return vals[np.searchsorted(cdf, 0.025)], vals[np.searchsorted(cdf, 0.975)]
+
+
+def _all_resamples(n):
+    p = 1.0 / n ** n
+    return [(np.array(ix), p) for ix in itertools.product(range(n), repeat=n)]
+
+
+def test_bootstrap_interval_equals_the_exact_bootstrap_distribution():
+    """4 missions: all 4^4 = 256 equally likely resamples enumerated; the Monte Carlo
+    percentiles converge to the exact quantiles (no CDF step sits at 2.5% or 97.5%)."""
+    exact = _exact([(TH[ix].sum() / DEC[ix].sum(), p) for ix, p in _all_resamples(4)])
+    est, lo, hi = mission_bootstrap(TH, DEC, samples=200000, seed=1)
+    assert est == pytest.approx(TH.sum() / DEC.sum())
+    assert lo == pytest.approx(exact[0], abs=1e-3) and hi == pytest.approx(exact[1], abs=1e-3)
+
+
+def test_paired_interval_equals_the_exact_joint_resampling():
+    th_b = np.array([8, 6, 9, 1])
+    exact = _exact([(TH[ix].sum() / DEC[ix].sum() - th_b[ix].sum() / DEC[ix].sum(), p)
+                    for ix, p in _all_resamples(4)])
+    d, lo, hi = paired_bootstrap(TH, DEC, th_b, DEC, samples=200000, seed=2)
+    assert d == pytest.approx(thwart_rate(TH, DEC) - thwart_rate(th_b, DEC))
+    assert lo == pytest.approx(exact[0], abs=1e-3) and hi == pytest.approx(exact[1], abs=1e-3)
+
+
+def test_identical_policies_differ_by_exactly_zero():
+    d, lo, hi = paired_bootstrap(TH, DEC, TH, DEC, samples=2000, seed=0)
+    assert d == lo == hi == 0.0
+
+
+def test_pairing_narrows_the_interval_of_correlated_policies():
+    """Two policies that share each mission's difficulty: the paired interval is much
+    narrower than the difference of independent intervals would suggest."""
+    rng = np.random.default_rng(4)
+    dec = rng.integers(15, 25, 40)
+    p = rng.uniform(0.4, 1.0, 40)  # a mission's difficulty, shared
+    a = rng.binomial(dec, p)
+    b = np.minimum(dec, a + rng.binomial(3, 0.3, 40))  # b a little better on the same missions
+    _, lo, hi = paired_bootstrap(b, dec, a, dec, samples=4000, seed=0)
+    ia, ib = mission_bootstrap(a, dec, 4000, 0), mission_bootstrap(b, dec, 4000, 0)
+    assert lo > 0  # the small, consistent improvement is resolved
+    assert (hi - lo) < 0.5 * ((ia.hi - ia.lo) + (ib.hi - ib.lo)) / 2
+    assert ib.lo < ia.hi  # while the marginal intervals overlap
+
+
+def test_independent_single_attacks_agree_with_wilson():
+    """One decided attack per mission: the cluster bootstrap is the ordinary binomial
+    bootstrap, which agrees with Wilson's interval at n = 400."""
+    th = np.r_[np.ones(340, int), np.zeros(60, int)]
+    est, lo, hi = mission_bootstrap(th, np.ones(400, int), samples=20000, seed=3)
+    wlo, whi = wilson_interval(340, 400)
+    assert est == 0.85
+    assert lo == pytest.approx(wlo, abs=0.006) and hi == pytest.approx(whi, abs=0.006)
+
+
+def test_clustered_attacks_widen_the_interval():
+    """Attacks that succeed or fail together per mission: the cluster bootstrap is wider
+    than Wilson's interval on the pooled attacks, which assumes independence."""
+    dec = np.full(30, 10)
+    th = np.where(np.arange(30) < 24, 10, 0)  # whole missions thwarted or lost
+    _, lo, hi = mission_bootstrap(th, dec, samples=20000, seed=0)
+    wlo, whi = wilson_interval(int(th.sum()), int(dec.sum()))
+    assert (hi - lo) > 2 * (whi - wlo)
+
+
+def test_bootstrap_is_deterministic_and_seeded():
+    a = mission_bootstrap(TH, DEC, 5000, seed=7)
+    assert a == mission_bootstrap(TH, DEC, 5000, seed=7)
+    assert a != mission_bootstrap(TH, DEC, 5000, seed=8)
+    with pytest.raises(ValueError, match="same missions"):
+        paired_bootstrap(TH, DEC, TH[:3], DEC[:3])
