@@ -11,18 +11,19 @@ stages:
       - lfo/commands/__init__.py
       - lfo/commands/simulate.py
       - lfo/config.py
-      - lfo/robotarium.py
       - lfo/controllers.py
-      - lfo/intruders.py
       - lfo/expert.py
-      - lfo/mission.py
-      - lfo/parallel.py
-      - lfo/simulate.py
-      - lfo/tracking.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
       - lfo/io/reports.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/robotarium.py
+      - lfo/simulate.py
+      - lfo/tracking.py
     params:
       - seed
       - arena
@@ -52,15 +53,22 @@ stages:
       - lfo/commands/__init__.py
       - lfo/commands/extract.py
       - lfo/config.py
+      - lfo/controllers.py
+      - lfo/expert.py
       - lfo/extract.py
-      - lfo/schema.py
-      - lfo/parallel.py
-      - lfo/tracking.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
-      - lfo/io/tables.py
       - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/simulate.py
+      - lfo/tracking.py
     params:
       - seed
       - arena
@@ -91,17 +99,22 @@ stages:
       - lfo/commands/label.py
       - lfo/config.py
       - lfo/controllers.py
+      - lfo/expert.py
       - lfo/imm.py
-      - lfo/linalg.py
-      - lfo/label.py
-      - lfo/metrics.py
-      - lfo/plots.py
-      - lfo/schema.py
-      - lfo/parallel.py
-      - lfo/tracking.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
-      - lfo/io/tables.py
       - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/label.py
+      - lfo/linalg.py
+      - lfo/metrics.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/plots.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/tracking.py
     params:
       - robot
       - team
@@ -131,19 +144,24 @@ stages:
       - lfo/commands/validate.py
       - lfo/config.py
       - lfo/controllers.py
-      - lfo/robotarium.py
-      - lfo/intruders.py
-      - lfo/mission.py
+      - lfo/expert.py
       - lfo/imm.py
-      - lfo/linalg.py
-      - lfo/label.py
-      - lfo/validation.py
-      - lfo/metrics.py
-      - lfo/plots.py
-      - lfo/parallel.py
-      - lfo/tracking.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/label.py
+      - lfo/linalg.py
+      - lfo/metrics.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/plots.py
+      - lfo/policies.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/tracking.py
+      - lfo/validation.py
     params:
       - seed
       - arena
@@ -179,13 +197,23 @@ stages:
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
+      - lfo/expert.py
       - lfo/imitator.py
-      - lfo/metrics.py
-      - lfo/plots.py
-      - lfo/tracking.py
+      - lfo/imm.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
-      - lfo/io/tables.py
       - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/label.py
+      - lfo/linalg.py
+      - lfo/metrics.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/plots.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/tracking.py
     params:
       - team
       - intruders
@@ -212,13 +240,23 @@ stages:
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
+      - lfo/expert.py
       - lfo/imitator.py
-      - lfo/metrics.py
-      - lfo/plots.py
-      - lfo/tracking.py
+      - lfo/imm.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
-      - lfo/io/tables.py
       - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/label.py
+      - lfo/linalg.py
+      - lfo/metrics.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/plots.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/tracking.py
     params:
       - team
       - intruders
@@ -233,6 +271,50 @@ stages:
       - reports/train/imm_curve.png:
           cache: false
 
+  train_imm_smoothed:
+    cmd: python stages/train.py --variant imm_smoothed
+    deps:
+      - stages/train.py
+      - data/observations
+      - data/labels
+      - lfo/__init__.py
+      - lfo/cli.py
+      - lfo/commands/__init__.py
+      - lfo/commands/train.py
+      - lfo/config.py
+      - lfo/controllers.py
+      - lfo/datasets.py
+      - lfo/expert.py
+      - lfo/imitator.py
+      - lfo/imm.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
+      - lfo/io/atomic.py
+      - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/label.py
+      - lfo/linalg.py
+      - lfo/metrics.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/plots.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/tracking.py
+    params:
+      - team
+      - intruders
+      - train
+      - imm
+    outs:
+      - data/models/imm_smoothed
+    metrics:
+      - reports/train/imm_smoothed.json:
+          cache: false
+    plots:
+      - reports/train/imm_smoothed_curve.png:
+          cache: false
+
   evaluate:
     cmd: python stages/evaluate.py
     deps:
@@ -244,30 +326,35 @@ stages:
       - data/observations
       - data/models/gt
       - data/models/imm
+      - data/models/imm_smoothed
       - reports/train/gt.json
       - reports/train/imm.json
+      - reports/train/imm_smoothed.json
       - lfo/__init__.py
       - lfo/cli.py
       - lfo/commands/__init__.py
       - lfo/commands/evaluate.py
       - lfo/config.py
-      - lfo/robotarium.py
       - lfo/controllers.py
-      - lfo/intruders.py
-      - lfo/expert.py
-      - lfo/mission.py
-      - lfo/policies.py
-      - lfo/imitator.py
       - lfo/evaluate.py
-      - lfo/metrics.py
-      - lfo/plots.py
-      - lfo/parallel.py
-      - lfo/tracking.py
+      - lfo/expert.py
+      - lfo/imitator.py
+      - lfo/intruders.py
+      - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
-      - lfo/io/tables.py
       - lfo/io/reports.py
+      - lfo/io/tables.py
+      - lfo/metrics.py
+      - lfo/mission.py
+      - lfo/parallel.py
+      - lfo/plots.py
+      - lfo/policies.py
+      - lfo/robotarium.py
+      - lfo/schema.py
+      - lfo/simulate.py
+      - lfo/tracking.py
     params:
       - seed
       - arena

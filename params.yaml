@@ -70,6 +70,7 @@ noise:
   sigma_z: 0.01             # m, observation noise of the expert's positions z
   sigma_e: 0.003            # m, observation noise of the intruder positions e_hat
   dropout_rate: 0.0         # probability that a frame of z is missing (all robots at once)
+  imitator_view: independent  # the imitator's e_hat: its own draw (independent) or the expert's (shared)
 
 mission:
   n_missions: 50            # demonstration missions
@@ -82,12 +83,11 @@ recording:                  # MCAP episodes (data/episodes)
 imm:                        # the IMM filter bank (label stage)
   process_std: 0.004        # m per step: model mismatch (barriers, unicycle, wheel limits) + v(k)
   stay_probability: 0.99    # Pi[i, i] = P(same controller next step); off-diagonal uniform
-  method: smoothed          # labels of D_IMM: online (paper's MAP), smoothed (forward-backward) or viterbi
   em_iterations: 0          # Baum-Welch re-estimations of Pi before labelling (0: off)
   batch_missions: 25        # missions filtered together (sorted by length, so little padding)
 
 validation:                 # the paper's figure-4 experiment: random switching, no mission
-  n_sequences: 4            # sequences per setting
+  n_sequences: 12           # sequences per setting (the same ones in every setting of a sweep)
   duration_s: 60.0          # s per sequence
   switch_rate: 0.2          # 1/s, Poisson switching after the minimum sojourn
   min_sojourn_s: 3.0        # s, minimum sojourn of the timeline setting
@@ -103,7 +103,8 @@ train:                      # the imitator's policy Phi (paper section IV): an M
   batch_size: 512
   epochs: 40                # at most; early stopping on the validation loss
   patience: 4               # epochs without validation-loss improvement before stopping
-  validation_fraction: 0.2  # episodes held out (split by episode)
+  validation_fraction: 0.15 # episodes for early stopping (split by episode)
+  test_fraction: 0.15       # episodes held out for the reported accuracy, never used for any choice
   seed: 7
 
 evaluate:                   # closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the same evaluation missions
@@ -112,3 +113,5 @@ evaluate:                   # closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the s
   animation_mission: 0      # which evaluation mission the GIF shows (Phi_IMM's run)
   animation_seconds: 40.0   # s of simulated time in the GIF
   animation_every: 6        # steps per GIF frame
+  bootstrap_samples: 10000  # mission-level (cluster) bootstrap resamples for the intervals
+  bootstrap_seed: 0         # seed of the bootstrap's resampling (deterministic intervals)

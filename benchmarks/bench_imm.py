@@ -26,7 +26,7 @@ def main():
     args = ap.parse_args()
     cfg = config.load(args.params)
     sizes = [int(b) for b in args.batches.split(",")] if args.batches else [cfg.imm.batch_missions, 50, 100]
-    seq = switching_sequences(cfg, max(sizes), args.steps * cfg.robot.dt, 2.0, 0.3, seed_offset=999, workers=None)
+    seq = switching_sequences(cfg, max(sizes), args.steps * cfg.robot.dt, 2.0, 0.3, workers=None)
     model = build_model(cfg)
     n = min(args.filterpy_steps, args.steps)
     t0 = time.perf_counter()

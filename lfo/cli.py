@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     va = cmd("validate", "validate", "the paper's IMM validation (fig. 4): random switching, no mission")
     va.add_argument("--out", default="reports/validation")
     tr = cmd("train", "train", "learn Phi_GT or Phi_IMM (MLP controller-selection policy)")
-    tr.add_argument("--variant", choices=("gt", "imm"), required=True)
+    tr.add_argument("--variant", choices=("gt", "imm", "imm_smoothed"), required=True,
+                    help="gt: true labels; imm: online IMM labels (the paper); imm_smoothed: smoothed IMM labels")
     tr.add_argument("--observations", default="data/observations/observations.parquet")
     tr.add_argument("--truth", default="data/observations/truth.parquet")
     tr.add_argument("--labels", default="data/labels/labels.parquet")

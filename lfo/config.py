@@ -141,18 +141,26 @@ class Expert:
         chk.positive("r_gather", self.r_gather)
 
 
+IMITATOR_VIEWS = ("independent", "shared")
+
+
 @dataclass(frozen=True)
 class Noise:
     process_std: float  #: m per step
     sigma_z: float  #: m
     sigma_e: float  #: m
     dropout_rate: float  #: probability
+    #: the imitator's view of the intruders: "independent" (its own noise draw, sigma_e)
+    #: or "shared" (the very draw the expert acts on; an ablation)
+    imitator_view: str
 
     def _check(self, chk: "_Checker") -> None:
         chk.nonnegative("process_std", self.process_std)
         chk.positive("sigma_z", self.sigma_z)
         chk.nonnegative("sigma_e", self.sigma_e)
         chk.probability("dropout_rate", self.dropout_rate)
+        chk.require(self.imitator_view in IMITATOR_VIEWS, "imitator_view", self.imitator_view,
+                    f"must be one of {IMITATOR_VIEWS}")
 
 
 @dataclass(frozen=True)
@@ -174,14 +182,10 @@ class Recording:
         chk.require(self.scene_every >= 1, "scene_every", self.scene_every, "must be at least 1")
 
 
-IMM_METHODS = ("online", "smoothed", "viterbi")
-
-
 @dataclass(frozen=True)
 class IMM:
     process_std: float  #: m per step, std of q in every mode model
     stay_probability: float  #: Pi[i, i]; the rest spread uniformly
-    method: str  #: which labels make D_IMM: online (the paper's MAP), smoothed or viterbi
     em_iterations: int  #: Baum-Welch re-estimations of Pi before labelling (0: off)
     batch_missions: int  #: missions filtered together (fixed by params, not by workers)
 
@@ -189,7 +193,6 @@ class IMM:
         chk.positive("process_std", self.process_std)
         chk.require(0.0 < self.stay_probability < 1.0, "stay_probability", self.stay_probability,
                     "must lie in (0, 1)")
-        chk.require(self.method in IMM_METHODS, "method", self.method, f"must be one of {IMM_METHODS}")
         chk.require(self.em_iterations >= 0, "em_iterations", self.em_iterations, "must not be negative")
         chk.require(self.batch_missions >= 1, "batch_missions", self.batch_missions, "must be at least 1")
 
@@ -231,7 +234,8 @@ class Train:
     batch_size: int
     epochs: int
     patience: int
-    validation_fraction: float
+    validation_fraction: float  #: episodes for early stopping
+    test_fraction: float  #: episodes held out for the reported accuracy (never used for a choice)
     seed: int
 
     def _check(self, chk: "_Checker") -> None:
@@ -247,6 +251,10 @@ class Train:
             chk.require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
         chk.require(0.0 < self.validation_fraction < 1.0, "validation_fraction", self.validation_fraction,
                     "must lie in (0, 1)")
+        chk.require(0.0 < self.test_fraction < 1.0, "test_fraction", self.test_fraction, "must lie in (0, 1)")
+        chk.require(self.validation_fraction + self.test_fraction < 1.0, "test_fraction", self.test_fraction,
+                    f"validation_fraction + test_fraction must leave episodes to train on "
+                    f"(validation_fraction = {self.validation_fraction})")
         chk.require(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
 
 
@@ -257,8 +265,13 @@ class Evaluate:
     animation_mission: int  #: evaluation mission shown in the GIF
     animation_seconds: float  #: s of simulated time in the GIF
     animation_every: int  #: steps per GIF frame
+    bootstrap_samples: int  #: resamples of the mission-level (cluster) bootstrap
+    bootstrap_seed: int  #: seed of the bootstrap's resampling
 
     def _check(self, chk: "_Checker") -> None:
+        chk.require(self.bootstrap_samples >= 100, "bootstrap_samples", self.bootstrap_samples,
+                    "must be at least 100")
+        chk.require(self.bootstrap_seed >= 0, "bootstrap_seed", self.bootstrap_seed, "must not be negative")
         for name in ("n_missions", "episodes_per_mission", "animation_every"):
             chk.require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
         chk.require(0 <= self.animation_mission < self.n_missions, "animation_mission", self.animation_mission,

@@ -2,6 +2,10 @@
 
 D_GT  = {true controller, e_hat, true x}      (truth.parquet + observations.parquet)
 D_IMM = {inferred f*, e_hat, x_hat}            (labels.parquet + observations.parquet)
+
+e_hat is the imitator's own observation of the intruders in both (what it will see
+in closed loop).  Variants: ``gt``; ``imm``, the paper's method (labels = online MAP,
+mu after z(k)); ``imm_smoothed``, ours (forward-backward smoothed labels).
 """
 from __future__ import annotations
 
@@ -12,8 +16,9 @@ import numpy as np
 
 from .imitator import FeatureLayout, features
 from .io.tables import read_table, xy_columns
+from .label import VARIANT_LABELS
 
-VARIANTS = ("gt", "imm")
+VARIANTS = ("gt",) + tuple(VARIANT_LABELS)
 
 
 class Dataset(NamedTuple):
@@ -23,12 +28,26 @@ class Dataset(NamedTuple):
     keys: np.ndarray  # [row] episode key: mission * 1_000_000 + episode
 
 
-def _previous(labels: np.ndarray, mission: np.ndarray) -> np.ndarray:
+def previous_controller(labels: np.ndarray, mission: np.ndarray) -> np.ndarray:
+    """The previous row's label, -1 at the first row of every mission (rows in mission
+    order, steps in order within a mission)."""
     prev = np.empty_like(labels, dtype=np.int64)
+    if not len(labels):
+        return prev
     prev[0] = -1
     prev[1:] = labels[:-1]
     prev[1:][mission[1:] != mission[:-1]] = -1
     return prev
+
+
+def _aligned(name: str, path, keys: dict[str, np.ndarray], tbl, ref: str) -> None:
+    """The rows of ``tbl`` must be the rows of the observations, key for key."""
+    for k, v in keys.items():
+        other = tbl.column(k).to_numpy()
+        if len(other) != len(v) or not np.array_equal(other, v):
+            where = int(np.flatnonzero(other != v)[0]) if len(other) == len(v) else min(len(other), len(v))
+            raise ValueError(f"{path}: {name} rows do not match {ref} (column {k!r} differs first at row {where}"
+                             f"; {len(other)} rows vs {len(v)})")
 
 
 def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path, truth: str | Path,
@@ -39,19 +58,18 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     obs = read_table(observations)
     tru = read_table(truth)
     mission = obs.column("mission").to_numpy()
+    keys = {"mission": mission, "step": obs.column("step").to_numpy()}
+    _aligned("truth", truth, keys, tru, observations)
     episode = obs.column("episode").to_numpy()
-    if not np.array_equal(mission, tru.column("mission").to_numpy()):
-        raise ValueError(f"{truth}: rows do not match {observations}")
     true_ctrl = tru.column("controller").to_numpy().astype(np.int64)
     e_hat = xy_columns(obs, "e_hat", m)
     if variant == "gt":
         p, y = xy_columns(tru, "p", n), true_ctrl
     else:
         if labels is None:
-            raise ValueError("the imm variant needs the labels table")
+            raise ValueError(f"the {variant} variant needs the labels table")
         lab = read_table(labels)
-        if not np.array_equal(mission, lab.column("mission").to_numpy()):
-            raise ValueError(f"{labels}: rows do not match {observations}")
-        p, y = xy_columns(lab, "x_hat", n), lab.column("label").to_numpy().astype(np.int64)
-    X = features(layout, p, e_hat, _previous(y, mission))
+        _aligned("label", labels, keys, lab, observations)
+        p, y = xy_columns(lab, "x_hat", n), lab.column(f"label_{VARIANT_LABELS[variant]}").to_numpy().astype(np.int64)
+    X = features(layout, p, e_hat, previous_controller(y, mission))
     return Dataset(X, y, true_ctrl, mission.astype(np.int64) * 1_000_000 + episode)

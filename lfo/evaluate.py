@@ -1,11 +1,16 @@
 """The evaluate stage's work: the imitator team in closed loop under F (the expert),
-Phi_GT, Phi_IMM and Phi_RAND, on the same evaluation missions (purpose EVALUATION:
-seeds never used for demonstrations; common random numbers across policies).
+Phi_GT, Phi_IMM (online IMM labels, the paper's method), Phi_IMM-smoothed (smoothed
+labels, ours) and Phi_RAND, on the same evaluation missions (purpose EVALUATION: seeds
+never used for demonstrations; common random numbers across policies).
 
-Mission performance = thwarted / (thwarted + breached) attacks with a Wilson 95%
-interval; censored attacks (still open at the end) are counted apart.  Imitation
-accuracy = fraction of instants where the policy's choice equals F's choice in the
-same state (recorded at every step), overall and per controller of F's choice.
+Mission performance = thwarted / (thwarted + breached) attacks (the paper's
+"thwarted / initiated" with the censored attacks, still open when a mission ends,
+counted apart), with two 95% intervals: Wilson's on the pooled attacks (which
+assumes independent attacks) and a mission-level (cluster) bootstrap (attacks within
+a mission are not independent).  Every policy is compared with F by the paired
+difference over the same missions, with its bootstrap interval.  Imitation accuracy
+= fraction of instants where the policy's choice equals F's choice in the same state
+(recorded at every step), overall, class-balanced and per controller of F's choice.
 """
 from __future__ import annotations
 
@@ -19,16 +24,20 @@ from .config import Config, replace
 from .controllers import CONTROLLERS
 from .expert import Expert
 from .imitator import MLPPolicy, PolicyFileError, layout_from_config
-from .intruders import BREACHED, CENSORED, THWARTED
+from .intruders import BREACHED, THWARTED
 from .io.atomic import write_bytes
 from .io.episodes import encode_mission
-from .metrics import accuracy_report, wilson_interval
-from .mission import EVALUATION, MissionRecord, run_mission, summarize
+from .metrics import accuracy_report, mission_bootstrap, paired_bootstrap, wilson_interval
+from .mission import EVALUATION, run_mission, summarize
 from .parallel import imap_ordered
 from .policies import RandomPolicy, fit_switch_rate, switching_intervals
 from .simulate import mission_path
 
-POLICIES = ("expert", "phi_gt", "phi_imm", "phi_rand")
+POLICIES = ("expert", "phi_gt", "phi_imm", "phi_imm_smoothed", "phi_rand")
+#: the trained variant behind each learned policy
+LEARNED = {"phi_gt": "gt", "phi_imm": "imm", "phi_imm_smoothed": "imm_smoothed"}
+PRETTY = {"expert": "F", "phi_gt": "Phi_GT", "phi_imm": "Phi_IMM", "phi_imm_smoothed": "Phi_IMM-smoothed",
+          "phi_rand": "Phi_RAND"}
 
 
 def evaluation_config(cfg: Config) -> Config:
@@ -36,10 +45,14 @@ def evaluation_config(cfg: Config) -> Config:
     return replace(cfg, **{"mission.episodes_per_mission": cfg.evaluate.episodes_per_mission})
 
 
-def random_rate(controllers_by_mission: list[np.ndarray], dt: float) -> float:
-    """MLE of the exponential switching rate on the expert's complete sojourns."""
+def visible_switch_rate(controllers_by_mission: list[np.ndarray], dt: float) -> float:
+    """MLE of the exponential switching rate on the complete sojourns of controller
+    sequences (what Phi_RAND's rate is fitted to on the expert's demonstrations)."""
     intervals = [switching_intervals(c, dt)[0] for c in controllers_by_mission]
     return fit_switch_rate(np.concatenate(intervals))
+
+
+random_rate = visible_switch_rate  # Phi_RAND's rate: the visible rate of the expert's demonstrations
 
 
 def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], rate: float):
@@ -48,7 +61,7 @@ def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], ra
         return Expert(cfg)
     if name == "phi_rand":
         return RandomPolicy(rate, cfg.robot.dt)
-    path, data = models[name.split("_", 1)[1]]
+    path, data = models[LEARNED[name]]
     return MLPPolicy(path, layout_from_config(cfg), name=name, data=data)
 
 
@@ -64,10 +77,49 @@ def _run(task: tuple[str, int], cfg: Config, models: dict[str, tuple[str, bytes]
     return rec, encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
 
 
+def policy_metrics(summaries: list, expert_choice: np.ndarray, used: np.ndarray, interventions: int,
+                   samples: int, seed: int) -> dict[str, Any]:
+    """One policy's mission performance (both intervals) and imitation accuracy."""
+    th = np.array([x.thwarted for x in summaries], np.int64)
+    br = np.array([x.breached for x in summaries], np.int64)
+    ce = np.array([x.censored for x in summaries], np.int64)
+    boot = mission_bootstrap(th, th + br, samples, seed)
+    imitation = accuracy_report(expert_choice, used)
+    return {
+        "attacks": int(th.sum() + br.sum() + ce.sum()), "thwarted": int(th.sum()), "breached": int(br.sum()),
+        "censored": int(ce.sum()), "decided": int(th.sum() + br.sum()),
+        "mission_performance": boot.estimate,
+        "ci95_wilson": list(wilson_interval(int(th.sum()), int(th.sum() + br.sum()))),
+        "ci95_bootstrap": [boot.lo, boot.hi],
+        "per_mission": {"thwarted": th.tolist(), "breached": br.tolist(), "censored": ce.tolist()},
+        "episodes": sum(x.episodes for x in summaries), "steps": sum(x.steps for x in summaries),
+        "collisions": sum(x.collisions for x in summaries), "arena_exits": sum(x.arena_exits for x in summaries),
+        "qp_infeasible": sum(x.qp_infeasible for x in summaries),
+        "min_separation": min(x.min_separation for x in summaries),
+        "barrier_interventions": interventions,
+        "imitation_accuracy": imitation["accuracy"], "imitation_balanced_accuracy": imitation["balanced_accuracy"],
+        "imitation": imitation,
+    }
+
+
+def compare_with_expert(policies: dict[str, dict[str, Any]], samples: int, seed: int) -> dict[str, Any]:
+    """Paired difference of each policy's thwart rate minus F's, over the same missions."""
+    f = policies["expert"]["per_mission"]
+    out = {}
+    for name, pol in policies.items():
+        if name == "expert":
+            continue
+        p = pol["per_mission"]
+        d = paired_bootstrap(p["thwarted"], np.add(p["thwarted"], p["breached"]),
+                             f["thwarted"], np.add(f["thwarted"], f["breached"]), samples, seed)
+        out[name] = {"difference": d.estimate, "ci95_bootstrap": [d.lo, d.hi]}
+    return out
+
+
 def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str | None = None,
              workers: int | None = None, keep: tuple[str, int] | None = None) -> tuple[dict[str, Any], Any]:
     """Run every policy on every evaluation mission; return (metrics, kept record).
-    ``model_paths``: variant (gt, imm) -> policy file."""
+    ``model_paths``: variant (gt, imm, imm_smoothed) -> policy file."""
     models = {}
     for v, p in model_paths.items():
         try:
@@ -76,6 +128,9 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
             raise PolicyFileError(f"{p}: cannot read policy: {exc}") from exc
     for v, (p, data) in models.items():  # fail here, naming the file, not in a worker
         MLPPolicy(p, layout_from_config(cfg), data=data)
+    missing = sorted(set(LEARNED.values()) - set(models))
+    if missing:
+        raise PolicyFileError(f"evaluate: no policy file given for variant {missing[0]!r}")
     tasks = [(p, m) for p in POLICIES for m in range(cfg.evaluate.n_missions)]
     summaries: dict[str, list] = {p: [] for p in POLICIES}
     choices: dict[str, list] = {p: [] for p in POLICIES}
@@ -90,22 +145,21 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
                               int(rec.barrier_intervened.sum())))
         if keep == (name, mission):
             kept = rec
-    out: dict[str, Any] = {"random_switch_rate": rate, "episodes_per_policy":
-                           cfg.evaluate.n_missions * cfg.evaluate.episodes_per_mission, "policies": {}}
+    ev = cfg.evaluate
+    out: dict[str, Any] = {"episodes_per_policy": ev.n_missions * ev.episodes_per_mission,
+                           "missions_per_policy": ev.n_missions, "bootstrap_samples": ev.bootstrap_samples,
+                           "policies": {}}
     for name in POLICIES:
-        s = summaries[name]
-        th, br, ce = (sum(getattr(x, f) for x in s) for f in ("thwarted", "breached", "censored"))
-        lo, hi = wilson_interval(th, th + br)
-        f_choice = np.concatenate([c[0] for c in choices[name]])
-        used = np.concatenate([c[1] for c in choices[name]])
-        imitation = accuracy_report(f_choice, used)
-        out["policies"][name] = {
-            "attacks": th + br + ce, "thwarted": th, "breached": br, "censored": ce,
-            "mission_performance": th / (th + br) if th + br else float("nan"), "ci95": [lo, hi],
-            "episodes": sum(x.episodes for x in s), "steps": sum(x.steps for x in s),
-            "collisions": sum(x.collisions for x in s), "arena_exits": sum(x.arena_exits for x in s),
-            "qp_infeasible": sum(x.qp_infeasible for x in s),
-            "barrier_interventions": sum(c[2] for c in choices[name]),
-            "imitation_accuracy": imitation["accuracy"], "imitation": imitation,
-        }
+        c = choices[name]
+        out["policies"][name] = policy_metrics(summaries[name], np.concatenate([x[0] for x in c]),
+                                               np.concatenate([x[1] for x in c]), sum(x[2] for x in c),
+                                               ev.bootstrap_samples, ev.bootstrap_seed)
+        try:
+            visible = visible_switch_rate([x[1] for x in c], cfg.robot.dt)
+        except ValueError:  # a policy that never switched twice
+            visible = 0.0
+        out["policies"][name]["switch_rate"] = visible
+    out["vs_expert"] = compare_with_expert(out["policies"], ev.bootstrap_samples, ev.bootstrap_seed)
+    out["switch_rates"] = {"phi_rand_fitted": rate, "phi_rand_visible": out["policies"]["phi_rand"]["switch_rate"],
+                           "expert_visible": out["policies"]["expert"]["switch_rate"]}
     return out, kept

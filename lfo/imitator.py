@@ -95,14 +95,30 @@ class TrainResult(NamedTuple):
     best_epoch: int
 
 
-def split_by_episode(keys: np.ndarray, fraction: float, seed: int) -> np.ndarray:
-    """Boolean mask of validation rows: ``fraction`` of the distinct episode keys
-    (e.g. mission * 10^6 + episode), drawn with ``seed``; no episode in both splits."""
+TRAIN, VALIDATION, TEST = 0, 1, 2
+SPLITS = ("train", "validation", "test")
+
+
+def split_episodes(keys: np.ndarray, validation_fraction: float, test_fraction: float, seed: int) -> np.ndarray:
+    """Split rows by episode: int8 [row] of TRAIN (fit), VALIDATION (early stopping)
+    and TEST (reported only, never used for any choice).  ``keys`` name each row's
+    episode (e.g. mission * 10^6 + episode); the distinct keys are permuted with
+    ``seed`` and the first ``round(test_fraction * n)`` go to TEST, the next
+    ``round(validation_fraction * n)`` to VALIDATION (at least one each, and one left to
+    train), so no episode is in two splits, and the same keys and seed give the same
+    split for every variant."""
     uniq = np.unique(keys)
+    if len(uniq) < 3:
+        raise ValueError(f"cannot split {len(uniq)} episode(s) into train, validation and test: need at least 3")
     rng = np.random.default_rng(seed)
-    n_val = max(1, int(round(fraction * len(uniq))))
-    val = rng.permutation(uniq)[:n_val]
-    return np.isin(keys, val)
+    order = rng.permutation(uniq)
+    n = len(uniq)
+    n_test = min(max(1, int(round(test_fraction * n))), n - 2)
+    n_val = min(max(1, int(round(validation_fraction * n))), n - 1 - n_test)
+    split = np.full(len(keys), TRAIN, np.int8)
+    split[np.isin(keys, order[:n_test])] = TEST
+    split[np.isin(keys, order[n_test:n_test + n_val])] = VALIDATION
+    return split
 
 
 def _accuracy(model, X, y) -> float:
@@ -110,11 +126,14 @@ def _accuracy(model, X, y) -> float:
         return float((model(X).argmax(1) == y).float().mean())
 
 
-def train_policy(X: np.ndarray, y: np.ndarray, val_mask: np.ndarray, cfg_train, on_epoch=None) -> TrainResult:
-    """Fit the MLP on rows ~val_mask, early-stop on rows val_mask."""
+def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, on_epoch=None) -> TrainResult:
+    """Fit the MLP on the TRAIN rows of ``split`` (see :func:`split_episodes`),
+    early-stop on the VALIDATION rows; TEST rows are not looked at."""
     torch.manual_seed(cfg_train.seed)
     g = torch.Generator().manual_seed(cfg_train.seed)
-    Xtr, ytr = X[~val_mask], y[~val_mask]
+    split = np.asarray(split)
+    val_mask = split == VALIDATION
+    Xtr, ytr = X[split == TRAIN], y[split == TRAIN]
     mean = Xtr.mean(axis=0)
     std = Xtr.std(axis=0)
     std = np.where(std > 1e-12, std, 1.0)

@@ -27,9 +27,12 @@ Likelihoods never underflow: an outlier that sends every Lambda_j below 1e-308 k
 the modes' ranking (filterpy floors them and so returns the prior).
 
 Alignment with the expert's controller: the mode that moves the state from step k to
-k+1 is the controller applied at step k, so ``mu`` after the update with z(k+1) is the
-posterior of controller(k).  :func:`label_sequence` returns per-step quantities in
-that alignment (the last step, with no next frame, gets the prediction ``cbar``).
+k+1 is the controller applied at step k.  The paper's online MAP f*_k scores
+controller(k) with ``mu`` after z(k), literally (``online``: that posterior is about the
+mode that moved the state into k, so it lags by one step); the posterior after z(k+1)
+is the one-step fixed-lag estimate (``lagged``; for the last step, with no next frame,
+the prediction ``cbar``).  :func:`label_sequence` returns both, and the smoothed and
+Viterbi labels, per step k.
 """
 from __future__ import annotations
 
@@ -292,11 +295,13 @@ def em_transition(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray
 
 # ----------------------------------------------------------------- per-step labels
 class Labels(NamedTuple):
-    """Per-step inference aligned with the controller applied at step k (see module doc)."""
+    """Per-step inference of the controller applied at step k (see module doc)."""
 
-    mu_online: np.ndarray  # [B, T, M] the paper's online posterior of controller(k)
+    mu_online: np.ndarray  # [B, T, M] the paper's online posterior: mu after z(k)
+    mu_lagged: np.ndarray  # [B, T, M] one-step fixed lag: mu after z(k+1)
     mu_smoothed: np.ndarray  # [B, T, M] forward-backward posterior of controller(k)
     online: np.ndarray  # [B, T] argmax mu_online (the paper's f*_k)
+    lagged: np.ndarray  # [B, T] argmax mu_lagged
     smoothed: np.ndarray  # [B, T] argmax mu_smoothed
     viterbi: np.ndarray  # [B, T]
     x_hat: np.ndarray  # [B, T, n] filtered estimate of x(k)
@@ -307,8 +312,8 @@ def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterati
                    lengths: np.ndarray | None = None) -> Labels:
     """Filter, smooth and decode sequences z [B, T, n], e_hat [B, T, n_intruders, 2].
 
-    One missing frame is appended, so that the posterior of controller(k) is the
-    IMM's mu after z(k+1) for every k (the last one: the one-step prediction).  With
+    One missing frame is appended, so that the one-step-lag posterior (mu after
+    z(k+1)) exists for every k (the last one: the one-step prediction).  With
     ``em_iterations`` > 0, Pi is re-estimated by Baum-Welch on the IMM's per-mode
     likelihoods and the IMM re-run.  ``lengths`` [B]: valid steps per sequence
     (z after them must be NaN; e_hat finite)."""
@@ -325,6 +330,6 @@ def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterati
     res = imm_filter(z_ext, e_ext, model, keep_covariance=False)
     emis = res.log_lik[:, 1:]  # emission of controller(k) = likelihood of z(k+1)
     post = forward_backward(emis, model.log_pi, log_prior)
-    online = res.mu[:, 1:]
-    return Labels(online, post.smoothed, online.argmax(-1), post.smoothed.argmax(-1),
+    online, lagged = res.mu[:, :T], res.mu[:, 1:]
+    return Labels(online, lagged, post.smoothed, online.argmax(-1), lagged.argmax(-1), post.smoothed.argmax(-1),
                   viterbi(emis, model.log_pi, log_prior), res.x_hat[:, :T], model.log_pi)

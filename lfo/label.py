@@ -1,6 +1,7 @@
 """The label stage's work: infer the expert's controller at every step of every
 mission from the imitator's observations (z, e_hat) with the IMM filter bank, and
-label with every method (online MAP, smoothed MAP, Viterbi)."""
+label with every method: online MAP (the paper's: mu after z(k)), one-step-lag MAP
+(mu after z(k+1)), forward-backward smoothed MAP and Viterbi."""
 from __future__ import annotations
 
 from functools import partial
@@ -14,13 +15,19 @@ from .controllers import N_CONTROLLERS, Library
 from .io.tables import MissionObservations, ObservationReader
 from .parallel import imap_ordered
 
-METHODS = ("online", "smoothed", "viterbi")
+METHODS = ("online", "lagged", "smoothed", "viterbi")
+#: what each method's label is, for reports and figures
+METHOD_NAMES = {"online": "online MAP (paper: mu after z(k))", "lagged": "one-step lag (mu after z(k+1))",
+                "smoothed": "forward-backward smoothed", "viterbi": "Viterbi"}
+#: the labels each IMM-trained policy learns from: the paper's method and ours
+VARIANT_LABELS = {"imm": "online", "imm_smoothed": "smoothed"}
 
 
 class MissionLabels(NamedTuple):
     mission: int
     episode: np.ndarray  # [time]
-    mu: np.ndarray  # [time, mode] online posterior of controller(k)
+    mu: np.ndarray  # [time, mode] online posterior (after z(k)) of controller(k)
+    mu_lagged: np.ndarray  # [time, mode] after z(k+1)
     mu_smoothed: np.ndarray  # [time, mode]
     labels: dict  # method -> [time] int8
     x_hat: np.ndarray  # [time, robot, 2]
@@ -55,9 +62,8 @@ def label_batch(batch: list[MissionObservations], cfg: Config) -> tuple[list[Mis
     out = []
     for b, (o, T) in enumerate(zip(batch, lengths)):
         out.append(MissionLabels(
-            o.mission, o.episode, lab.mu_online[b, :T], lab.mu_smoothed[b, :T],
-            {"online": lab.online[b, :T].astype(np.int8), "smoothed": lab.smoothed[b, :T].astype(np.int8),
-             "viterbi": lab.viterbi[b, :T].astype(np.int8)},
+            o.mission, o.episode, lab.mu_online[b, :T], lab.mu_lagged[b, :T], lab.mu_smoothed[b, :T],
+            {m: getattr(lab, m)[b, :T].astype(np.int8) for m in METHODS},
             lab.x_hat[b, :T].reshape(T, cfg.team.n_robots, 2)))
     return out, np.exp(lab.log_pi)
 

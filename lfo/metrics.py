@@ -15,11 +15,16 @@ def confusion(true: np.ndarray, pred: np.ndarray, n: int = len(CONTROLLERS)) -> 
 
 
 def accuracy_report(true: np.ndarray, pred: np.ndarray, names=CONTROLLERS) -> dict[str, Any]:
-    """Overall accuracy, per-class accuracy (correct / occurrences) and the confusion matrix."""
+    """Pooled accuracy (the paper's: correct instants / instants), class-balanced
+    accuracy (the mean per-controller recall over the controllers that occur, so that a
+    frequent controller cannot carry it), per-controller recall (correct / occurrences)
+    and the confusion matrix."""
     C = confusion(true, pred, len(names))
     occ = C.sum(axis=1)
+    present = occ > 0
     return {
         "accuracy": float(np.trace(C) / max(C.sum(), 1)),
+        "balanced_accuracy": float(np.mean(np.diag(C)[present] / occ[present])) if present.any() else float("nan"),
         "per_controller": {name: (float(C[i, i] / occ[i]) if occ[i] else None) for i, name in enumerate(names)},
         "occurrences": {name: int(occ[i]) for i, name in enumerate(names)},
         "correct": {name: int(C[i, i]) for i, name in enumerate(names)},

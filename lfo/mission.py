@@ -8,10 +8,20 @@ also holds the prelude before the first initiation; a mission of E episodes
 ends just before its (E+1)-th initiation (or at ``mission.max_steps``).  Attacks
 still open at the end are *censored*.
 
-Step k, in order: observe (z(k) = p(k) + w_x, e_hat(k) = e(k) + w_e), select the
-controller j(k) = policy(p(k), e_hat(k)), nominal u = sat(f_j(p; e_hat)), barrier
-QP, SI -> unicycle, wheel saturation, Euler step, process noise v(k); then the
-intruders move and attack outcomes are logged; then attack initiations.
+Step k, in order: observe, select the controller j(k) = policy(p(k), e_act(k)),
+nominal u = sat(f_j(p; e_act)), barrier QP, SI -> unicycle, wheel saturation, Euler
+step, process noise v(k); then the intruders move and attack outcomes are logged;
+then attack initiations.
+
+Two noisy views of the intruders (DESIGN.md section 5):
+
+* ``e_act(k) = e(k) + w_e``: the *acting* team's own view, what its policy and its
+  controllers' goal rules act on (the expert in demonstrations, the policy under
+  test in evaluation);
+* ``e_hat(k)``: the imitator's observation, recorded with z(k) = p(k) + w_x for
+  learning.  In demonstrations it is an independent draw of the same noise
+  (``noise.imitator_view: independent``) or the expert's very draw (``shared``, an
+  ablation).  In evaluation the acting team *is* the imitator: e_hat = e_act.
 
 Random streams come from ``SeedSequence(cfg.seed, spawn_key=(purpose, mission))``
 split by use, so mission m's result does not depend on which other missions run
@@ -32,14 +42,15 @@ from .robotarium import QP_INFEASIBLE, barrier_filter, drive, projected_points
 
 #: spawn_key purposes: demonstration data, closed-loop evaluation, IMM validation.
 DEMONSTRATION, EVALUATION, VALIDATION = 0, 1, 2
+#: appended, never reordered: stream i is child i of the mission's SeedSequence
 _STREAMS = ("init", "attack_times", "attack_choice", "waypoints", "process", "z", "e", "dropout",
-            "policy")
+            "policy", "e_imitator")
 
 
 class PolicyInput(NamedTuple):
     step: int
     p: np.ndarray  # [robot, 2] the team's SI points (the policy's own team)
-    e_hat: np.ndarray  # [intruder, 2] observed intruder positions
+    e_hat: np.ndarray  # [intruder, 2] the acting team's own view of the intruders
     previous: int  # controller of the previous step, -1 at the first step
 
 
@@ -58,11 +69,12 @@ class MissionRecord(NamedTuple):
     episode: np.ndarray  # [time] int32
     pose: np.ndarray  # [time, robot, 3] true (x, y, theta) before step k
     controller: np.ndarray  # [time] int8, controller in use
-    expert_choice: np.ndarray  # [time] int8, F(p(k), e_hat(k)) in the same state
+    expert_choice: np.ndarray  # [time] int8, F(p(k), e_act(k)) in the same state
     intruder_pos: np.ndarray  # [time, intruder, 2] true e(k)
     intruder_mode: np.ndarray  # [time, intruder] int8
     z: np.ndarray  # [time, robot, 2] observed SI points (NaN rows: dropped frames)
-    e_hat: np.ndarray  # [time, intruder, 2]
+    e_hat: np.ndarray  # [time, intruder, 2] the imitator's observation of the intruders
+    e_act: np.ndarray  # [time, intruder, 2] the acting team's view (policy and goal rules)
     barrier_intervened: np.ndarray  # [time] bool
     qp_infeasible: np.ndarray  # [time] bool
     attack_start: np.ndarray  # [attack] step of initiation
@@ -143,6 +155,8 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
         return int(np.ceil((after + rs["attack_times"].exponential(1.0 / cfg.intruders.attack_rate)) / dt))
 
     is_expert = isinstance(policy, Expert)
+    own_view = purpose != EVALUATION and nz.imitator_view == "independent"
+    rec_ea = np.empty((T, m_int, 2))
     event_step = next_event(0.0)
     initiations = 0
     previous = -1
@@ -167,22 +181,23 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
                     a_out.append(intr.CENSORED)
                     a_ep.append(initiations - 1)
         p = projected_points(pose, d)
-        e_hat = state.pos + rs["e"].normal(0.0, nz.sigma_e, state.pos.shape)
+        e_act = state.pos + rs["e"].normal(0.0, nz.sigma_e, state.pos.shape)
+        e_hat = state.pos + rs["e_imitator"].normal(0.0, nz.sigma_e, state.pos.shape) if own_view else e_act
         z = p + rs["z"].normal(0.0, nz.sigma_z, p.shape)
         if nz.dropout_rate > 0 and rs["dropout"].random() < nz.dropout_rate:
             z[:] = np.nan
-        choice = int(expert_policy(p, e_hat, cfg))
+        choice = int(expert_policy(p, e_act, cfg))
         if is_expert:  # the same function: no need to evaluate it twice
             j = choice
         else:
-            j = int(policy(PolicyInput(k, p, e_hat, previous), rs["policy"]))
+            j = int(policy(PolicyInput(k, p, e_act, previous), rs["policy"]))
             if not 0 <= j < N_CONTROLLERS:
                 raise ValueError(f"policy {policy.name!r} returned controller {j} at step {k}")
         rec_pose[k], rec_ctrl[k], rec_e[k], rec_mode[k] = pose, j, state.pos, state.mode
         rec_exp[k] = choice
-        rec_z[k], rec_eh[k], rec_ep[k] = z, e_hat, max(initiations - 1, 0)
+        rec_z[k], rec_eh[k], rec_ea[k], rec_ep[k] = z, e_hat, e_act, max(initiations - 1, 0)
 
-        pose, res = world.team_step(pose, j, e_hat, p)
+        pose, res = world.team_step(pose, j, e_act, p)
         rec_int[k], rec_inf[k] = res.intervened, res.status == QP_INFEASIBLE
         if nz.process_std > 0:
             pose[:, :2] += rs["process"].normal(0.0, nz.process_std, (n, 2))
@@ -200,6 +215,7 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
         episode=rec_ep[:k].copy(), pose=rec_pose[:k].copy(), controller=rec_ctrl[:k].copy(),
         expert_choice=rec_exp[:k].copy(), intruder_pos=rec_e[:k].copy(),
         intruder_mode=rec_mode[:k].copy(), z=rec_z[:k].copy(), e_hat=rec_eh[:k].copy(),
+        e_act=rec_ea[:k].copy(),
         barrier_intervened=rec_int[:k].copy(), qp_infeasible=rec_inf[:k].copy(),
         attack_start=np.array(a_start, np.int64), attack_intruder=np.array(a_int, np.int64),
         attack_end=np.array(a_end, np.int64), attack_outcome=np.array(a_out, np.int8),

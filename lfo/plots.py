@@ -60,10 +60,13 @@ def mode_timeline(path: str | Path, t: np.ndarray, truth: np.ndarray, estimates:
 
 
 def sweep_plot(path: str | Path, x: Sequence[float], series: Mapping[str, Sequence[float]], xlabel: str,
-               title: str, ylabel: str = "inference accuracy", logx: bool = False) -> None:
+               title: str, ylabel: str = "inference accuracy", logx: bool = False,
+               errors: Mapping[str, Sequence[float]] | None = None) -> None:
+    """One line per series; ``errors`` (same keys) draws +-1 standard error bars."""
     fig, ax = plt.subplots(figsize=(5, 3.4))
     for name, ys in series.items():
-        ax.plot(x, ys, marker="o", label=name)
+        err = None if errors is None else [np.nan if e is None else e for e in errors[name]]
+        ax.errorbar(x, ys, yerr=err, marker="o", capsize=3, label=name)
     if logx:
         ax.set_xscale("log")
     ax.set_xlabel(xlabel)
@@ -192,4 +195,77 @@ def ablation(path: str | Path, sweep, rows) -> None:
         ax.legend(fontsize=8)
     lines = textwrap.wrap(f"{sweep.study}: {sweep.question}", 60 * len(panels))
     fig.suptitle("\n".join(lines), fontsize=9, y=1.0 + 0.045 * len(lines))
+    _save(fig, path)
+
+
+POLICY_COLOURS = {"expert": "tab:gray", "phi_gt": "tab:green", "phi_imm": "tab:blue",
+                  "phi_imm_smoothed": "tab:cyan", "phi_rand": "tab:red"}
+
+
+def mission_performance(path: str | Path, policies: Mapping[str, Mapping], vs_expert: Mapping[str, Mapping],
+                        pretty: Mapping[str, str], missions: int, episodes: int) -> None:
+    """Paper fig. 9: each policy's thwarted / (thwarted + breached) on the same
+    evaluation missions, with the mission-bootstrap 95% interval; the counts (and the
+    censored attacks) under each bar, the paired difference with F above it."""
+    names = list(policies)
+    fig, ax = plt.subplots(figsize=(8.2, 4.2))
+    vals = [policies[n]["mission_performance"] for n in names]
+    ci = [policies[n]["ci95_bootstrap"] for n in names]
+    yerr = np.array([[v - c[0], c[1] - v] for v, c in zip(vals, ci)]).T
+    ax.bar(range(len(names)), vals, yerr=yerr, capsize=6, color=[POLICY_COLOURS.get(n, "tab:purple") for n in names])
+    for i, n in enumerate(names):
+        p = policies[n]
+        ax.text(i, 0.03, f"{p['thwarted']}/{p['decided']}\n{p['censored']} censored", ha="center", va="bottom",
+                fontsize=7, color="white")
+        txt = f"{vals[i]:.3f}"
+        if n in vs_expert:
+            d = vs_expert[n]
+            txt += f"\n{pretty[n]} − F =\n{d['difference']:+.3f} [{d['ci95_bootstrap'][0]:+.3f}, {d['ci95_bootstrap'][1]:+.3f}]"
+        ax.text(i, ci[i][1] + 0.01, txt, ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(len(names)), [pretty[n] for n in names])
+    ax.set_ylim(0, 1.3)
+    ax.set_yticks(np.linspace(0, 1, 6))
+    ax.set_ylabel("thwarted / (thwarted + breached)")
+    ax.set_title(f"Mission performance (paper fig. 9): the same {missions} evaluation missions, {episodes} episodes "
+                 "per policy\nbars: mission-level bootstrap 95%; differences paired over the missions", fontsize=9)
+    _save(fig, path)
+
+
+def learning_bars(path: str | Path, rows: Mapping[str, Mapping[str, float]], title: str) -> None:
+    """Paper fig. 7: grouped bars per policy (e.g. test accuracy on its own labels and
+    against the expert's true controller)."""
+    names = list(rows)
+    series = list(next(iter(rows.values())))
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    w = 0.8 / len(series)
+    for k, s in enumerate(series):
+        xs = np.arange(len(names)) - 0.4 + w * (k + 0.5)
+        vals = [rows[n][s] for n in names]
+        ax.bar(xs, vals, width=w * 0.9, label=s)
+        for x, v in zip(xs, vals):
+            ax.text(x, v + 0.01, f"{v:.3f}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(len(names)), names)
+    ax.set_ylim(0, 1.12)
+    ax.set_ylabel("accuracy")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    _save(fig, path)
+
+
+def imitation_panels(path: str | Path, reports: Mapping[str, Mapping], title: str) -> None:
+    """Paper fig. 8, one panel per policy (each ran its own trajectories, so its
+    occurrences are its own): occurrences of F's choice per controller (translucent)
+    and the instants where the policy chose the same (solid)."""
+    names = list(CONTROLLERS)
+    fig, axes = plt.subplots(1, len(reports), figsize=(5.2 * len(reports), 3.6), squeeze=False)
+    x = np.arange(len(names))
+    for ax, (policy, rep) in zip(axes[0], reports.items()):
+        ax.bar(x, [rep["occurrences"][n] for n in names], width=0.8, color="tab:blue", alpha=0.25,
+               label="F's choice (occurrences)")
+        ax.bar(x, [rep["correct"][n] for n in names], width=0.5, color="tab:blue", label="policy chose the same")
+        ax.set_xticks(x, [PRETTY[n] for n in names], rotation=15, fontsize=8)
+        ax.set_title(f"{policy}: {rep['accuracy']:.3f} pooled, {rep['balanced_accuracy']:.3f} balanced", fontsize=9)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("instants")
+    fig.suptitle(title, fontsize=10)
     _save(fig, path)

@@ -31,8 +31,8 @@ def observation_columns(n_robots: int, n_intruders: int) -> list[Column]:
         cols += [Column(f"z_{axis}_{i}", pa.float64(), "m",
                         f"observed SI point of robot i, {axis} (NaN: dropped frame)") for i in range(n_robots)]
     for axis in "xy":
-        cols += [Column(f"e_hat_{axis}_{m}", pa.float64(), "m", f"observed intruder m, {axis}")
-                 for m in range(n_intruders)]
+        cols += [Column(f"e_hat_{axis}_{m}", pa.float64(), "m",
+                        f"the imitator's observation of intruder m, {axis}") for m in range(n_intruders)]
     return cols
 
 
@@ -49,8 +49,12 @@ def truth_columns(n_robots: int, n_intruders: int) -> list[Column]:
                  for m in range(n_intruders)]
     cols += [Column(f"intruder_mode_{m}", pa.int8(), "", "0 loiter, 1 attack, 2 retreat")
              for m in range(n_intruders)]
+    for axis in "xy":
+        cols += [Column(f"e_act_{axis}_{m}", pa.float64(), "m",
+                        f"the expert's own noisy view of intruder m, {axis} (what F and the goal rules acted on)")
+                 for m in range(n_intruders)]
     cols += [Column("controller", pa.int8(), "", "controller in use (index into CONTROLLERS)"),
-             Column("expert_choice", pa.int8(), "", "F(x, e_hat) in the same state"),
+             Column("expert_choice", pa.int8(), "", "F(x, e_act) in the same state"),
              Column("barrier_intervened", pa.bool_(), "", "the barrier certificate changed the command"),
              Column("qp_infeasible", pa.bool_(), "", "infeasible barrier QP: the team was stopped")]
     return cols
@@ -83,13 +87,14 @@ def label_columns(n_robots: int) -> list[Column]:
     cols = [Column("mission", pa.int32(), "", "mission index"),
             Column("episode", pa.int32(), "", "episode index"),
             Column("step", pa.int32(), "", "simulation step k")]
-    cols += [Column(f"mu_{name}", pa.float64(), "", f"IMM (online) probability that controller(k) = {name}")
+    cols += [Column(f"mu_{name}", pa.float64(), "", f"IMM online probability (after z(k)) that controller(k) = {name}")
              for name in CONTROLLERS]
+    cols += [Column(f"mu_lagged_{name}", pa.float64(), "", f"one-step-lag probability (after z(k+1)) that "
+                    f"controller(k) = {name}") for name in CONTROLLERS]
     cols += [Column(f"mu_smoothed_{name}", pa.float64(), "", f"smoothed probability that controller(k) = {name}")
              for name in CONTROLLERS]
     cols += [Column(f"label_{m}", pa.int8(), "", f"inferred controller, {m} method")
-             for m in ("online", "smoothed", "viterbi")]
-    cols += [Column("label", pa.int8(), "", "the label of the method imm.method (D_IMM's f*)")]
+             for m in ("online", "lagged", "smoothed", "viterbi")]
     for axis in "xy":
         cols += [Column(f"x_hat_{axis}_{i}", pa.float64(), "m", f"IMM estimate of robot i's SI point, {axis}")
                  for i in range(n_robots)]

@@ -4,7 +4,15 @@ the five controllers at random instants, no mission.
 Sojourn times are ``min_sojourn + Exp(rate)``; each switch picks uniformly one of the
 other controllers.  The intruders only loiter (they give the goal rules an
 environment to read).  The full robot model (barriers, unicycles, wheel limits,
-process noise) moves the team; z and e_hat are observed with the params' noise.
+process noise) moves the team; z and the imitator's e_hat are observed with the
+params' noise (e_hat its own draw unless ``noise.imitator_view: shared``).
+
+Every setting of a sweep uses the same sequences (common random numbers): sequence i
+draws its start, switching instants, intruders and noise from the same seed in every
+setting, so a sweep over sigma_z sees the same trajectories with the noise scaled,
+and a sweep over the minimum sojourn the same draws; the curves then show the
+setting's effect, not new samples.  Each score comes with its standard error over
+the sequences (``*_sem``).
 """
 from __future__ import annotations
 
@@ -17,7 +25,7 @@ from . import imm
 from . import intruders as intr
 from .config import Config
 from .controllers import N_CONTROLLERS
-from .label import build_model
+from .label import METHODS, build_model
 from .metrics import accuracy_report
 from .mission import VALIDATION, World, initial_poses
 from .parallel import imap_ordered
@@ -31,10 +39,11 @@ class Sequences(NamedTuple):
     controller: np.ndarray  # [episode, time]
 
 
-def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: float, setting: int,
+def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: float,
          sigma_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    ss = np.random.SeedSequence(cfg.seed, spawn_key=(VALIDATION, setting, i))
-    r_init, r_switch, r_way, r_proc, r_z, r_e = (np.random.default_rng(s) for s in ss.spawn(6))
+    ss = np.random.SeedSequence(cfg.seed, spawn_key=(VALIDATION, i))
+    r_init, r_switch, r_way, r_proc, r_z, r_e, r_e_imitator = (np.random.default_rng(s) for s in ss.spawn(7))
+    own_view = cfg.noise.imitator_view == "independent"
     world = World(cfg)
     dt, d, n = cfg.robot.dt, cfg.robot.projection_distance, cfg.team.n_robots
     T = int(round(duration_s / dt))
@@ -51,10 +60,11 @@ def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: flo
             j = redraw_other(j, r_switch)
             next_switch = k * dt + min_sojourn_s + r_switch.exponential(1.0 / rate)
         p = projected_points(pose, d)
-        e_hat[k] = state.pos + r_e.normal(0.0, cfg.noise.sigma_e, state.pos.shape)
+        e_act = state.pos + r_e.normal(0.0, cfg.noise.sigma_e, state.pos.shape)
+        e_hat[k] = state.pos + r_e_imitator.normal(0.0, cfg.noise.sigma_e, state.pos.shape) if own_view else e_act
         z[k] = (p + r_z.normal(0.0, sigma_z, p.shape)).reshape(-1)
         ctrl[k] = j
-        pose, _ = world.team_step(pose, j, e_hat[k], p)
+        pose, _ = world.team_step(pose, j, e_act, p)
         if cfg.noise.process_std > 0:
             pose[:, :2] += r_proc.normal(0.0, cfg.noise.process_std, (n, 2))
         state, _ = intr.step_intruders(state, far, cfg, r_way)
@@ -62,36 +72,39 @@ def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: flo
 
 
 def switching_sequences(cfg: Config, n: int, duration_s: float, min_sojourn_s: float, rate: float,
-                        seed_offset: int = 0, sigma_z: float | None = None,
-                        workers: int | None = 1) -> Sequences:
+                        sigma_z: float | None = None, workers: int | None = 1) -> Sequences:
+    """Sequences 0..n-1 (the same draws whatever the other arguments)."""
     sigma = cfg.noise.sigma_z if sigma_z is None else sigma_z
     fn = partial(_one, cfg=cfg, duration_s=duration_s, min_sojourn_s=min_sojourn_s, rate=rate,
-                 setting=seed_offset, sigma_z=sigma)
+                 sigma_z=sigma)
     out = list(imap_ordered(fn, range(n), workers))
     return Sequences(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), np.stack([o[2] for o in out]))
 
 
 def _score(cfg: Config, seq: Sequences, sigma_z: float | None = None) -> tuple[dict[str, Any], imm.Labels]:
     lab = imm.label_sequence(seq.z, seq.e_hat, build_model(cfg, sigma_z=sigma_z))
-    scores = {m: accuracy_report(seq.controller, getattr(lab, m))["accuracy"] for m in ("online", "smoothed", "viterbi")}
+    scores: dict[str, Any] = {}
+    for m in METHODS:
+        per_seq = (getattr(lab, m) == seq.controller).mean(axis=1)
+        scores[m] = accuracy_report(seq.controller, getattr(lab, m))["accuracy"]
+        scores[f"{m}_sem"] = float(per_seq.std(ddof=1) / np.sqrt(len(per_seq))) if len(per_seq) > 1 else None
     return scores, lab
 
 
 def validate(cfg: Config, workers: int | None = None) -> dict[str, Any]:
     v = cfg.validation
     out: dict[str, Any] = {}
-    seq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, 0, None, workers)
+    seq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, None, workers)
     scores, lab = _score(cfg, seq)
     out["timeline"] = {"min_sojourn_s": v.min_sojourn_s, **scores,
                        "per_controller_smoothed": accuracy_report(seq.controller, lab.smoothed)["per_controller"]}
     out["_timeline_arrays"] = (seq.controller[0], lab.online[0], lab.smoothed[0])
     out["sweep_min_sojourn"] = []
-    for i, s in enumerate(v.sweep_min_sojourn_s):
-        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, s, v.switch_rate, 1 + i, None, workers)
+    for s in v.sweep_min_sojourn_s:
+        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, s, v.switch_rate, None, workers)
         out["sweep_min_sojourn"].append({"min_sojourn_s": s, **_score(cfg, sq)[0]})
     out["sweep_sigma_z"] = []
-    for i, sz in enumerate(v.sweep_sigma_z):
-        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, 100 + i, sz,
-                                 workers)
+    for sz in v.sweep_sigma_z:
+        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, sz, workers)
         out["sweep_sigma_z"].append({"sigma_z": sz, **_score(cfg, sq, sigma_z=sz)[0]})
     return out

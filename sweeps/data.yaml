@@ -12,8 +12,8 @@ points:
   - {label: "500 episodes", set: {mission.n_missions: 50}}
   - {label: "1000 episodes", set: {mission.n_missions: 100}}
 columns:
-  - {name: Phi_GT validation, metric: "reports/train/gt.json:validation_accuracy"}
-  - {name: Phi_IMM validation, metric: "reports/train/imm.json:validation_accuracy_vs_truth"}
+  - {name: Phi_GT test, metric: "reports/train/gt.json:test_accuracy"}
+  - {name: Phi_IMM test vs truth, metric: "reports/train/imm.json:test_accuracy_vs_truth"}
   - {name: Phi_GT imitation, metric: "reports/evaluate/metrics.json:policies.phi_gt.imitation_accuracy"}
   - {name: Phi_IMM imitation, metric: "reports/evaluate/metrics.json:policies.phi_imm.imitation_accuracy"}
   - {name: Phi_GT mission, metric: "reports/evaluate/metrics.json:policies.phi_gt.mission_performance",
@@ -26,5 +26,5 @@ plot:
   x_label: demonstration missions (10 episodes each)
   log_x: true
   panels:
-    "Accuracy vs the expert's choice": [Phi_GT validation, Phi_IMM validation, Phi_GT imitation, Phi_IMM imitation]
+    "Accuracy vs the expert's choice": [Phi_GT test, Phi_IMM test vs truth, Phi_GT imitation, Phi_IMM imitation]
     "Mission performance (95% Wilson)": [Phi_GT mission, Phi_IMM mission, expert mission]

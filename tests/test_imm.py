@@ -14,7 +14,7 @@ from lfo.validation import switching_sequences
 @pytest.fixture(scope="module")
 def sequences(cfg):
     """Sequences from the real controller library: random switching, noisy z, e_hat."""
-    return switching_sequences(cfg, n=2, duration_s=12.0, min_sojourn_s=1.0, rate=0.5, seed_offset=7)
+    return switching_sequences(cfg, n=2, duration_s=12.0, min_sojourn_s=1.0, rate=0.5)
 
 
 def test_batched_linalg_matches_numpy():

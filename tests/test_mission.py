@@ -1,6 +1,7 @@
 from functools import partial
 
 import numpy as np
+import pytest
 
 from lfo.expert import Expert
 from lfo.mission import EVALUATION, run_mission
@@ -47,3 +48,78 @@ def test_records_hold_noisy_observations(tiny_cfg):
     np.testing.assert_allclose((rec.z - p).std(), tiny_cfg.noise.sigma_z, rtol=0.1)
     np.testing.assert_allclose((rec.e_hat - rec.intruder_pos).std(), tiny_cfg.noise.sigma_e, rtol=0.1)
     np.testing.assert_array_equal(rec.controller, rec.expert_choice)  # the expert drove
+
+
+def _record(pose, cfg):
+    """A MissionRecord around given poses [time, robot, 3] (everything else inert)."""
+    from lfo.mission import MissionRecord
+    T, n, _ = pose.shape
+    m = cfg.intruders.n_intruders
+    z = np.zeros((T, n, 2))
+    e = np.full((T, m, 2), 0.9)
+    return MissionRecord(0, (0, 0, 0), np.arange(T) * cfg.robot.dt, np.zeros(T, np.int32), pose,
+                         np.full(T, 2, np.int8), np.full(T, 2, np.int8), e, np.zeros((T, m), np.int8), z, e, e,
+                         np.zeros(T, bool), np.zeros(T, bool), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                         np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros(0, np.int64))
+
+
+def test_summary_counts_collisions_exits_and_the_closest_pair(cfg):
+    """Constructed poses: robots 0 and 1 approach through one diameter; robot 4 drives
+    its body over the right wall.  Brute force over every step and pair is the reference."""
+    from lfo.mission import summarize
+    T, d = 40, cfg.robot.diameter
+    pose = np.zeros((T, 5, 3))
+    pose[:, :, 0] = np.array([-0.9, -0.3, 0.3, 0.9, 1.2])
+    pose[:, :, 1] = np.array([0.0, 0.0, 0.5, -0.5, 0.0])
+    gap = np.linspace(0.3, 0.05, T)  # centres of 0 and 1: from 0.3 m to 0.05 m apart
+    pose[:, 1, 0] = pose[:, 0, 0] + gap
+    pose[:, 4, 0] = np.linspace(1.2, cfg.arena.x_max, T)  # body crosses the wall
+    s = summarize(_record(pose, cfg), cfg)
+    sep = np.array([[np.hypot(*(pose[k, i, :2] - pose[k, j, :2])) for i in range(5) for j in range(i + 1, 5)]
+                    for k in range(T)])
+    assert s.collisions == int((sep < d).any(axis=1).sum()) == int((gap < d).sum()) > 0
+    outside = pose[:, 4, 0] + d / 2 > cfg.arena.x_max
+    assert s.arena_exits == int(outside.sum()) > 0
+    assert s.min_separation == pytest.approx(sep.min()) == pytest.approx(0.05)
+    assert s.steps == T and list(s.controller_steps) == [0, 0, T, 0, 0]
+
+
+def test_a_near_miss_is_not_a_collision(cfg):
+    from lfo.mission import summarize
+    T, d = 10, cfg.robot.diameter
+    pose = np.zeros((T, 5, 3))
+    pose[:, :, 0] = np.array([0.0, d + 1e-6, 0.6, -0.6, 0.0])
+    pose[:, :, 1] = np.array([0.0, 0.0, 0.0, 0.0, 0.7])
+    s = summarize(_record(pose, cfg), cfg)
+    assert s.collisions == 0 and s.arena_exits == 0
+    assert s.min_separation == pytest.approx(d + 1e-6)
+
+
+def test_the_imitator_sees_its_own_draw_of_the_intruders(tiny_cfg):
+    """Default: the expert acts on e_act, the imitator observes an independent draw
+    e_hat of the same noise; with noise.imitator_view: shared they are the same draw.
+    Either way the expert's trajectory (which acts on e_act) is the same."""
+    from lfo import config
+    indep = run_mission(tiny_cfg, 0, Expert(tiny_cfg))
+    sigma = tiny_cfg.noise.sigma_e
+    np.testing.assert_allclose((indep.e_hat - indep.intruder_pos).std(), sigma, rtol=0.1)
+    np.testing.assert_allclose((indep.e_act - indep.intruder_pos).std(), sigma, rtol=0.1)
+    diff = (indep.e_hat - indep.e_act).ravel()
+    np.testing.assert_allclose(diff.std(), np.sqrt(2) * sigma, rtol=0.1)  # independent draws
+    assert abs(np.corrcoef((indep.e_hat - indep.intruder_pos).ravel(),
+                           (indep.e_act - indep.intruder_pos).ravel())[0, 1]) < 0.05
+    shared = run_mission(config.replace(tiny_cfg, **{"noise.imitator_view": "shared"}), 0, Expert(tiny_cfg))
+    np.testing.assert_array_equal(shared.e_hat, shared.e_act)
+    np.testing.assert_array_equal(shared.e_act, indep.e_act)
+    np.testing.assert_array_equal(shared.pose, indep.pose)
+    # F's recorded choice is F on the expert's own view
+    from lfo.expert import expert_policy
+    from lfo.robotarium import projected_points
+    p = projected_points(indep.pose, tiny_cfg.robot.projection_distance)
+    np.testing.assert_array_equal(expert_policy(p, indep.e_act, tiny_cfg), indep.expert_choice)
+
+
+def test_in_evaluation_the_acting_team_is_the_imitator(tiny_cfg):
+    from lfo.mission import EVALUATION
+    rec = run_mission(tiny_cfg, 0, Expert(tiny_cfg), purpose=EVALUATION)
+    np.testing.assert_array_equal(rec.e_hat, rec.e_act)

@@ -12,7 +12,7 @@ import yaml
 
 from .conftest import ROOT
 
-STAGES = {"simulate", "extract", "label", "validate", "train_gt", "train_imm", "evaluate"}
+STAGES = {"simulate", "extract", "label", "validate", "train_gt", "train_imm", "train_imm_smoothed", "evaluate"}
 TINY = {
     "mission": {"n_missions": 2, "episodes_per_mission": 2},
     "imm": {"batch_missions": 1},
@@ -71,8 +71,25 @@ def test_every_output_and_metric_exists(repo):
                ["simulate/metrics.json", "extract/metrics.json", "label/metrics.json", "validation/metrics.json",
                 "train/gt.json", "train/imm.json", "evaluate/metrics.json"]}
     assert metrics["simulate/metrics.json"]["episodes"] == 4
-    assert 0.0 <= metrics["label/metrics.json"]["smoothed"]["accuracy"] <= 1.0
-    assert set(metrics["evaluate/metrics.json"]["policies"]) == {"expert", "phi_gt", "phi_imm", "phi_rand"}
+    assert set(metrics["evaluate/metrics.json"]["policies"]) == {"expert", "phi_gt", "phi_imm", "phi_imm_smoothed",
+                                                                  "phi_rand"}
+    # the reported inference accuracies, recomputed from the tables by independent code
+    import pyarrow.parquet as pq
+    truth = pq.read_table(dst / "data/observations/truth.parquet", columns=["controller"]).column(0).to_numpy()
+    labels = pq.read_table(dst / "data/labels/labels.parquet")
+    for method in ("online", "lagged", "smoothed", "viterbi"):
+        pred = labels.column(f"label_{method}").to_numpy()
+        rep = metrics["label/metrics.json"][method]
+        assert rep["accuracy"] == (pred == truth).mean(), method
+        recall = [(pred[truth == c] == c).mean() for c in sorted(set(truth.tolist()))]
+        assert rep["balanced_accuracy"] == pytest.approx(sum(recall) / len(recall), abs=1e-12), method
+    # the paper's online label is the argmax of the posterior after z(k), the lagged one after z(k+1)
+    mu = labels.select([c for c in labels.column_names if c.startswith("mu_") and "_lagged_" not in c
+                        and "_smoothed_" not in c]).to_pandas().to_numpy()
+    assert (mu.argmax(1) == labels.column("label_online").to_numpy()).all()
+    # F's thwart rate and its counts agree
+    ev = metrics["evaluate/metrics.json"]["policies"]["expert"]
+    assert ev["mission_performance"] == ev["thwarted"] / (ev["thwarted"] + ev["breached"])
 
 
 def test_mlflow_holds_a_run_per_stage(repo):
@@ -88,9 +105,9 @@ def test_mlflow_holds_a_run_per_stage(repo):
         assert r.data.metrics, stage
         assert r.data.tags["git_commit"] != "unknown"
     assert "mission_performance" in " ".join(by_stage["evaluate"].data.metrics)
-    assert by_stage["label"].data.params["imm.method"] == "smoothed"
+    assert by_stage["label"].data.params["imm.stay_probability"] == "0.99"
     models = client.search_logged_models([exp.experiment_id])
-    assert len(models) >= 2  # Phi_GT and Phi_IMM through mlflow.pytorch.log_model
+    assert len(models) >= 3  # Phi_GT, Phi_IMM, Phi_IMM-smoothed through mlflow.pytorch.log_model
 
 
 def test_second_repro_is_a_noop_and_params_invalidate_downstream(repo):
@@ -101,7 +118,7 @@ def test_second_repro_is_a_noop_and_params_invalidate_downstream(repo):
     params["train"]["learning_rate"] = 0.002
     (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     status = json.loads(_run(["dvc", "status", "--json"], dst, env).strip().splitlines()[-1])
-    assert set(status) == {"train_gt", "train_imm", "evaluate"}
+    assert set(status) == {"train_gt", "train_imm", "train_imm_smoothed", "evaluate"}
 
 
 TINY_SWEEP = """\
@@ -134,8 +151,13 @@ def test_a_two_point_sweep_queues_runs_and_compares(repo):
     table = (out / "table.csv").read_text().splitlines()
     assert table[0] == "point,experiment,imm.stay_probability,online MAP,smoothed"
     assert [line.split(",")[1:3] for line in table[1:]] == [["tiny-0", "0.9"], ["tiny-1", "0.999"]]
+    # each row holds its experiment's own metrics, read here from the experiment's commit
+    revs = {r.split(",")[1]: r.split(",")[2] for r in (out / "points.csv").read_text().splitlines()[1:]}
     for line in table[1:]:
-        assert all(0.0 <= float(v) <= 1.0 for v in line.split(",")[3:])
+        cells = line.split(",")
+        shown = json.loads(subprocess.run(["git", "show", f"{revs[cells[1]]}:reports/label/metrics.json"], cwd=dst,
+                                          capture_output=True, text=True, check=True).stdout)
+        assert [float(v) for v in cells[3:]] == [shown["online"]["accuracy"], shown["smoothed"]["accuracy"]]
     assert (out / "plot.png").stat().st_size > 0 and "tiny" in (out.parent / "README.md").read_text()
     first = {f: (out / f).read_bytes() for f in ("table.csv", "table.md", "points.csv")}
     for f in first:

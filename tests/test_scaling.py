@@ -92,13 +92,14 @@ def test_streamed_labels_equal_one_window(tmp_path, cfg):
     assert [lab.mission for lab in windowed] == [lab.mission for lab in whole] == [0, 1, 2, 3, 4]
     for a, b in zip(windowed, whole):
         for m in a.labels:
-            assert (a.labels[m] == b.labels[m]).mean() > 0.999, m
-        np.testing.assert_allclose(a.mu, b.mu, atol=1e-6)
+            np.testing.assert_array_equal(a.labels[m], b.labels[m], err_msg=m)
+        for name in ("mu", "mu_lagged", "mu_smoothed", "x_hat"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-12, err_msg=name)
 
 
 def test_a_team_of_eight_runs_every_stage(tmp_path, cfg):
-    """N = 8 (formation radii from config.for_team): simulate, extract, label, train both
-    policies and evaluate all four in closed loop, through the stage commands."""
+    """N = 8 (formation radii from config.for_team): simulate, extract, label, train the
+    three policies and evaluate all five in closed loop, through the stage commands."""
     eight = config.replace(config.for_team(cfg, 8), **{
         "mission.n_missions": 2, "mission.episodes_per_mission": 3, "imm.batch_missions": 1,
         "train.epochs": 3, "evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2,
@@ -110,7 +111,7 @@ def test_a_team_of_eight_runs_every_stage(tmp_path, cfg):
     sim = json.loads((tmp_path / "sim.json").read_text())
     assert sim["collisions"] == 0 and sim["arena_exits"] == 0
     obs, truth = str(d["obs"] / "observations.parquet"), str(d["obs"] / "truth.parquet")
-    for variant in ("gt", "imm"):
+    for variant in ("gt", "imm", "imm_smoothed"):
         assert cli.main(["train", "--variant", variant, "--params", params, "--observations", obs,
                          "--truth", truth, "--labels", str(d["labels"]), "--out", str(tmp_path / "models" / variant),
                          "--report", str(tmp_path / f"{variant}.json"),

@@ -39,7 +39,7 @@ def test_grid_expands_to_named_points_with_override_syntax(tmp_path):
     (("study: demo", "study: demo\nextra: 1"), "unknown key"),
     (("noise.sigma_z:", "noise.sigma_zz:"), "'noise.sigma_zz' is not a key of params.yaml"),
     (("[0.01, 0.02]", "[0.01, -0.02]"), "noise.sigma_z"),
-    (("plot: {x: noise.sigma_z}", "plot: {x: imm.method}"), "plot.x"),
+    (("plot: {x: noise.sigma_z}", "plot: {x: imm.batch_missions}"), "plot.x"),
     (("metrics.json:smoothed", "metrics.json smoothed"), "columns\\[0\\]: .*dotted key"),
     (("stages: [label]\n", ""), "missing key 'stages'"),
 ])

@@ -6,8 +6,8 @@ import pytest
 
 from lfo import config
 from lfo.evaluate import evaluate
-from lfo.imitator import (FeatureLayout, MLPPolicy, PolicyFileError, features, layout_from_config,
-                          save_policy, split_by_episode, train_policy)
+from lfo.imitator import (TEST, TRAIN, VALIDATION, FeatureLayout, MLPPolicy, PolicyFileError, features,
+                          layout_from_config, save_policy, split_episodes, train_policy)
 from lfo.metrics import wilson_interval
 
 
@@ -25,21 +25,39 @@ def test_mlp_learns_a_known_rule(cfg):
     W = rng.normal(size=(X.shape[1], 5))
     y = np.argmax(X @ W, axis=1)
     keys = np.arange(len(y)) // 100
-    val = split_by_episode(keys, 0.2, 1)
-    res = train_policy(X, y, val, _train_cfg(cfg, epochs=60, patience=8, hidden=(32, 32), learning_rate=0.003))
+    split = split_episodes(keys, 0.15, 0.15, 1)
+    res = train_policy(X, y, split, _train_cfg(cfg, epochs=60, patience=8, hidden=(32, 32), learning_rate=0.003))
+    test = split == TEST
     with np.errstate(all="ignore"):
         import torch
-        pred = res.model(torch.as_tensor((X[val] - res.mean) / res.std, dtype=torch.float32)).argmax(1).numpy()
-    assert (pred == y[val]).mean() > 0.99
+        pred = res.model(torch.as_tensor((X[test] - res.mean) / res.std, dtype=torch.float32)).argmax(1).numpy()
+    assert (pred == y[test]).mean() > 0.99
 
 
-def test_split_is_by_episode():
-    keys = np.repeat(np.arange(50), 37)
-    val = split_by_episode(keys, 0.2, 3)
-    assert set(keys[val]).isdisjoint(set(keys[~val]))
-    assert len(set(keys[val])) == 10
-    np.testing.assert_array_equal(val, split_by_episode(keys, 0.2, 3))
-    assert not np.array_equal(val, split_by_episode(keys, 0.2, 4))
+def test_split_is_by_episode_into_three_disjoint_sets():
+    keys = np.repeat(np.arange(60), 37)
+    split = split_episodes(keys, 0.2, 0.15, 3)
+    sets = [set(keys[split == s]) for s in (TRAIN, VALIDATION, TEST)]
+    assert [len(s) for s in sets] == [39, 12, 9]
+    assert not (sets[0] & sets[1]) and not (sets[0] & sets[2]) and not (sets[1] & sets[2])
+    np.testing.assert_array_equal(split, split_episodes(keys, 0.2, 0.15, 3))
+    assert not np.array_equal(split, split_episodes(keys, 0.2, 0.15, 4))
+    with pytest.raises(ValueError, match="at least 3"):
+        split_episodes(np.zeros(10), 0.2, 0.2, 0)
+
+
+def test_training_never_looks_at_the_test_rows(cfg):
+    """Garbage in the test rows (labels and features) changes nothing of the fit."""
+    rng = np.random.default_rng(9)
+    X, y = rng.normal(size=(3000, 4)), rng.integers(0, 5, 3000)
+    split = split_episodes(np.arange(3000) // 30, 0.2, 0.2, 0)
+    Xg, yg = X.copy(), y.copy()
+    Xg[split == TEST] = 1e6
+    yg[split == TEST] = 0
+    a = train_policy(X, y, split, _train_cfg(cfg, epochs=3))
+    b = train_policy(Xg, yg, split, _train_cfg(cfg, epochs=3))
+    assert a.history == b.history
+    np.testing.assert_array_equal(a.mean, b.mean)
 
 
 def _tiny_policy(cfg, tmp_path, layout=None):
@@ -48,7 +66,7 @@ def _tiny_policy(cfg, tmp_path, layout=None):
     p, e = rng.uniform(-1, 1, (600, 5, 2)), rng.uniform(-1, 1, (600, 3, 2))
     X = features(layout, p, e, rng.integers(-1, 5, 600))
     y = rng.integers(0, 5, 600)
-    res = train_policy(X, y, np.arange(600) % 5 == 0, _train_cfg(cfg, epochs=2))
+    res = train_policy(X, y, np.where(np.arange(600) % 5 == 0, VALIDATION, TRAIN), _train_cfg(cfg, epochs=2))
     path = tmp_path / "policy.pt"
     save_policy(path, res, layout, cfg.train, "gt")
     return path, res, X, p, e
@@ -90,14 +108,13 @@ def test_evaluation_is_deterministic(cfg, tmp_path):
     small = config.replace(cfg, **{"evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2,
                                    "evaluate.animation_mission": 0})
     path, *_ = _tiny_policy(small, tmp_path)
-    models = {"gt": str(path), "imm": str(path)}
+    models = {"gt": str(path), "imm": str(path), "imm_smoothed": str(path)}
     a, _ = evaluate(small, models, 0.4, str(tmp_path / "a"), workers=1)
     b, _ = evaluate(small, models, 0.4, str(tmp_path / "b"), workers=2)
     assert a == b
-    for name in ("expert", "phi_gt", "phi_imm", "phi_rand"):
+    for name in ("expert", "phi_gt", "phi_imm", "phi_imm_smoothed", "phi_rand"):
         fa = (tmp_path / "a" / name / "mission_0000.mcap").read_bytes()
         assert fa == (tmp_path / "b" / name / "mission_0000.mcap").read_bytes()
-    assert a["policies"]["expert"]["imitation_accuracy"] == 1.0
     # common random numbers: every policy meets the same first attack instant
     starts = set()
     from lfo.io.episodes import read_mission
@@ -112,3 +129,36 @@ def test_training_is_deterministic_to_the_byte(cfg, tmp_path):
     a.mkdir()
     b.mkdir()
     assert _tiny_policy(cfg, a)[0].read_bytes() == _tiny_policy(cfg, b)[0].read_bytes()
+
+
+def test_evaluate_arithmetic_for_a_constant_policy(cfg, tmp_path, monkeypatch):
+    """A policy that always picks controller c: its imitation accuracy must equal the
+    share of c among F's choices in the states it visited, its per-controller recall 1
+    for c and 0 elsewhere; thwart rate = thwarted / decided, recomputed from its MCAP."""
+    from lfo import evaluate as ev
+    from lfo.io.episodes import read_mission
+    from lfo.policies import FixedPolicy
+    small = config.replace(cfg, **{"evaluate.n_missions": 2, "evaluate.episodes_per_mission": 3,
+                                   "evaluate.animation_mission": 0})
+    path, *_ = _tiny_policy(small, tmp_path)
+    real = ev.make_policy
+    monkeypatch.setattr(ev, "make_policy", lambda name, c, models, rate: FixedPolicy(2, name) if name == "phi_gt"
+                        else real(name, c, models, rate))
+    out, _ = ev.evaluate(small, {"gt": str(path), "imm": str(path), "imm_smoothed": str(path)}, 0.4,
+                         str(tmp_path / "runs"), workers=1)
+    recs = [read_mission(tmp_path / "runs" / "phi_gt" / f"mission_{m:04d}.mcap").record for m in range(2)]
+    f_choice = np.concatenate([r.expert_choice for r in recs])
+    assert (np.concatenate([r.controller for r in recs]) == 2).all()
+    pol = out["policies"]["phi_gt"]
+    assert pol["imitation_accuracy"] == pytest.approx((f_choice == 2).mean(), abs=1e-15)
+    per = pol["imitation"]["per_controller"]
+    assert per["circle"] == 1.0 and all(v in (0.0, None) for k, v in per.items() if k != "circle")
+    outcomes = np.concatenate([r.attack_outcome for r in recs])
+    th, br = int((outcomes == 0).sum()), int((outcomes == 1).sum())
+    assert (pol["thwarted"], pol["breached"]) == (th, br)
+    assert pol["mission_performance"] == th / (th + br)
+    assert pol["switch_rate"] == 0.0  # it never switched
+    # the paired difference is the difference of the pooled rates
+    f = out["policies"]["expert"]
+    assert out["vs_expert"]["phi_gt"]["difference"] == pytest.approx(pol["mission_performance"]
+                                                                     - f["mission_performance"], abs=1e-15)

@@ -9,47 +9,54 @@ from . import workers
 
 def run(args) -> int:
     from .. import plots
-    from ..controllers import CONTROLLERS
-    from ..evaluate import POLICIES, evaluate, random_rate
-    from ..io.reports import read_json, write_json
+    from ..evaluate import LEARNED, POLICIES, PRETTY, evaluate, random_rate
+    from ..io.reports import read_json, write_json, write_timing
     from ..io.tables import read_truth_column
     from ..tracking import stage_run
     cfg = config.load(args.params)
     sections = config.SIMULATION + ("train", "evaluate")
+    variants = tuple(LEARNED.values())
     with stage_run("evaluate", cfg.sections(sections), args.params) as tracker:
         t0 = time.perf_counter()
         demo = read_truth_column(args.truth, "controller")
         rate = random_rate([demo[m] for m in sorted(demo)], cfg.robot.dt)
-        models = {"gt": f"{args.models}/gt/policy.pt", "imm": f"{args.models}/imm/policy.pt"}
+        models = {v: f"{args.models}/{v}/policy.pt" for v in variants}
         keep = ("phi_imm", cfg.evaluate.animation_mission)
         metrics, kept = evaluate(cfg, models, rate, args.episodes_out, workers(args), keep)
-        metrics["wall_seconds"] = time.perf_counter() - t0
-        train = {v: read_json(f"{args.train_reports}/{v}.json") for v in ("gt", "imm")}
-        metrics["learning"] = {f"phi_{v}": {"train_accuracy": train[v]["train_accuracy"],
-                                             "validation_accuracy": train[v]["validation_accuracy"]}
-                               for v in train}
+        seconds = time.perf_counter() - t0
+        train = {v: read_json(f"{args.train_reports}/{v}.json") for v in variants}
+        metrics["learning"] = {f"phi_{v}": {k: train[v][k] for k in (
+            "train_accuracy", "validation_accuracy", "test_accuracy", "test_balanced_accuracy",
+            "test_accuracy_vs_truth")} for v in variants}
         write_json(f"{args.out}/metrics.json", metrics)
+        write_timing(f"{args.out}/timing.json", {"wall_seconds": seconds})
         pol = metrics["policies"]
-        plots.accuracy_bars(f"{args.out}/mission_performance.png",
-                            {p: pol[p]["mission_performance"] for p in POLICIES},
-                            f"Mission performance, {metrics['episodes_per_policy']} episodes (paper fig. 9)",
-                            "thwarted / initiated attacks", {p: pol[p]["ci95"] for p in POLICIES})
-        # each policy runs its own trajectories, so counts are comparable within a policy only:
-        # the figure is Phi_IMM's (as in the paper); Phi_GT's numbers are in metrics.json
-        plots.occurrence_bars(f"{args.out}/imitation.png", pol["phi_imm"]["imitation"]["occurrences"],
-                              {"Phi_IMM": pol["phi_imm"]["imitation"]["correct"]},
-                              "Phi_IMM's choice vs F's in the same state, per F's controller (paper fig. 8)")
-        plots.accuracy_bars(f"{args.out}/learning_accuracy.png",
-                            {k.replace("phi_", "Phi_").upper().replace("PHI_", "Phi_"): v["validation_accuracy"]
-                             for k, v in metrics["learning"].items()},
-                            "Learning accuracy on the validation set (paper fig. 7)", "validation accuracy")
+        ev = cfg.evaluate
+        plots.mission_performance(f"{args.out}/mission_performance.png", pol, metrics["vs_expert"], PRETTY,
+                                  ev.n_missions, metrics["episodes_per_policy"])
+        plots.imitation_panels(f"{args.out}/imitation.png",
+                               {PRETTY[p]: pol[p]["imitation"] for p in ("phi_imm", "phi_imm_smoothed")},
+                               "Closed-loop choice vs F's in the same state, per F's controller (paper fig. 8)")
+        plots.learning_bars(f"{args.out}/learning_accuracy.png",
+                            {PRETTY[f"phi_{v}"]: {"test accuracy (own labels)": train[v]["test_accuracy"],
+                                                  "test accuracy vs the true controller": train[v]["test_accuracy_vs_truth"]}
+                             for v in variants},
+                            f"Learning accuracy on held-out test episodes ({train['gt']['test_episodes']} of "
+                            f"{train['gt']['train_episodes'] + train['gt']['validation_episodes'] + train['gt']['test_episodes']}"
+                            ", never used for a choice; paper fig. 7)")
         plots.episode_animation(f"{args.out}/episode.gif", kept, cfg, "Phi_IMM", cfg.evaluate.animation_seconds,
                                 cfg.evaluate.animation_every)
-        tracker.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k != "imitation"} for p in POLICIES}})
+        tracker.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k not in ("imitation", "per_mission")}
+                                          for p in POLICIES}, "vs_expert": metrics["vs_expert"],
+                             "switch_rates": metrics["switch_rates"], "wall_seconds": seconds})
         for name in ("metrics.json", "mission_performance.png", "imitation.png", "learning_accuracy.png",
                      "episode.gif"):
             tracker.log_artifact(f"{args.out}/{name}")
+    vs = metrics["vs_expert"]
     print("evaluate: mission performance " + ", ".join(
-        f"{p} {pol[p]['mission_performance']:.3f} [{pol[p]['ci95'][0]:.3f}, {pol[p]['ci95'][1]:.3f}]" for p in POLICIES)
-        + f"; imitation Phi_IMM {pol['phi_imm']['imitation_accuracy']:.3f}, Phi_GT {pol['phi_gt']['imitation_accuracy']:.3f}")
+        f"{PRETTY[p]} {pol[p]['mission_performance']:.3f} [{pol[p]['ci95_bootstrap'][0]:.3f}, "
+        f"{pol[p]['ci95_bootstrap'][1]:.3f}]" + (f" ({PRETTY[p]} - F {vs[p]['difference']:+.3f} "
+                                                 f"[{vs[p]['ci95_bootstrap'][0]:+.3f}, {vs[p]['ci95_bootstrap'][1]:+.3f}])"
+                                                 if p in vs else "") for p in POLICIES)
+        + "; imitation " + ", ".join(f"{PRETTY[p]} {pol[p]['imitation_accuracy']:.3f}" for p in LEARNED))
     return 0

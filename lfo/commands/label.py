@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from .. import config
 from . import workers
@@ -11,10 +12,9 @@ def run(args) -> int:
     import numpy as np
 
     from .. import plots
-    from ..controllers import CONTROLLERS
-    from ..io.reports import write_json
+    from ..io.reports import write_json, write_timing
     from ..io.tables import ObservationReader, read_truth_column, write_labels
-    from ..label import METHODS, label_missions
+    from ..label import METHOD_NAMES, METHODS, label_missions
     from ..metrics import accuracy_report
     from ..tracking import stage_run
     cfg = config.load(args.params)
@@ -37,29 +37,33 @@ def run(args) -> int:
                     pis.append(pi)
                 yield lab
 
-        write_labels(args.out, stream(), cfg, cfg.imm.method)
+        write_labels(args.out, stream(), cfg)
         seconds = time.perf_counter() - t0
         true = np.concatenate(true).astype(np.int64)
-        metrics = {"method": cfg.imm.method, "steps": int(len(true)), "missions": len(obs.missions),
-                   "wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
+        metrics = {"steps": int(len(true)), "missions": len(obs.missions)}
         for m in METHODS:
             metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64))
-        metrics["accuracy"] = metrics[cfg.imm.method]["accuracy"]
         if cfg.imm.em_iterations:
             metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
         write_json(args.metrics, metrics)
+        timing = {"wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
+        write_timing(Path(args.metrics).with_name("timing.json"), timing)
         plots.occurrence_bars(args.figure, metrics["online"]["occurrences"],
-                              {m: metrics[m]["correct"] for m in METHODS},
-                              "Inference accuracy per controller (paper fig. 6)")
+                              {f"{METHOD_NAMES[m]}: {metrics[m]['accuracy']:.3f} pooled, "
+                               f"{metrics[m]['balanced_accuracy']:.3f} balanced": metrics[m]["correct"]
+                               for m in METHODS},
+                              f"Inference per controller, {len(obs.missions)} demonstration missions (paper fig. 6)")
         lab0 = first[0]
         window = slice(0, min(len(lab0.episode), int(120 / cfg.robot.dt)))
         t = np.arange(len(lab0.episode))[window] * cfg.robot.dt
         plots.mode_timeline(args.timeline, t, truth[lab0.mission][window].astype(int),
-                            {m: lab0.labels[m][window].astype(int) for m in ("online", "smoothed")},
+                            {METHOD_NAMES[m]: lab0.labels[m][window].astype(int) for m in ("online", "smoothed")},
                             f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)")
         tracker.log_metrics({k: v for k, v in metrics.items() if k != "em_transition_matrix"})
+        tracker.log_metrics(timing)
         for path in (args.metrics, args.figure, args.timeline):
             tracker.log_artifact(path)
-    print("label: " + ", ".join(f"{m} {metrics[m]['accuracy']:.3f}" for m in METHODS)
-          + f" inference accuracy; {metrics['episode_steps_per_second']:.0f} episode-steps/s -> {args.out}")
+    print("label: inference accuracy (pooled / balanced) " + ", ".join(
+        f"{m} {metrics[m]['accuracy']:.3f} / {metrics[m]['balanced_accuracy']:.3f}" for m in METHODS)
+          + f"; {timing['episode_steps_per_second']:.0f} episode-steps/s -> {args.out}")
     return 0

@@ -1,10 +1,14 @@
-"""`lfo train --variant gt|imm` (DVC stages train_gt, train_imm)."""
+"""`lfo train --variant gt|imm|imm_smoothed` (DVC stages train_gt, train_imm, train_imm_smoothed)."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from .. import config
-from . import workers
+from . import workers  # noqa: F401  (uniform command interface)
+
+#: the policy each variant trains, as named in reports and figures
+POLICY_NAMES = {"gt": "Phi_GT", "imm": "Phi_IMM", "imm_smoothed": "Phi_IMM-smoothed"}
 
 
 def run(args) -> int:
@@ -12,8 +16,9 @@ def run(args) -> int:
 
     from .. import plots
     from ..datasets import build_dataset
-    from ..imitator import layout_from_config, save_policy, split_by_episode, train_policy
-    from ..io.reports import write_json
+    from ..imitator import (SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, layout_from_config, save_policy,
+                            split_episodes, train_policy)
+    from ..io.reports import write_json, write_timing
     from ..metrics import accuracy_report
     from ..tracking import stage_run
     import torch
@@ -21,42 +26,49 @@ def run(args) -> int:
     torch.set_num_threads(1)  # same bytes run to run on one machine (not across CPU types)
     torch.use_deterministic_algorithms(True)
     variant = args.variant
-    sections = ("team", "intruders", "train") + (("imm",) if variant == "imm" else ())
+    sections = ("team", "intruders", "train") + (("imm",) if variant != "gt" else ())
     with stage_run(f"train_{variant}", {"variant": variant, **cfg.sections(sections)}, args.params) as tracker:
         t0 = time.perf_counter()
         layout = layout_from_config(cfg)
         ds = build_dataset(variant, layout, args.observations, args.truth, args.labels)
-        val = split_by_episode(ds.keys, cfg.train.validation_fraction, cfg.train.seed)
+        split = split_episodes(ds.keys, cfg.train.validation_fraction, cfg.train.test_fraction, cfg.train.seed)
         bar = tqdm(total=cfg.train.epochs, desc=f"train {variant}", unit="epoch", leave=False)
-        res = train_policy(ds.X, ds.y, val, cfg.train,
+        res = train_policy(ds.X, ds.y, split, cfg.train,
                            on_epoch=lambda e, h: (bar.update(), bar.set_postfix(val_acc=f"{h['val_accuracy'][-1]:.3f}")))
         bar.close()
         seconds = time.perf_counter() - t0
         save_policy(f"{args.out}/policy.pt", res, layout, cfg.train, variant)
-        from ..imitator import MLPPolicy
         pol = MLPPolicy(f"{args.out}/policy.pt", layout)
         pred = pol.logits(ds.X).argmax(-1)
-        report = {"variant": variant, "rows": int(len(ds.y)), "train_rows": int((~val).sum()),
-                  "validation_rows": int(val.sum()), "train_episodes": int(len(set(ds.keys[~val]))),
-                  "validation_episodes": int(len(set(ds.keys[val]))),
+        report = {"variant": variant, "policy": POLICY_NAMES[variant], "rows": int(len(ds.y)),
                   "epochs_run": len(res.history["val_loss"]), "best_epoch": res.best_epoch,
-                  "train_accuracy": float((pred[~val] == ds.y[~val]).mean()),
-                  "validation_accuracy": float((pred[val] == ds.y[val]).mean()),
-                  "validation": accuracy_report(ds.y[val], pred[val]),
-                  "validation_accuracy_vs_truth": float((pred[val] == ds.truth[val]).mean()),
-                  "label_accuracy_vs_truth": float((ds.y == ds.truth).mean()),
-                  "history": res.history, "wall_seconds": seconds, "features": list(layout.features)}
+                  "history": res.history, "features": list(layout.features),
+                  "label_accuracy_vs_truth": float((ds.y == ds.truth).mean())}
+        for code, name in zip((TRAIN, VALIDATION, TEST), SPLITS):
+            rows = split == code
+            report[f"{name}_rows"] = int(rows.sum())
+            report[f"{name}_episodes"] = int(len(set(ds.keys[rows])))
+            report[f"{name}_accuracy"] = float((pred[rows] == ds.y[rows]).mean())
+        test = split == TEST
+        # the reported learning accuracy: on the held-out test episodes, against the
+        # variant's own labels (the paper's) and against the expert's true controller
+        report["test"] = accuracy_report(ds.y[test], pred[test])
+        report["test_balanced_accuracy"] = report["test"]["balanced_accuracy"]
+        report["test_vs_truth"] = accuracy_report(ds.truth[test], pred[test])
+        report["test_accuracy_vs_truth"] = report["test_vs_truth"]["accuracy"]
         write_json(args.report, report)
-        plots.learning_curve(args.curve, res.history, f"Learning curve, Phi_{variant.upper()}")
+        write_timing(Path(args.report).with_name(f"{variant}_timing.json"), {"wall_seconds": seconds})
+        plots.learning_curve(args.curve, res.history, f"Learning curve, {POLICY_NAMES[variant]}")
         tracker.log_metrics({k: v for k, v in report.items() if k not in ("history",)})
+        tracker.log_metrics({"wall_seconds": seconds})
         for epoch, (tl, vl, ta, va) in enumerate(zip(*(res.history[k] for k in
                                                          ("train_loss", "val_loss", "train_accuracy", "val_accuracy")))):
             tracker.log_metrics({"epoch_train_loss": tl, "epoch_val_loss": vl, "epoch_train_accuracy": ta,
-                             "epoch_val_accuracy": va}, step=epoch)
+                                 "epoch_val_accuracy": va}, step=epoch)
         tracker.log_artifact(args.report)
         tracker.log_artifact(args.curve)
         tracker.log_model(pol.model, ds.X[:5], f"{args.out}/policy.pt")
-    print(f"train {variant}: train accuracy {report['train_accuracy']:.3f}, validation {report['validation_accuracy']:.3f}"
-          f" (vs truth {report['validation_accuracy_vs_truth']:.3f}), {report['epochs_run']} epochs, "
-          f"{seconds:.1f} s -> {args.out}")
+    print(f"train {variant}: accuracy train {report['train_accuracy']:.3f}, validation {report['validation_accuracy']:.3f}, "
+          f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
+          f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")
     return 0

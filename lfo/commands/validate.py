@@ -11,7 +11,8 @@ def run(args) -> int:
     import numpy as np
 
     from .. import plots
-    from ..io.reports import write_json
+    from ..io.reports import write_json, write_timing
+    from ..label import METHOD_NAMES, METHODS
     from ..tracking import stage_run
     from ..validation import validate
     cfg = config.load(args.params)
@@ -20,26 +21,30 @@ def run(args) -> int:
         t0 = time.perf_counter()
         res = validate(cfg, workers(args))
         truth, online, smoothed = res.pop("_timeline_arrays")
-        res["wall_seconds"] = time.perf_counter() - t0
+        seconds = time.perf_counter() - t0
         write_json(f"{args.out}/metrics.json", res)
+        write_timing(f"{args.out}/timing.json", {"wall_seconds": seconds})
         t = np.arange(len(truth)) * cfg.robot.dt
-        plots.mode_timeline(f"{args.out}/timeline.png", t, truth, {"IMM online (paper)": online,
-                                                                   "smoothed": smoothed},
+        plots.mode_timeline(f"{args.out}/timeline.png", t, truth, {METHOD_NAMES["online"]: online,
+                                                                   METHOD_NAMES["smoothed"]: smoothed},
                             f"IMM validation: random switching, minimum sojourn {cfg.validation.min_sojourn_s} s "
                             "(paper fig. 4)")
-        methods = ("online", "smoothed", "viterbi")
+        n = cfg.validation.n_sequences
+        each = f"{n} sequences x {cfg.validation.duration_s:g} s, the same in every setting; bars: +-1 s.e."
         so = res["sweep_min_sojourn"]
         plots.sweep_plot(f"{args.out}/sweep_min_sojourn.png", [r["min_sojourn_s"] for r in so],
-                         {m: [r[m] for r in so] for m in methods}, "minimum sojourn time [s]",
-                         "Accuracy vs minimum sojourn")
+                         {METHOD_NAMES[m]: [r[m] for r in so] for m in METHODS}, "minimum sojourn time [s]",
+                         f"Accuracy vs minimum sojourn\n({each})",
+                         errors={METHOD_NAMES[m]: [r[f"{m}_sem"] for r in so] for m in METHODS})
         sz = res["sweep_sigma_z"]
         plots.sweep_plot(f"{args.out}/sweep_sigma_z.png", [r["sigma_z"] for r in sz],
-                         {m: [r[m] for r in sz] for m in methods}, "observation noise sigma_z [m]",
-                         "Accuracy vs observation noise", logx=True)
-        tracker.log_metrics({"timeline": res["timeline"]})
+                         {METHOD_NAMES[m]: [r[m] for r in sz] for m in METHODS}, "observation noise sigma_z [m]",
+                         f"Accuracy vs observation noise\n({each})", logx=True,
+                         errors={METHOD_NAMES[m]: [r[f"{m}_sem"] for r in sz] for m in METHODS})
+        tracker.log_metrics({"timeline": res["timeline"], "wall_seconds": seconds})
         for name in ("metrics.json", "timeline.png", "sweep_min_sojourn.png", "sweep_sigma_z.png"):
             tracker.log_artifact(f"{args.out}/{name}")
     tl = res["timeline"]
-    print(f"validate: online {tl['online']:.3f}, smoothed {tl['smoothed']:.3f}, viterbi {tl['viterbi']:.3f} "
-          f"at minimum sojourn {cfg.validation.min_sojourn_s} s -> {args.out}")
+    print("validate: " + ", ".join(f"{m} {tl[m]:.3f}" for m in METHODS)
+          + f" at minimum sojourn {cfg.validation.min_sojourn_s} s -> {args.out}")
     return 0

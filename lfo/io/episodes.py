@@ -168,7 +168,8 @@ def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scen
                 kind="initiated"), ns, ns)
         j = int(rec.controller[k])
         w.write_message("/lfo/controller", msg.Controller(
-            step=k, index=j, name=CONTROLLERS[j], expert_choice=int(rec.expert_choice[k]), policy=policy), ns, ns)
+            step=k, index=j, name=CONTROLLERS[j], expert_choice=int(rec.expert_choice[k]), policy=policy,
+            e_act=rec.e_act[k].reshape(-1)), ns, ns)
         w.write_message("/lfo/team", msg.Team(
             step=k, pose=rec.pose[k].reshape(-1), barrier_intervened=bool(rec.barrier_intervened[k]),
             qp_infeasible=bool(rec.qp_infeasible[k])), ns, ns)
@@ -260,6 +261,7 @@ class _Arrays:
         self.mode = np.zeros((n, n_int), np.int8)
         self.z = np.zeros((n, n_rob, 2))
         self.e_hat = np.zeros((n, n_int, 2))
+        self.e_act = np.zeros((n, n_int, 2))
         self.episodes: list[tuple[int, int]] = []
         self.attacks: dict[int, dict[str, int]] = {}
 
@@ -271,6 +273,7 @@ class _Arrays:
             self.seen[topic][k] = True
         if topic == "/lfo/controller":
             self.controller[k], self.expert[k] = m.index, m.expert_choice
+            self.e_act[k] = np.asarray(m.e_act).reshape(self.e_act.shape[1:])
         elif topic == "/lfo/team":
             self.pose[k] = np.asarray(m.pose).reshape(self.pose.shape[1:])
             self.intervened[k], self.infeasible[k] = m.barrier_intervened, m.qp_infeasible
@@ -304,7 +307,7 @@ class _Arrays:
         return MissionRecord(
             mission=mission, seed=seed, t=np.arange(self.n) * dt, episode=episode, pose=self.pose,
             controller=self.controller, expert_choice=self.expert, intruder_pos=self.e,
-            intruder_mode=self.mode, z=self.z, e_hat=self.e_hat, barrier_intervened=self.intervened,
+            intruder_mode=self.mode, z=self.z, e_hat=self.e_hat, e_act=self.e_act, barrier_intervened=self.intervened,
             qp_infeasible=self.infeasible,
             attack_start=np.array([a["start"] for a in att], np.int64),
             attack_intruder=np.array([a["intruder"] for a in att], np.int64),

@@ -5,10 +5,12 @@ belongs to; repeated doubles are robot- (or intruder-) major.
 =================  =============  ===================================================
 topic              message        content
 =================  =============  ===================================================
-/lfo/controller    Controller     controller in use (index, name), F's choice
+/lfo/controller    Controller     controller in use (index, name), F's choice, e_act: the acting
+                                  team's own view of the intruders (x, y)*M that chose and ran it
 /lfo/team          Team           true poses (x, y, theta)*N, barrier flags
 /lfo/intruders     Intruders      true positions (x, y)*M, modes (0 loiter, 1 attack, 2 retreat)
-/lfo/observation   Observation    z: observed SI points (x, y)*N (NaN = dropped), e_hat (x, y)*M
+/lfo/observation   Observation    the imitator's observation: z, observed SI points (x, y)*N
+                                  (NaN = dropped), e_hat, observed intruders (x, y)*M
 /lfo/attack        AttackEvent    initiated / thwarted / breached / censored
 /lfo/episode       Episode        episode boundaries (step at which episode k starts)
 =================  =============  ===================================================
@@ -17,13 +19,13 @@ from __future__ import annotations
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-SCHEMA_VERSION = "1"
+SCHEMA_VERSION = "2"  # 2: Controller.e_act (the acting team's own view)
 
 _F = descriptor_pb2.FieldDescriptorProto
 _FIELDS = {
     "Controller": [("step", _F.TYPE_UINT32, False), ("index", _F.TYPE_UINT32, False),
                    ("name", _F.TYPE_STRING, False), ("expert_choice", _F.TYPE_UINT32, False),
-                   ("policy", _F.TYPE_STRING, False)],
+                   ("policy", _F.TYPE_STRING, False), ("e_act", _F.TYPE_DOUBLE, True)],
     "Team": [("step", _F.TYPE_UINT32, False), ("pose", _F.TYPE_DOUBLE, True),
              ("barrier_intervened", _F.TYPE_BOOL, False), ("qp_infeasible", _F.TYPE_BOOL, False)],
     "Intruders": [("step", _F.TYPE_UINT32, False), ("position", _F.TYPE_DOUBLE, True),

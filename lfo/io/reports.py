@@ -25,6 +25,13 @@ def write_json(path: str | Path, data: Any) -> None:
     write_text(path, json.dumps(_clean(data), indent=2, sort_keys=True) + "\n")
 
 
+def write_timing(path: str | Path, data: dict[str, Any]) -> None:
+    """Wall times of a stage run, in a ``*timing.json`` file beside its report: kept
+    out of git (.gitignore) and of DVC's metrics, because they differ run to run and the
+    tracked metrics must not; the stage logs them to MLflow as well."""
+    write_json(path, data)
+
+
 def read_json(path: str | Path) -> Any:
     path = Path(path)
     try:

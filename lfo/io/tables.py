@@ -54,6 +54,7 @@ def mission_columns(rec: MissionRecord, cfg: Config) -> dict[str, dict[str, np.n
     put_columns(truth, "intruder", rec.intruder_pos)
     for m in range(rec.intruder_mode.shape[1]):
         truth[f"intruder_mode_{m}"] = rec.intruder_mode[:, m]
+    put_columns(truth, "e_act", rec.e_act)
     truth.update(controller=rec.controller, expert_choice=rec.expert_choice,
                  barrier_intervened=rec.barrier_intervened, qp_infeasible=rec.qp_infeasible)
     n_att = len(rec.attack_start)
@@ -165,14 +166,14 @@ def read_truth_column(path: str | Path, column: str) -> dict[int, np.ndarray]:
     return {m: part.column(column).to_numpy() for m, part in split_missions(tbl)}
 
 
-def write_labels(path: str | Path, labels, cfg: Config, method: str) -> None:
+def write_labels(path: str | Path, labels, cfg: Config) -> None:
     """data/labels/labels.parquet: one row group per mission (atomic).  ``labels`` may be
     a generator: each mission is written as it comes."""
     from ..controllers import CONTROLLERS
     from .atomic import atomic_path
     cols = label_columns(cfg.team.n_robots)
     with atomic_path(path) as tmp:
-        w = TableWriter(tmp, cols, {"lfo.label_method": method, "lfo.controllers": json.dumps(list(CONTROLLERS))})
+        w = TableWriter(tmp, cols, {"lfo.controllers": json.dumps(list(CONTROLLERS))})
         try:
             for lab in labels:
                 T = len(lab.episode)
@@ -180,10 +181,10 @@ def write_labels(path: str | Path, labels, cfg: Config, method: str) -> None:
                      "step": np.arange(T, dtype=np.int32)}
                 for j, name in enumerate(CONTROLLERS):
                     c[f"mu_{name}"] = lab.mu[:, j]
+                    c[f"mu_lagged_{name}"] = lab.mu_lagged[:, j]
                     c[f"mu_smoothed_{name}"] = lab.mu_smoothed[:, j]
                 for m, v in lab.labels.items():
                     c[f"label_{m}"] = v
-                c["label"] = lab.labels[method]
                 put_columns(c, "x_hat", lab.x_hat)
                 w.write(c)
         finally:

@@ -1,0 +1,115 @@
+"""dvc.yaml's code deps are exactly each stage's import closure inside the package, and
+the committed dvc.lock was made by the committed code (issue: stale caches)."""
+import ast
+import hashlib
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from .conftest import ROOT
+
+PACKAGE = "lfo"
+
+
+def _module_file(name: str) -> Path | None:
+    parts = name.split(".")
+    base = ROOT.joinpath(*parts)
+    if (base / "__init__.py").is_file():
+        return base / "__init__.py"
+    if base.with_suffix(".py").is_file():
+        return base.with_suffix(".py")
+    return None
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    """Every module of the package that ``path`` imports (module level or inside
+    functions), relative imports resolved; ``from pkg import name`` counts ``pkg.name``
+    when that is a module."""
+    tree = ast.parse(path.read_text())
+    pkg = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")
+                base = base[:len(base) - (node.level - 1)]
+                src = ".".join(base + ([node.module] if node.module else []))
+            else:
+                src = node.module or ""
+            out.add(src)
+            out |= {f"{src}.{a.name}" for a in node.names}
+    return {m for m in out if (m == PACKAGE or m.startswith(PACKAGE + ".")) and _module_file(m)}
+
+
+def _closure(start: list[str]) -> set[Path]:
+    seen: set[str] = set()
+    todo = list(start)
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        seen.add(m)
+        # importing a.b.c runs a/__init__ and a/b/__init__ too
+        parts = m.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]
+        todo += list(_imports(_module_file(m), m))
+    return {_module_file(m).relative_to(ROOT) for m in seen}
+
+
+def _command_modules() -> dict[str, str]:
+    """lfo command name -> its module in lfo.commands, from cli.py's cmd(...) calls."""
+    text = (ROOT / "lfo" / "cli.py").read_text()
+    return dict(re.findall(r'cmd\("([a-z-]+)", "([a-z_]+)"', text))
+
+
+def _stages():
+    return yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+@pytest.mark.parametrize("stage", sorted(_stages()))
+def test_code_deps_are_the_import_closure(stage):
+    spec = _stages()[stage]
+    script = spec["cmd"].split()[1]
+    command = re.search(r'main\(\["([a-z-]+)"', (ROOT / script).read_text()).group(1)
+    module = f"lfo.commands.{_command_modules()[command]}"
+    needed = {Path(script)} | _closure(["lfo.cli", module])
+    deps = {Path(d) for d in spec["deps"] if str(d).endswith(".py")}
+    missing, extra = sorted(map(str, needed - deps)), sorted(map(str, deps - needed))
+    assert not missing, f"dvc.yaml stage {stage}: deps miss {missing} (imported by its command)"
+    assert not extra, f"dvc.yaml stage {stage}: deps list {extra}, which its command never imports"
+
+
+def _tracked(path: str) -> bool:
+    out = subprocess.run(["git", "ls-files", "--error-unmatch", path], cwd=ROOT, capture_output=True)
+    return out.returncode == 0
+
+
+def test_lock_was_made_by_the_committed_code():
+    """Every code dependency's md5 in dvc.lock equals the file's: the committed results
+    were produced by this code (re-run the stages after a change, commit dvc.lock)."""
+    lock = yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"]
+    assert set(lock) == set(_stages()), "dvc.lock lacks a stage of dvc.yaml: run dvc repro"
+    stale = []
+    for stage, entry in lock.items():
+        for dep in entry["deps"]:
+            p = dep["path"]
+            if p.endswith(".py") and _tracked(p):
+                md5 = hashlib.md5((ROOT / p).read_bytes()).hexdigest()
+                if md5 != dep["md5"]:
+                    stale.append(f"{stage}: {p}")
+    assert not stale, f"dvc.lock was made by other code for {stale}: run dvc repro and commit dvc.lock"
+
+
+def test_tracked_metrics_hold_no_wall_times():
+    """Timings vary run to run; in a tracked metrics file they would dirty git after
+    every `dvc repro` (they go to the untracked *timing.json and to MLflow)."""
+    for spec in _stages().values():
+        for entry in spec.get("metrics", []):
+            path = ROOT / next(iter(entry))
+            if path.is_file():
+                assert "seconds" not in path.read_text(), f"{path.relative_to(ROOT)} holds a wall time"
