@@ -7,21 +7,28 @@ from typing import Any
 
 from .config import Config
 from .io.atomic import AtomicGroup
-from .io.episodes import EpisodeFileError, params_json, read_mission
+from .io.episodes import EpisodeFileError, check_identity, params_json, read_mission
 from .io.tables import TABLES, TableWriter, columns_for, mission_columns, table_metadata
 from .parallel import imap_ordered
 from .simulate import mission_path
 
 
-def _decode(task: tuple[str, bytes], cfg: Config):
-    """Pure task: (file name, MCAP bytes) -> the mission's record."""
-    path, data = task
-    return read_mission(path, cfg, data).record
+def _decode(task: tuple[str, int, bytes], cfg: Config):
+    """Pure task: (file name, its mission number, MCAP bytes) -> the mission's record,
+    which must be the expert's demonstration of that mission under these params."""
+    path, mission, data = task
+    mf = read_mission(path, cfg, data)
+    check_identity(path, mf, cfg, mission)
+    return mf.record
 
 
 def _files(paths: list[Path]):
-    for p in paths:  # read lazily: the executor's window bounds the bytes in memory
-        yield str(p), p.read_bytes()
+    for m, p in enumerate(paths):  # read lazily: the executor's window bounds the bytes in memory
+        try:
+            data = p.read_bytes()
+        except OSError as exc:
+            raise EpisodeFileError(f"{p}: cannot read ({exc.strerror})") from exc
+        yield str(p), m, data
 
 
 def mission_files(cfg: Config, episodes_dir: str | Path) -> list[Path]:
@@ -29,6 +36,9 @@ def mission_files(cfg: Config, episodes_dir: str | Path) -> list[Path]:
     episodes_dir = Path(episodes_dir)
     paths = [mission_path(episodes_dir, m) for m in range(cfg.mission.n_missions)]
     missing = [p for p in paths if not p.exists()]
+    odd = [p for p in paths if p.exists() and not p.is_file()]
+    if odd:
+        raise EpisodeFileError(f"{odd[0]}: not a file")
     if missing:
         raise EpisodeFileError(f"{missing[0]}: missing ({len(missing)} of {len(paths)} mission files "
                                f"absent; re-run simulate)")

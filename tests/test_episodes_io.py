@@ -112,7 +112,7 @@ def test_missing_channel_is_named(small, pipeline, tmp_path):
     dst = tmp_path / "no_obs.mcap"
     with open(src, "rb") as fi, open(dst, "wb") as fo:
         reader = make_reader(fi)
-        w = RawWriter(fo)
+        w = RawWriter(fo, enable_data_crcs=True)  # extract requires every CRC
         w.start()
         for m in reader.iter_metadata():
             w.add_metadata(m.name, m.metadata)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+import zlib
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -29,17 +30,24 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+import zstandard
+from google.protobuf.message import DecodeError
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.well_known import MessageEncoding
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from mcap_protobuf.decoder import DecoderFactory
-from mcap_protobuf.writer import Writer
+from mcap_protobuf.schema import register_schema
 
 from .. import __version__
 from ..config import SIMULATION, Config
 from ..controllers import CONTROLLERS
+from ..errors import LfoError
 from ..intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
-from ..mission import MissionRecord
+from ..mission import DEMONSTRATION, EVALUATION, VALIDATION, MissionRecord
 from . import messages as msg
 from .atomic import write_bytes
 
@@ -51,7 +59,14 @@ _MODE_COLOURS = [Color(r=0.95, g=0.8, b=0.1, a=1), Color(r=0.9, g=0.1, b=0.1, a=
                  Color(r=0.5, g=0.5, b=0.5, a=1)]  # loiter, attack, retreat
 
 
-class EpisodeFileError(ValueError):
+#: the purpose index of a mission's seed (``SeedSequence(seed, spawn_key=(purpose, mission))``)
+PURPOSES = {DEMONSTRATION: "demonstration", EVALUATION: "evaluation", VALIDATION: "validation"}
+MAGIC = b"\x89MCAP0\r\n"
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, summary_crc
+_DATA_END = struct.Struct("<BQI")  # opcode, length, data_section_crc
+
+
+class EpisodeFileError(LfoError):
     """A recorded mission file cannot be used; the message names the file and the problem."""
 
 
@@ -140,7 +155,7 @@ def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scen
     dt = cfg.robot.dt
     n_steps = len(rec.t)
     fh = io.BytesIO()
-    w = Writer(fh)
+    w = _Writer(fh)
     w.add_metadata(METADATA, {
         "params": params_json(cfg), "mission": str(rec.mission), "seed": json.dumps(list(rec.seed)),
         "policy": policy, "n_steps": str(n_steps), "lfo_version": __version__,
@@ -186,6 +201,35 @@ def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scen
     return fh.getvalue()
 
 
+class _Writer:
+    """Protobuf messages to MCAP with every CRC the format has: chunks, summary and the
+    data section (which mcap_protobuf's Writer leaves out: without it a flipped byte
+    in a message index or a metadata record went unseen)."""
+
+    def __init__(self, fh) -> None:
+        self._w = McapWriter(fh, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
+        self._w.start(profile="", library=f"lfo {__version__}")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._w.add_metadata(name, data)
+
+    def write_message(self, topic: str, message, log_time: int, publish_time: int) -> None:
+        channel = self._channels.get(topic)
+        if channel is None:
+            kind = type(message).DESCRIPTOR.full_name
+            if kind not in self._schemas:
+                self._schemas[kind] = register_schema(self._w, type(message))
+            channel = self._channels[topic] = self._w.register_channel(
+                topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=self._schemas[kind])
+        self._w.add_message(channel_id=channel, log_time=log_time, data=message.SerializeToString(),
+                            publish_time=publish_time)
+
+    def finish(self) -> None:
+        self._w.finish()
+
+
 def _fail(path: Path, problem: str) -> EpisodeFileError:
     return EpisodeFileError(f"{path}: {problem}")
 
@@ -202,6 +246,37 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
     return "" if a == b else prefix.rstrip(".")
 
 
+def check_integrity(path: Path, data: bytes) -> None:
+    """Refuse a file unless every byte is as written: both magics, the footer, the
+    summary CRC (summary and footer fields), the data-end record and the data-section
+    CRC (header, chunks, message indexes, metadata).  The seeking reader checks only
+    chunk CRCs, and only non-zero ones: a file written by :func:`encode_mission` always
+    has all three CRCs, so a stored 0 is compared like any other value."""
+    view = memoryview(data)
+    end = len(data) - len(MAGIC) - _FOOTER.size
+    if end < len(MAGIC) + _DATA_END.size or view[:8] != MAGIC or view[-8:] != MAGIC:
+        raise _fail(path, "truncated or corrupted MCAP (no MCAP magic at its start and end)")
+    opcode, length, start, _, summary_crc = _FOOTER.unpack_from(data, end)
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
+        raise _fail(path, "truncated or corrupted MCAP (no footer record before the closing magic)")
+    if start == 0:
+        raise _fail(path, "no summary section: the file is truncated or was not finished")
+    if not len(MAGIC) + _DATA_END.size <= start <= end:
+        raise _fail(path, f"truncated or corrupted MCAP (footer summary_start = {start} outside the file)")
+    crc = zlib.crc32(view[start:end + _FOOTER.size - 4])
+    if crc != summary_crc:
+        raise _fail(path, f"truncated or corrupted MCAP (summary CRC 0x{summary_crc:08x}, computed 0x{crc:08x})")
+    data_end = start - _DATA_END.size
+    opcode, length, data_crc = _DATA_END.unpack_from(data, data_end)
+    if opcode != Opcode.DATA_END or length != _DATA_END.size - 9:
+        raise _fail(path, "truncated or corrupted MCAP (no data-end record before the summary)")
+    crc = zlib.crc32(view[:data_end])  # the leading magic included, as mcap's writer and readers do
+    if crc != data_crc:
+        why = " (the file has none: written by an older lfo? re-run simulate)" if data_crc == 0 else ""
+        raise _fail(path, f"truncated or corrupted MCAP (data section CRC 0x{data_crc:08x}{why}, "
+                          f"computed 0x{crc:08x})")
+
+
 def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None = None) -> MissionFile:
     """Read a mission written by :func:`write_mission` (from ``data``, the file's bytes,
     when given: ``path`` then only names it).  With ``cfg``, the file must have been
@@ -209,9 +284,17 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
     and the problem (truncated or corrupted file, missing channel, other params,
     inconsistent steps)."""
     path = Path(path)
+    if data is None:
+        if not path.is_file():
+            raise _fail(path, "not a file" if path.exists() else "missing")
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise _fail(path, f"cannot read ({exc.strerror})") from exc
+    check_integrity(path, data)
     try:
-        with (open(path, "rb") if data is None else io.BytesIO(data)) as fh:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        with io.BytesIO(data) as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()], validate_crcs=True)
             summary = reader.get_summary()
             if summary is None:
                 raise _fail(path, "no summary section: the file is truncated or was not finished")
@@ -238,13 +321,43 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
                 arrays.add(channel.topic, decoded, path)
     except EpisodeFileError:
         raise
-    except (McapError, struct.error, ValueError, EOFError, OSError, KeyError, RuntimeError) as exc:
+    except (McapError, struct.error, ValueError, EOFError, KeyError, zstandard.ZstdError, DecodeError) as exc:
         raise _fail(path, f"truncated or corrupted MCAP ({type(exc).__name__}: {exc})") from exc
-    except Exception as exc:  # zstd/lz4 decompression errors have their own types
-        raise _fail(path, f"truncated or corrupted MCAP ({type(exc).__name__}: {exc})") from exc
-    seed = tuple(json.loads(meta["seed"]))
+    seed = _seed(path, meta)
     return MissionFile(arrays.record(path, int(meta["mission"]), seed, params["robot"]["dt"]),
                        meta["policy"], meta)
+
+
+def _seed(path: Path, meta: dict[str, str]) -> tuple[int, int, int]:
+    try:
+        seed = json.loads(meta.get("seed", ""))
+        mission = int(meta["mission"])
+    except (ValueError, KeyError) as exc:
+        raise _fail(path, f"metadata seed = {meta.get('seed')!r}, mission = {meta.get('mission')!r}: "
+                          f"not a seed and a mission number") from exc
+    if not (isinstance(seed, list) and len(seed) == 3 and all(type(v) is int for v in seed)):
+        raise _fail(path, f"metadata seed = {meta['seed']!r}: expected [entropy, purpose, mission]")
+    if seed[2] != mission:
+        raise _fail(path, f"metadata mission = {mission} but seed = {seed}: the file is inconsistent")
+    return tuple(seed)
+
+
+def check_identity(path: str | Path, mf: MissionFile, cfg: Config, mission: int,
+                   purpose: int = DEMONSTRATION, policy: str = "expert") -> None:
+    """Refuse a file recorded for another place: another policy (an evaluation
+    recording), another purpose's seeds, another mission than its name says, another
+    root seed.  ``mf.record.seed`` is ``(entropy, purpose, mission)``."""
+    entropy, got_purpose, got_mission = mf.record.seed
+    if mf.policy != policy:
+        raise _fail(Path(path), f"policy = {mf.policy!r}, expected {policy!r} "
+                                f"(an evaluation recording is no {PURPOSES[purpose]})")
+    if got_purpose != purpose:
+        raise _fail(Path(path), f"seed purpose = {got_purpose} ({PURPOSES.get(got_purpose, 'unknown')}), "
+                                f"expected {purpose} ({PURPOSES[purpose]})")
+    if got_mission != mission:
+        raise _fail(Path(path), f"mission = {got_mission}, but the file name says mission {mission}")
+    if entropy != cfg.seed:
+        raise _fail(Path(path), f"seed entropy = {entropy}, but params seed = {cfg.seed}")
 
 
 class _Arrays:

@@ -1,0 +1,12 @@
+"""The one type of expected failure: bad input a user can fix (a malformed parameter
+file, a corrupted or misplaced mission file, a table with a missing column).  Its
+message is one line naming the file, the field and the value.  ``lfo`` prints it and
+exits with status 2; every other exception is a bug and keeps its traceback.
+
+It subclasses ValueError, which the callers of the older per-module types caught.
+"""
+from __future__ import annotations
+
+
+class LfoError(ValueError):
+    """Bad input; ``str(exc)`` is one line: ``<file>: <field> = <value>: <problem>``."""
