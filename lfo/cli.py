@@ -6,10 +6,30 @@ commands live in :mod:`lfo.commands` (one module each); this module only parses.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
+import threading
+from typing import Iterator
 
 from . import config
+from .io.atomic import Stopped, on_signal
+
+
+@contextlib.contextmanager
+def _stop_cleanly() -> Iterator[None]:
+    """SIGTERM and SIGINT raise in this thread, so that every atomic output removes its
+    temp file on the way out (Python's default SIGTERM ends the process on the spot)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,10 +96,18 @@ def main(argv: list[str] | None = None) -> int:
         args.report = args.report or f"reports/train/{args.variant}.json"
         args.curve = args.curve or f"reports/train/{args.variant}_curve.png"
     try:
-        return importlib.import_module(f"lfo.commands.{args.module}").run(args)
+        with _stop_cleanly():
+            return importlib.import_module(f"lfo.commands.{args.module}").run(args)
     except (config.ConfigError, ValueError, RuntimeError) as exc:
         print(f"lfo {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"lfo {args.command}: interrupted (SIGINT); no partial output left", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Stopped as exc:
+        print(f"lfo {args.command}: stopped ({signal.Signals(exc.signum).name}); no partial output left",
+              file=sys.stderr)
+        return 128 + exc.signum
 
 
 if __name__ == "__main__":

@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 from collections import deque
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Callable, Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
@@ -59,8 +61,34 @@ def executor(workers: int | None = None) -> Iterator[tuple[Executor | None, int]
     if workers <= 1:
         yield None, 1
         return
-    with ProcessPoolExecutor(max_workers=workers) as ex:
+    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_signals)
+    try:
         yield ex, workers
+    except BaseException:  # a failed task, a stopped stage: end the tasks in flight now
+        procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown() forgets them
+        ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        raise
+    finally:
+        ex.shutdown(wait=True)
+
+
+def _result(future: Future) -> R:
+    """``future.result()`` in short waits: a signal that the kernel hands to another
+    thread of this process runs its Python handler only when the main thread wakes."""
+    while True:
+        try:
+            return future.result(timeout=0.1)
+        except FutureTimeout:
+            continue
+
+
+def _worker_signals() -> None:
+    """In a pool worker: SIGTERM ends it (the stage process sends it when it stops);
+    SIGINT, which a terminal sends to the whole group, is the stage process's to handle."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None = None,
@@ -90,7 +118,7 @@ def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None =
 
             fill()
             while pending:
-                res = pending.popleft().result()
+                res = _result(pending.popleft())
                 fill()
                 yield res
                 bar.update()

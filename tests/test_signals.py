@@ -1,0 +1,54 @@
+"""A stage stopped by SIGTERM (kill, CI time-outs, DVC cancellation) or SIGINT leaves no
+partial file, and its worker processes end with it."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+import yaml
+
+from lfo.simulate import simulate
+
+from .conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def missions(tiny_cfg, tmp_path_factory):
+    root = tmp_path_factory.mktemp("signals")
+    params = root / "params.yaml"
+    params.write_text(yaml.safe_dump(tiny_cfg.to_dict()))
+    simulate(tiny_cfg, root / "episodes", workers=1)
+    return root, params
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=lambda s: signal.Signals(s).name)
+def test_a_stopped_stage_leaves_no_partial_file(missions, tmp_path, signum):
+    root, params = missions
+    out = tmp_path / "obs"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "LFO_TRACKING": "0"}
+    proc = subprocess.Popen([sys.executable, str(ROOT / "stages" / "extract.py"), "--params", str(params),
+                             "--episodes", str(root / "episodes"), "--out", str(out),
+                             "--metrics", str(tmp_path / "metrics.json"), "--workers", "2"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stage, deadline = psutil.Process(proc.pid), time.monotonic() + 60
+        # stop it mid-work: its temp tables open and its pool's workers decoding missions
+        while not (list(out.glob(".*.tmp.*")) and stage.children()) and proc.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.002)
+        assert proc.poll() is None, "the stage ended before it could be stopped: the test proves nothing"
+        assert list(out.glob(".*.tmp.*")), "no temp file appeared"
+        workers = stage.children(recursive=True)
+        proc.send_signal(signum)  # to the stage process alone, as kill and DVC do
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signum, err
+    assert "Traceback" not in err, err
+    assert sorted(p.name for p in out.iterdir()) == [], "partial or temp files left behind"
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, f"worker processes outlived the stage: {alive}"
