@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,9 +17,64 @@ from typing import Any, Mapping
 
 import yaml
 
+from .errors import LfoError
 
-class ConfigError(ValueError):
+
+class ConfigError(LfoError):
     """A parameter file is malformed; the message names the file, key and value."""
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's SafeLoader with the floats people write: YAML 1.1 wants a dot and a
+    signed exponent, so ``1e-2`` or ``5E3`` were strings (YAML 1.2 and every other
+    reader make them floats)."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"""^(?:
+     [-+]?[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
+    |[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X), list("-+0123456789."))
+
+
+def _refuse_duplicates(node: yaml.Node, source: str, prefix: str = "", seen_nodes: set | None = None) -> None:
+    """A key given twice in one mapping (YAML says: an error; PyYAML keeps the last)."""
+    seen_nodes = set() if seen_nodes is None else seen_nodes
+    if id(node) in seen_nodes:  # an alias: checked where its anchor is
+        return
+    seen_nodes.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        lines: dict[str, int] = {}
+        for key, value in node.value:
+            if key.tag == "tag:yaml.org,2002:merge" or not isinstance(key, yaml.ScalarNode):
+                continue
+            line = key.start_mark.line + 1
+            if key.value in lines:
+                shown = value.value if isinstance(value, yaml.ScalarNode) else "..."
+                raise ConfigError(f"{source}:{line}: {prefix}{key.value} = {shown}: given twice "
+                                  f"(first on line {lines[key.value]}); keep one")
+            lines[key.value] = line
+            _refuse_duplicates(value, source, f"{prefix}{key.value}.", seen_nodes)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicates(item, source, f"{prefix.rstrip('.')}[{i}].", seen_nodes)
+
+
+def read_yaml(text: str, source: str) -> Any:
+    """Parse YAML (params, sweeps) with :class:`_Loader`: floats in every written form,
+    duplicate keys refused by key path and line."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _refuse_duplicates(node, source)
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from exc
+    finally:
+        loader.dispose()
 
 
 @dataclass(frozen=True)
@@ -363,6 +419,8 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
         if dataclasses.is_dataclass(hint):
             kwargs[name] = _build(hint, value, source, f"{prefix}{name}.")
         elif hint is int:
+            if isinstance(value, float) and value.is_integer() and abs(value) < 2 ** 53:
+                value = int(value)  # 4e4 steps
             if isinstance(value, bool) or not isinstance(value, int):
                 chk.fail(name, value, "expected an integer")
             kwargs[name] = value
@@ -408,11 +466,7 @@ def load(path: str | Path = "params.yaml") -> Config:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read parameter file: {exc}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
-    return from_dict(data, str(path))
+    return from_dict(read_yaml(text, str(path)), str(path))
 
 
 def replace(cfg: Config, **overrides: Any) -> Config:

@@ -37,16 +37,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
 
 from . import config
+from .errors import LfoError
 from .metrics import wilson_interval
 
 _TOP = {"study", "question", "stages", "base", "vary", "points", "columns", "plot"}
 _PLOT = {"x", "x_label", "log_x", "panels"}
 
 
-class SweepError(ValueError):
+class SweepError(LfoError):
     """A sweep definition that cannot run; the message names the file and the key."""
 
 
@@ -130,9 +130,11 @@ def _label(overrides: Mapping[str, Any]) -> str:
 def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
     path = Path(path)
     try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+        raw = config.read_yaml(path.read_text(), str(path))
+    except OSError as exc:
         raise SweepError(f"{path}: cannot read the sweep: {exc}") from exc
+    except config.ConfigError as exc:
+        raise SweepError(str(exc)) from exc
     if not isinstance(raw, dict):
         raise SweepError(f"{path}: a sweep is a mapping with keys {sorted(_TOP)}")
     unknown = set(raw) - _TOP
@@ -162,7 +164,12 @@ def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
                 raise SweepError(f"{path}: points[{i}] must be {{label: ..., set: {{key: value}}}}")
             own.append(dict(pt.get("set") or {}))
             labels.append(str(pt.get("label") or _label(own[-1])))
-    params = yaml.safe_load(Path(params_path).read_text())
+    try:
+        params = config.read_yaml(Path(params_path).read_text(), str(params_path))
+    except OSError as exc:
+        raise SweepError(f"{params_path}: cannot read parameter file: {exc}") from exc
+    except config.ConfigError as exc:
+        raise SweepError(str(exc)) from exc
     every = list(dict.fromkeys([*base, *(k for o in own for k in o)]))
     points = []
     for i, (o, label) in enumerate(zip(own, labels)):

@@ -59,3 +59,39 @@ def test_replace_revalidates(cfg):
         config.replace(cfg, **{"noise.sigma_z": -1.0})
     with pytest.raises(ConfigError, match="noise.nope"):
         config.replace(cfg, **{"noise.nope": 1.0})
+
+
+def _params_with(tmp_path, old: str, new: str):
+    text = (ROOT / "params.yaml").read_text()
+    assert old in text
+    path = tmp_path / "params.yaml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_a_key_given_twice_is_refused_with_its_path_and_lines(tmp_path):
+    text = (ROOT / "params.yaml").read_text()
+    line = text[:text.index("  dt: 0.033")].count("\n") + 1
+    path = _params_with(tmp_path, "  dt: 0.033", "  dt: 0.033\n  dt: 0.5")
+    with pytest.raises(ConfigError) as err:
+        config.load(path)
+    assert str(err.value) == (f"{path}:{line + 1}: robot.dt = 0.5: given twice (first on line {line}); keep one")
+    top = tmp_path / "top.yaml"
+    top.write_text(text + "seed: 7\n")
+    with pytest.raises(ConfigError, match=r"top.yaml:\d+: seed = 7: given twice"):
+        config.load(top)
+
+
+@pytest.mark.parametrize("written", ["1e-2", "1E-2", "1.0e-2", "1.e-2", "10e-3", "+1e-2", "0.01", ".01",
+                                     "1.0E-02", "0.1e-1"])
+def test_every_written_float_is_a_float(tmp_path, written):
+    cfg = config.load(_params_with(tmp_path, "sigma_z: 0.01 ", f"sigma_z: {written} "))
+    assert cfg.noise.sigma_z == 0.01 and type(cfg.noise.sigma_z) is float
+
+
+def test_integral_floats_are_integers_and_others_still_refused(tmp_path):
+    assert config.load(_params_with(tmp_path, "max_steps: 40000", "max_steps: 4e4")).mission.max_steps == 40000
+    with pytest.raises(ConfigError, match=r"mission.max_steps = 40000.5: expected an integer"):
+        config.load(_params_with(tmp_path, "max_steps: 40000", "max_steps: 40000.5"))
+    with pytest.raises(ConfigError, match=r"noise.sigma_z = '1e-2x': expected a number"):
+        config.load(_params_with(tmp_path, "sigma_z: 0.01 ", "sigma_z: 1e-2x "))
