@@ -13,7 +13,7 @@ import sys
 import threading
 from typing import Iterator
 
-from . import config
+from .errors import LfoError
 from .io.atomic import Stopped, on_signal
 
 
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with _stop_cleanly():
             return importlib.import_module(f"lfo.commands.{args.module}").run(args)
-    except (config.ConfigError, ValueError, RuntimeError) as exc:
+    except LfoError as exc:  # bad input: one line; anything else is a bug and keeps its traceback
         print(f"lfo {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -11,7 +11,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .imitator import FeatureLayout, features
-from .io.tables import read_table, xy_columns
+from .io.tables import TableError, read_checked, xy_columns
+from .schema import label_columns, observation_columns, truth_columns
 
 VARIANTS = ("gt", "imm")
 
@@ -36,12 +37,12 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}: expected one of {VARIANTS}")
     n, m = layout.n_robots, layout.n_intruders
-    obs = read_table(observations)
-    tru = read_table(truth)
+    obs = read_checked(observations, observation_columns(n, m))
+    tru = read_checked(truth, truth_columns(n, m))
     mission = obs.column("mission").to_numpy()
     episode = obs.column("episode").to_numpy()
     if not np.array_equal(mission, tru.column("mission").to_numpy()):
-        raise ValueError(f"{truth}: rows do not match {observations}")
+        raise TableError(f"{truth}: rows do not match {observations}")
     true_ctrl = tru.column("controller").to_numpy().astype(np.int64)
     e_hat = xy_columns(obs, "e_hat", m)
     if variant == "gt":
@@ -49,9 +50,9 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     else:
         if labels is None:
             raise ValueError("the imm variant needs the labels table")
-        lab = read_table(labels)
+        lab = read_checked(labels, label_columns(n))
         if not np.array_equal(mission, lab.column("mission").to_numpy()):
-            raise ValueError(f"{labels}: rows do not match {observations}")
+            raise TableError(f"{labels}: rows do not match {observations}")
         p, y = xy_columns(lab, "x_hat", n), lab.column("label").to_numpy().astype(np.int64)
     X = features(layout, p, e_hat, _previous(y, mission))
     return Dataset(X, y, true_ctrl, mission.astype(np.int64) * 1_000_000 + episode)

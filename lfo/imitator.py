@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from .controllers import CONTROLLERS, N_CONTROLLERS
+from .errors import LfoError
 
 FORMAT = "lfo-policy-1"
 
@@ -171,7 +172,7 @@ def save_policy(path: str | Path, result: TrainResult, layout: FeatureLayout, cf
         tmp.write_bytes(buf.getvalue())
 
 
-class PolicyFileError(ValueError):
+class PolicyFileError(LfoError):
     """A saved policy cannot be used here; the message names the file and the problem."""
 
 

@@ -20,6 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .config import Config
+from .errors import LfoError
 
 LOITER, ATTACK, RETREAT = 0, 1, 2
 MODES = ("loiter", "attack", "retreat")
@@ -55,7 +56,8 @@ def sample_S(rng: np.random.Generator, cfg: Config, near: np.ndarray | None = No
         q = np.array([rng.uniform(a.x_min + m, a.x_max - m), rng.uniform(a.y_min + m, a.y_max - m)])
         if in_S(q, cfg):
             return q
-    raise RuntimeError("region S is empty: check regions.r_S, regions.s_margin and the arena")
+    raise LfoError(f"regions.r_S = {cfg.regions.r_S}: region S is empty (with regions.s_margin = "
+                   f"{cfg.regions.s_margin} in this arena)")
 
 
 def init_intruders(rng: np.random.Generator, cfg: Config) -> IntruderState:

@@ -27,6 +27,7 @@ import numpy as np
 from . import intruders as intr
 from .config import Config
 from .controllers import N_CONTROLLERS, Library
+from .errors import LfoError
 from .expert import Expert, expert_policy
 from .robotarium import QP_INFEASIBLE, barrier_filter, drive, projected_points
 
@@ -90,7 +91,7 @@ def initial_poses(rng: np.random.Generator, cfg: Config, n: int | None = None,
         d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(n) * 1e9
         if d.min() >= min_sep:
             return np.concatenate([xy, rng.uniform(-np.pi, np.pi, (n, 1))], axis=1)
-    raise RuntimeError("could not place the robots apart: arena too small for the team")
+    raise LfoError(f"team.n_robots = {n}: could not place the robots apart: arena too small for the team")
 
 
 class World:

@@ -28,6 +28,8 @@ from typing import Callable, Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
 
+from .errors import LfoError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -47,12 +49,12 @@ def executor(workers: int | None = None) -> Iterator[tuple[Executor | None, int]
         try:
             from dask.distributed import Client
         except ImportError as exc:
-            raise RuntimeError(f"${SCHEDULER_ENV}={address} needs dask.distributed: "
+            raise LfoError(f"${SCHEDULER_ENV}={address} needs dask.distributed: "
                                "pip install 'lfo[dask]' (or '.[dask]' in the repository)") from exc
         try:
             client = Client(address, set_as_default=False, timeout="20s")
         except OSError as exc:
-            raise RuntimeError(f"${SCHEDULER_ENV}={address}: cannot reach the Dask scheduler ({exc})") from exc
+            raise LfoError(f"${SCHEDULER_ENV}={address}: cannot reach the Dask scheduler ({exc})") from exc
         with client:
             n = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
             yield client.get_executor(pure=False), n

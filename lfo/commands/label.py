@@ -22,7 +22,7 @@ def run(args) -> int:
     with stage_run("label", params, args.params) as tracker:
         t0 = time.perf_counter()
         obs = ObservationReader(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
-        truth = read_truth_column(args.truth, "controller")
+        truth = read_truth_column(args.truth, "controller", obs.lengths)
         pred: dict[str, list[np.ndarray]] = {m: [] for m in METHODS}
         true, pis, first = [], [], []
 

@@ -15,13 +15,15 @@ import sys
 import time
 from pathlib import Path
 
+from ..errors import LfoError
+
 DVC = [sys.executable, "-m", "dvc"]
 
 
 def dvc(*args: str, check: bool = True) -> str:
     out = subprocess.run([*DVC, *args], capture_output=True, text=True)
     if check and out.returncode != 0:
-        raise RuntimeError(f"`dvc {' '.join(args)}` failed (exit {out.returncode}):\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
+        raise LfoError(f"`dvc {' '.join(args)}` failed (exit {out.returncode}):\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
     return out.stdout
 
 
@@ -62,10 +64,10 @@ def run(args) -> int:
         raise sw.SweepError("two sweep files share a study name: " + ", ".join(sorted(
             {n for n in names if names.count(n) > 1})))
     if queue_busy():
-        raise RuntimeError("the DVC experiment queue is busy (`dvc queue status`); wait or `dvc queue kill`")
+        raise LfoError("the DVC experiment queue is busy (`dvc queue status`); wait or `dvc queue kill`")
     baseline = git_commit(Path.cwd())  # the experiments hang off this commit, even if HEAD moves
     if baseline == "unknown":
-        raise RuntimeError("lfo sweep needs a git repository with a commit: DVC experiments hang off one")
+        raise LfoError("lfo sweep needs a git repository with a commit: DVC experiments hang off one")
     stale = sorted(finished_experiments(baseline) & set(names))
     if stale:
         dvc("exp", "remove", *stale)

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ..errors import LfoError
 from .atomic import write_text
 
 
@@ -30,4 +31,4 @@ def read_json(path: str | Path) -> Any:
     try:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read JSON: {exc}") from exc
+        raise LfoError(f"{path}: cannot read JSON: {exc}") from exc

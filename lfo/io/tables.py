@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import NamedTuple
+from typing import Mapping, NamedTuple
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..config import Config
+from ..errors import LfoError
 from ..intruders import OUTCOMES
 from ..mission import MissionRecord
 from ..robotarium import projected_points
@@ -21,6 +22,10 @@ from ..schema import (ATTACK_COLUMNS, Column, arrow_schema, label_columns,
                       observation_columns, truth_columns)
 
 TABLES = ("observations", "truth", "attacks")
+
+
+class TableError(LfoError):
+    """A parquet table cannot be used; the message names the file, the column and the value."""
 
 
 def columns_for(table: str, cfg: Config) -> list[Column]:
@@ -95,7 +100,53 @@ def read_table(path: str | Path, columns: list[str] | None = None) -> pa.Table:
     try:
         return pq.read_table(path, columns=columns)
     except (OSError, pa.ArrowException) as exc:
-        raise ValueError(f"{path}: cannot read parquet table: {exc}") from exc
+        raise TableError(f"{path}: cannot read parquet table: {exc}") from exc
+
+
+def read_schema(path: str | Path) -> pa.Schema:
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        raise TableError(f"{path}: not a file")
+    try:
+        return pq.read_schema(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise TableError(f"{path}: cannot read parquet table: {exc}") from exc
+
+
+def check_schema(path: str | Path, schema: pa.Schema, cols: list[Column]) -> None:
+    """The table has exactly the columns ``cols`` (of :mod:`lfo.schema`), each of its
+    dtype; else a :class:`TableError` naming the first column that differs."""
+    names = set(schema.names)
+    for c in cols:
+        if c.name not in names:
+            raise TableError(f"{path}: column {c.name} missing ({len(cols)} expected; written for another "
+                             f"team size or by another lfo version? re-run the stage that writes it)")
+        got = schema.field(c.name).type
+        if got != c.dtype:
+            raise TableError(f"{path}: column {c.name} has dtype {got}, expected {c.dtype}")
+    extra = [n for n in schema.names if n not in {c.name for c in cols}]
+    if extra:
+        raise TableError(f"{path}: column {extra[0]} is not one of this table's {len(cols)} columns "
+                         f"(written for another team size?)")
+    if len(set(schema.names)) != len(schema.names):
+        dup = next(n for n in schema.names if schema.names.count(n) > 1)
+        raise TableError(f"{path}: column {dup} appears twice")
+
+
+def read_checked(path: str | Path, cols: list[Column], columns: list[str] | None = None) -> pa.Table:
+    """A table whose schema is checked against ``cols`` before it is read."""
+    check_schema(path, read_schema(path), cols)
+    return read_table(path, columns)
+
+
+def _dims(path: Path, schema: pa.Schema) -> tuple[int, int]:
+    """(robots, intruders) of an extracted table, from its ``lfo.*`` metadata."""
+    meta = schema.metadata or {}
+    try:
+        return int(meta[b"lfo.n_robots"]), int(meta[b"lfo.n_intruders"])
+    except (KeyError, ValueError) as exc:
+        raise TableError(f"{path}: metadata lfo.n_robots / lfo.n_intruders missing or not integers: "
+                         f"not a table written by lfo extract") from exc
 
 
 class MissionObservations(NamedTuple):
@@ -134,35 +185,53 @@ class ObservationReader:
 
     def __init__(self, path: str | Path, n_robots: int, n_intruders: int):
         self.path, self.n_robots, self.n_intruders = Path(path), n_robots, n_intruders
-        try:
-            names = pq.read_schema(self.path).names
-        except (OSError, pa.ArrowException) as exc:
-            raise ValueError(f"{path}: cannot read parquet table: {exc}") from exc
-        missing = [c for c in [f"z_x_{n_robots - 1}", f"e_hat_y_{n_intruders - 1}", "mission", "step"]
-                   if c not in names]
-        if missing:
-            raise ValueError(f"{path}: missing column {missing[0]} (written for another team size?)")
+        check_schema(self.path, read_schema(self.path), observation_columns(n_robots, n_intruders))
         m = read_table(self.path, ["mission"]).column("mission").to_numpy()
         starts, ends = _runs(m) if len(m) else (np.zeros(0, int), np.zeros(0, int))
         #: mission ids in file order, and their numbers of steps
         self.missions = [int(x) for x in m[starts]]
         self.lengths = dict(zip(self.missions, (ends - starts).tolist()))
         if len(set(self.missions)) != len(self.missions):
-            raise ValueError(f"{path}: the rows of a mission are not contiguous")
+            raise TableError(f"{path}: the rows of a mission are not contiguous")
 
     def read(self, missions: list[int]) -> list[MissionObservations]:
         """The given missions, in file order."""
         try:
             tbl = pq.read_table(self.path, filters=[("mission", "in", [int(x) for x in missions])])
         except (OSError, pa.ArrowException) as exc:
-            raise ValueError(f"{self.path}: cannot read parquet table: {exc}") from exc
+            raise TableError(f"{self.path}: cannot read parquet table: {exc}") from exc
         return _observations(tbl, self.n_robots, self.n_intruders)
 
 
-def read_truth_column(path: str | Path, column: str) -> dict[int, np.ndarray]:
-    """One column of the truth table, mission by mission."""
-    tbl = read_table(path, ["mission", column])
-    return {m: part.column(column).to_numpy() for m, part in split_missions(tbl)}
+class _ByMission(dict):
+    """mission -> array; a mission the table lacks is an error naming the table."""
+
+    def __init__(self, path: Path, items) -> None:
+        super().__init__(items)
+        self.path = path
+
+    def __missing__(self, mission: int):
+        raise TableError(f"{self.path}: mission = {mission}: no rows (the table is from another extraction?)")
+
+
+def read_truth_column(path: str | Path, column: str,
+                      expect: Mapping[int, int] | None = None) -> dict[int, np.ndarray]:
+    """One column of the truth table, mission by mission; the whole schema is checked
+    first (team size from the table's metadata).  ``expect`` (mission -> steps, e.g.
+    :attr:`ObservationReader.lengths`): those missions must all be there, that long."""
+    path = Path(path)
+    schema = read_schema(path)
+    check_schema(path, schema, truth_columns(*_dims(path, schema)))
+    if column not in schema.names:
+        raise TableError(f"{path}: column {column} is not a truth column")
+    parts = split_missions(read_table(path, ["mission", column]))
+    out = _ByMission(path, ((m, part.column(column).to_numpy()) for m, part in parts))
+    if len(out) != len(parts):
+        raise TableError(f"{path}: the rows of a mission are not contiguous")
+    for mission, steps in (expect or {}).items():
+        if len(out[mission]) != steps:
+            raise TableError(f"{path}: mission = {mission} has {len(out[mission])} rows, the observations {steps}")
+    return out
 
 
 def write_labels(path: str | Path, labels, cfg: Config, method: str) -> None:
