@@ -12,6 +12,7 @@ stages:
       - lfo/commands/simulate.py
       - lfo/config.py
       - lfo/controllers.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/intruders.py
       - lfo/io/__init__.py
@@ -54,6 +55,7 @@ stages:
       - lfo/commands/extract.py
       - lfo/config.py
       - lfo/controllers.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/extract.py
       - lfo/intruders.py
@@ -99,6 +101,7 @@ stages:
       - lfo/commands/label.py
       - lfo/config.py
       - lfo/controllers.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/imm.py
       - lfo/intruders.py
@@ -144,6 +147,7 @@ stages:
       - lfo/commands/validate.py
       - lfo/config.py
       - lfo/controllers.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/imm.py
       - lfo/intruders.py
@@ -197,6 +201,7 @@ stages:
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/imitator.py
       - lfo/imm.py
@@ -240,6 +245,7 @@ stages:
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/imitator.py
       - lfo/imm.py
@@ -284,6 +290,7 @@ stages:
       - lfo/config.py
       - lfo/controllers.py
       - lfo/datasets.py
+      - lfo/errors.py
       - lfo/expert.py
       - lfo/imitator.py
       - lfo/imm.py
@@ -336,6 +343,7 @@ stages:
       - lfo/commands/evaluate.py
       - lfo/config.py
       - lfo/controllers.py
+      - lfo/errors.py
       - lfo/evaluate.py
       - lfo/expert.py
       - lfo/imitator.py

@@ -15,8 +15,9 @@ from typing import NamedTuple
 import numpy as np
 
 from .imitator import FeatureLayout, features
-from .io.tables import read_table, xy_columns
+from .io.tables import TableError, read_checked, xy_columns
 from .label import VARIANT_LABELS
+from .schema import label_columns, observation_columns, truth_columns
 
 VARIANTS = ("gt",) + tuple(VARIANT_LABELS)
 
@@ -46,7 +47,7 @@ def _aligned(name: str, path, keys: dict[str, np.ndarray], tbl, ref: str) -> Non
         other = tbl.column(k).to_numpy()
         if len(other) != len(v) or not np.array_equal(other, v):
             where = int(np.flatnonzero(other != v)[0]) if len(other) == len(v) else min(len(other), len(v))
-            raise ValueError(f"{path}: {name} rows do not match {ref} (column {k!r} differs first at row {where}"
+            raise TableError(f"{path}: {name} rows do not match {ref} (column {k!r} differs first at row {where}"
                              f"; {len(other)} rows vs {len(v)})")
 
 
@@ -55,8 +56,8 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}: expected one of {VARIANTS}")
     n, m = layout.n_robots, layout.n_intruders
-    obs = read_table(observations)
-    tru = read_table(truth)
+    obs = read_checked(observations, observation_columns(n, m))
+    tru = read_checked(truth, truth_columns(n, m))
     mission = obs.column("mission").to_numpy()
     keys = {"mission": mission, "step": obs.column("step").to_numpy()}
     _aligned("truth", truth, keys, tru, observations)
@@ -68,7 +69,7 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     else:
         if labels is None:
             raise ValueError(f"the {variant} variant needs the labels table")
-        lab = read_table(labels)
+        lab = read_checked(labels, label_columns(n))
         _aligned("label", labels, keys, lab, observations)
         p, y = xy_columns(lab, "x_hat", n), lab.column(f"label_{VARIANT_LABELS[variant]}").to_numpy().astype(np.int64)
     X = features(layout, p, e_hat, previous_controller(y, mission))

@@ -69,6 +69,8 @@ def sweep_plot(path: str | Path, x: Sequence[float], series: Mapping[str, Sequen
         ax.errorbar(x, ys, yerr=err, marker="o", capsize=3, label=name)
     if logx:
         ax.set_xscale("log")
+    ax.set_xticks(list(x), [f"{v:g}" for v in x])
+    ax.minorticks_off()
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1.02)
@@ -208,7 +210,7 @@ def mission_performance(path: str | Path, policies: Mapping[str, Mapping], vs_ex
     evaluation missions, with the mission-bootstrap 95% interval; the counts (and the
     censored attacks) under each bar, the paired difference with F above it."""
     names = list(policies)
-    fig, ax = plt.subplots(figsize=(8.2, 4.2))
+    fig, ax = plt.subplots(figsize=(2.1 * len(names) + 1, 4.4))
     vals = [policies[n]["mission_performance"] for n in names]
     ci = [policies[n]["ci95_bootstrap"] for n in names]
     yerr = np.array([[v - c[0], c[1] - v] for v, c in zip(vals, ci)]).T
@@ -220,7 +222,8 @@ def mission_performance(path: str | Path, policies: Mapping[str, Mapping], vs_ex
         txt = f"{vals[i]:.3f}"
         if n in vs_expert:
             d = vs_expert[n]
-            txt += f"\n{pretty[n]} − F =\n{d['difference']:+.3f} [{d['ci95_bootstrap'][0]:+.3f}, {d['ci95_bootstrap'][1]:+.3f}]"
+            txt += (f"\n{pretty[n]} − F = {d['difference']:+.3f}\n"
+                    f"[{d['ci95_bootstrap'][0]:+.3f}, {d['ci95_bootstrap'][1]:+.3f}]")
         ax.text(i, ci[i][1] + 0.01, txt, ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(len(names)), [pretty[n] for n in names])
     ax.set_ylim(0, 1.3)

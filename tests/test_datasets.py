@@ -6,6 +6,7 @@ import pytest
 
 from lfo.datasets import build_dataset, previous_controller
 from lfo.imitator import FeatureLayout
+from lfo.schema import label_columns, observation_columns, truth_columns
 
 LAYOUT = FeatureLayout(("team", "intruders", "previous_controller"), False, 3, 1)
 
@@ -32,9 +33,13 @@ def _tables(tmp_path, shuffle_labels=False, drop_label_row=False):
     if drop_label_row:
         labels = {k: v[:-1] for k, v in labels.items()}
     paths = {}
+    schemas = {"observations": observation_columns(3, 1), "truth": truth_columns(3, 1), "labels": label_columns(3)}
     for name, cols in (("observations", obs), ("truth", truth), ("labels", labels)):
         paths[name] = tmp_path / f"{name}.parquet"
-        pq.write_table(pa.table(cols), paths[name])
+        n = len(cols["mission"])  # every column of the real schema; the unset ones zero
+        full = {c.name: pa.array(cols[c.name] if c.name in cols else np.zeros(n), type=c.dtype)
+                for c in schemas[name]}
+        pq.write_table(pa.table(full), paths[name])
     return paths, code
 
 

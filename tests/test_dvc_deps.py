@@ -80,7 +80,8 @@ def test_code_deps_are_the_import_closure(stage):
     needed = {Path(script)} | _closure(["lfo.cli", module])
     deps = {Path(d) for d in spec["deps"] if str(d).endswith(".py")}
     missing, extra = sorted(map(str, needed - deps)), sorted(map(str, deps - needed))
-    assert not missing, f"dvc.yaml stage {stage}: deps miss {missing} (imported by its command)"
+    assert not missing, (f"dvc.yaml stage {stage}: deps miss {missing} (imported by its command; "
+                         "python tests/fix_dvc_deps.py rewrites them)")
     assert not extra, f"dvc.yaml stage {stage}: deps list {extra}, which its command never imports"
 
 
