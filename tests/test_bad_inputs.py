@@ -104,7 +104,7 @@ def test_truth_lacking_a_mission_is_refused_before_work(tables, tmp_path):
     assert "batch/s" not in err
 
 
-@pytest.mark.parametrize("variant, table, column", [("imm", "labels", "label"), ("gt", "truth", "p_y_4"),
+@pytest.mark.parametrize("variant, table, column", [("imm", "labels", "label_online"), ("gt", "truth", "p_y_4"),
                                                     ("gt", "observations", "e_hat_y_2")])
 def test_train_checks_every_table_it_reads(tables, tmp_path, variant, table, column):
     _rewrite(tables[table], lambda t: t.drop_columns([column]))
