@@ -86,7 +86,8 @@ def _score(cfg: Config, seq: Sequences, sigma_z: float | None = None) -> tuple[d
     scores: dict[str, Any] = {}
     for m in METHODS:
         per_seq = (getattr(lab, m) == seq.controller).mean(axis=1)
-        scores[m] = accuracy_report(seq.controller, getattr(lab, m))["accuracy"]
+        rep = accuracy_report(seq.controller, getattr(lab, m))
+        scores[m], scores[f"{m}_balanced"] = rep["accuracy"], rep["balanced_accuracy"]
         scores[f"{m}_sem"] = float(per_seq.std(ddof=1) / np.sqrt(len(per_seq))) if len(per_seq) > 1 else None
     return scores, lab
 
