@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from lfo import cli, config
+from lfo.errors import LfoError
 from lfo.io.tables import ObservationReader
 from lfo.label import label_missions
 from lfo.parallel import SCHEDULER_ENV, imap_ordered
@@ -70,7 +71,7 @@ def test_a_named_scheduler_without_dask_is_a_clear_error(monkeypatch):
 
     monkeypatch.setenv(SCHEDULER_ENV, "tcp://127.0.0.1:1")
     monkeypatch.setattr(builtins, "__import__", no_dask)
-    with pytest.raises(RuntimeError, match=r"LFO_DASK_SCHEDULER.*pip install"):
+    with pytest.raises(LfoError, match=r"LFO_DASK_SCHEDULER.*pip install"):
         list(imap_ordered(abs, [1, 2], workers=2))
 
 
