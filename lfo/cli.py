@@ -25,9 +25,12 @@ def main(argv: list[str] | None = None) -> int:
         p.set_defaults(module=func)
         return p
 
-    sc = cmd("scenario-check", "scenario_check", "expert vs random thwart rates, controller shares, safety")
+    sc = cmd("scenario-check", "scenario_check",
+             "F, Phi_RAND and each held controller on the same missions: thwart rates, paired gaps, safety")
     sc.add_argument("--episodes", type=int, default=200, help="at least this many episodes per policy")
     sc.add_argument("--json", default=None, help="also write the report as JSON here")
+    sc.add_argument("--seed", type=int, default=None,
+                    help="root seed of the missions (default: params.yaml's); report on seeds never tuned on")
     sim = cmd("simulate", "simulate", "expert missions -> data/episodes/*.mcap")
     sim.add_argument("--out", default="data/episodes")
     sim.add_argument("--metrics", default="reports/simulate/metrics.json")

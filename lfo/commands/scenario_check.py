@@ -1,8 +1,6 @@
 """`lfo scenario-check`: is the scenario meaningful at these params?"""
 from __future__ import annotations
 
-import time
-
 from .. import config
 from . import workers
 
@@ -11,7 +9,7 @@ def run(args) -> int:
     import json
 
     from ..scenario import format_report, scenario_check
-    rep = scenario_check(config.load(args.params), args.episodes, workers(args))
+    rep = scenario_check(config.load(args.params), args.episodes, workers(args), seed=args.seed)
     print(format_report(rep))
     if args.json:
         with open(args.json, "w") as fh:
