@@ -20,7 +20,9 @@ robot:                      # GRITSbot-like differential drive
 
 barrier:                    # barrier certificates (QP, exact solver): pairs on the projected SI points,
                             # walls on the robot centres, plus the wheel limits (see README)
-  gamma: 100.0              # 1/(m^6 s), pair constraint -2 dp.du <= gamma * h^3
+  gamma: 100.0              # 1/(m^6 s), pair constraint -2 dp.du <= gamma * h^3 while h >= 0
+  recovery_rate: 2.0        # 1/s, and -2 dp.du <= recovery_rate * h once h < 0 (pushed inside by process
+                            # noise): h returns to 0 at this rate (the cubic alone gives ~1e-3 m/s there)
   safety_radius: 0.22       # m between projected points: diameter + 2*projection_distance, so the
                             # robot centres stay >= one diameter apart whatever the headings
                             # (the Robotarium's SI example uses 0.17, which only guarantees 0.07 m)

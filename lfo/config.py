@@ -53,13 +53,14 @@ class Robot:
 
 @dataclass(frozen=True)
 class Barrier:
-    gamma: float  #: pair barrier gain
+    gamma: float  #: pair barrier gain, 1/(m^6 s): the row is -2 dp.du <= gamma h^3 for h >= 0
+    recovery_rate: float  #: 1/s, pair row below zero: -2 dp.du <= recovery_rate * h (h < 0), so h recovers
     safety_radius: float  #: m, between projected points
     wall_gamma: float  #: wall barrier gain
     wall_margin: float  #: m, robot centre to wall
 
     def _check(self, chk: "_Checker") -> None:
-        for name in ("gamma", "safety_radius", "wall_gamma"):
+        for name in ("gamma", "recovery_rate", "safety_radius", "wall_gamma"):
             chk.positive(name, getattr(self, name))
         chk.nonnegative("wall_margin", self.wall_margin)
 

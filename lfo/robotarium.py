@@ -130,6 +130,11 @@ def project_to_wheels(u: np.ndarray, theta: np.ndarray, robot: Robot) -> np.ndar
     return np.where(outside[..., None], np.stack([c * a - s * b, s * a + c * b], -1), u)
 
 
+def pair_alpha(h: np.ndarray, barrier: Barrier) -> np.ndarray:
+    """The pair rows' extended class-K function: gamma h^3 for h >= 0, recovery_rate h below."""
+    return np.where(h >= 0.0, barrier.gamma * h ** 3, barrier.recovery_rate * h)
+
+
 class BarrierQP(NamedTuple):
     """The barrier QP  min ||u - u_nom||^2  s.t.  A u <= b  (u flattened robot-major)."""
 
@@ -175,8 +180,12 @@ def _wall_limits(barrier: Barrier, arena: Arena) -> np.ndarray:
 def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot) -> BarrierQP:
     """The rows of the barrier QP at ``pose`` [robot, 3], in this order:
 
-    - pairs, on the projected points p: -2 (p_i - p_j).(u_i - u_j) <= gamma h_ij^3 with
-      h_ij = ||p_i - p_j||^2 - R^2;
+    - pairs, on the projected points p: -2 (p_i - p_j).(u_i - u_j) <= alpha(h_ij) with
+      h_ij = ||p_i - p_j||^2 - R^2 and the class-K function alpha(h) = gamma h^3 for
+      h >= 0, recovery_rate * h for h < 0.  The cubic alone pushes back almost nothing
+      once h < 0 (at h = -0.016, about 1e-3 m/s), so a pair pressed against the barrier
+      random-walked inside it under process noise (added after the barrier); the linear
+      branch makes h return to 0 at ``recovery_rate`` (dh/dt >= -recovery_rate h);
     - walls, on the robot centres c_i (one per robot per wall, in the order +x, -x, +y,
       -y; 4N rows, wall-major): n.(dc_i/dt) <= wall_gamma * max(h, 0)^3 with h the
       distance of c_i to the wall less wall_margin.  The centre moves at
@@ -209,7 +218,7 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
     unit[4 * n:] = (_WHEEL_H[:, None] * heading[:, None, :] + (k * _WHEEL_P)[:, None] * perp[:, None, :]).reshape(-1, 2)
     A[lay.unit_rows, lay.unit_robots] = unit
     b = np.empty(n_pair + 8 * n)
-    b[:n_pair] = barrier.gamma * ((diff * diff).sum(axis=1) - barrier.safety_radius ** 2) ** 3
+    b[:n_pair] = pair_alpha((diff * diff).sum(axis=1) - barrier.safety_radius ** 2, barrier)
     gaps = _WALL_SIGN[:, None] * (_wall_limits(barrier, arena)[:, None] - centre.T[_WALL_AXIS])  # [wall, robot]
     b[n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(-1), 0.0) ** 3
     b[n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
@@ -262,13 +271,13 @@ def _projected_nominal(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena:
                     and (vy == 0.0 or (gy > 0.0 and abs(vy) <= wg * gy * gy * gy)))
     if not safe:
         return U, False
-    n, g, r2 = len(P), barrier.gamma, barrier.safety_radius ** 2
+    n, g, kr, r2 = len(P), barrier.gamma, barrier.recovery_rate, barrier.safety_radius ** 2
     for i in range(n):
         (xi, yi), (ui, vi) = P[i], U[i]
         for j in range(i + 1, n):
             dx, dy = xi - P[j][0], yi - P[j][1]
             h = dx * dx + dy * dy - r2
-            if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > g * h * h * h:
+            if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > (g * h * h * h if h >= 0.0 else kr * h):
                 return U, False
     return U, True
 
