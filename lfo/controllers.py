@@ -34,12 +34,19 @@ Controllers (index: name)
     (goal g = c_B + p_leader - mean(p)).
 3 wedge
     Distance-based formation of a V (leader at the apex, wings alternating); the
-    leader steers towards the centroid of the intruders within r_R (of the two
-    nearest to c_B if none is), at most r_block from c_B.
+    leader steers towards the centroid of the *seen* intruders within r_R (to the
+    nearest seen intruder if none is), at most r_block from c_B.
 4 star
     Distance-based formation with the leader at the centre of N-1 arms of length
-    r_star; the leader steers towards the intruder nearest to c_B, at most r_block
-    from c_B.
+    r_star; the leader steers towards the seen intruder nearest to c_B, at most
+    r_block from c_B.
+
+Star and wedge *see* the intruders farther than r_r from c_B (all intruders when
+every one is within r_r): the paper uses them for intruders "between distances r_R
+and r_r", so their goal is a blocking post on the bearing of those, and they do not
+chase an intruder that is already inside r_r (leader-follower's and cyclic pursuit's
+situation).  F only runs them when no intruder is within r_r, so F's behaviour does
+not depend on that choice; a policy that runs them elsewhere does.
 
 Distance term (paper): ``u_i = k_f sum_j A_ij (||p_i - p_j||^2 - delta_ij^2)(p_j - p_i)``,
 the negative gradient of ``(k_f / 4) sum_ij A_ij (||p_i - p_j||^2 - delta_ij^2)^2``.
@@ -102,6 +109,7 @@ class Library:
     radius_gain: float
     centre_gain: float
     r_block: float
+    r_r: float
     r_R: float
     adjacency: tuple  # per controller A[i, j] = 1 if j in N_i; None for cyclic pursuit
     delta: tuple  # per controller [robot, robot] desired distances
@@ -141,7 +149,7 @@ class Library:
             dlt.append(np.linalg.norm(t[:, None] - t[None], axis=-1))
         return cls(n=n, leader=leader, formation_gain=c.formation_gain, goal_gain=c.goal_gain,
                    r_cp=c.r_cp, pursuit_gain=c.pursuit_gain, radius_gain=c.radius_gain,
-                   centre_gain=c.centre_gain, r_block=c.r_block, r_R=cfg.regions.r_R,
+                   centre_gain=c.centre_gain, r_block=c.r_block, r_r=cfg.regions.r_r, r_R=cfg.regions.r_R,
                    adjacency=tuple(adj), delta=tuple(dlt), si_speed_max=c.si_speed_max)
 
     # ----------------------------------------------------------------- goal rules
@@ -152,32 +160,31 @@ class Library:
         if j == CYCLIC_PURSUIT or e.shape[-2] == 0:
             return np.zeros(p.shape[:-2] + (2,))
         d2 = (e ** 2).sum(axis=-1)  # [..., intruder]
-        if j == WEDGE and e.ndim == 2:  # one state: the simulator's per-step path
-            d2l = d2.tolist()
-            near = [m for m, x in enumerate(d2l) if x <= self.r_R ** 2]
-            if not near:  # the two intruders nearest to c_B
-                near = sorted(range(len(d2l)), key=d2l.__getitem__)[:2]
-            band = e[near].sum(axis=0) / len(near)
-            return _clip_norm(band, self.r_block)
-        if j == WEDGE:
-            inside = d2 <= self.r_R ** 2
-            n_in = inside.sum(axis=-1, keepdims=True)
-            if e.shape[-2] > 2:  # the two intruders nearest to c_B
-                two = np.argpartition(d2, 1, axis=-1)[..., :2]
-                near2 = np.take_along_axis(e, two[..., None], axis=-2).mean(axis=-2)
-            else:
-                near2 = e.mean(axis=-2)
-            band = np.where(n_in > 0, (e * inside[..., None]).sum(axis=-2) / np.maximum(n_in, 1), near2)
-            return _clip_norm(band, self.r_block)
-        if e.ndim == 2:
-            nearest = e[int(np.argmin(d2))]
-        else:
-            nearest = np.take_along_axis(e, np.argmin(d2, axis=-1)[..., None, None], axis=-2)[..., 0, :]
         if j == LEADER_FOLLOWER:
-            return nearest
+            if e.ndim == 2:
+                return e[int(np.argmin(d2))]
+            return np.take_along_axis(e, np.argmin(d2, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+        if j not in (WEDGE, STAR):
+            raise ValueError(f"unknown controller index {j}")
+        # star and wedge see the intruders farther than r_r (all of them if none is)
+        r_r2, r_R2 = self.r_r ** 2, self.r_R ** 2
+        if e.ndim == 2:  # one state: the simulator's per-step path, plain floats
+            d2l = d2.tolist()
+            seen = [m for m, x in enumerate(d2l) if x > r_r2] or list(range(len(d2l)))
+            band = [m for m in seen if d2l[m] <= r_R2] if j == WEDGE else []
+            if not band:  # star, or a wedge with nobody seen within r_R: the nearest seen
+                band = [min(seen, key=d2l.__getitem__)]
+            return _clip_norm(e[band].sum(axis=0) / len(band), self.r_block)
+        far = d2 > r_r2
+        seen = far | ~far.any(axis=-1, keepdims=True)
+        nearest_idx = np.argmin(np.where(seen, d2, np.inf), axis=-1)
+        nearest = np.take_along_axis(e, nearest_idx[..., None, None], axis=-2)[..., 0, :]
         if j == STAR:
             return _clip_norm(nearest, self.r_block)
-        raise ValueError(f"unknown controller index {j}")
+        inside = seen & (d2 <= r_R2)
+        n_in = inside.sum(axis=-1, keepdims=True)
+        band = np.where(n_in > 0, (e * inside[..., None]).sum(axis=-2) / np.maximum(n_in, 1), nearest)
+        return _clip_norm(band, self.r_block)
 
     # ---------------------------------------------------------------- velocities
     def velocity(self, j: int, p: np.ndarray, e: np.ndarray) -> np.ndarray:
