@@ -35,9 +35,9 @@ team:
 
 regions:                    # discs about c_B = (0, 0), metres
   r_B: 0.15                 # protected region B; an attacker inside it has breached
-  r_r: 0.55                  # inner alarm radius
-  r_R: 0.95                 # outer alarm radius
-  r_S: 0.95                  # intruders loiter farther than this from c_B (r_S >= r_R)
+  r_r: 0.55                 # inner alarm radius
+  r_R: 0.95                 # outer alarm radius (band (r_r, r_R]: star and wedge's situation)
+  r_S: 0.95                 # intruders loiter farther than this from c_B (r_S >= r_R)
   s_margin: 0.1             # m, loitering region S keeps this far from the walls
 
 intruders:
@@ -47,22 +47,26 @@ intruders:
   speed_attack: 0.2         # m/s, straight at c_B
   speed_retreat: 0.25       # m/s, towards a uniform point of S
   loiter_step: 0.4          # m, loiter waypoints are drawn within this distance of the intruder
-  attack_rate: 0.035          # 1/s, Poisson rate of attack initiations (needs a loitering intruder)
+  attack_rate: 0.035        # 1/s, Poisson rate of attack initiations (needs a loitering intruder);
+                            # lower: longer quiet spells (held chasers drift out) but smaller shares
 
 controllers:                # the library L (DESIGN.md section 3); gains in SI units
   si_speed_max: 0.2         # m/s, sat(): each robot's SI velocity norm is clipped to this
   formation_gain: 4.0       # 1/(m^2 s), distance-based formation term
   goal_gain: 1.0            # 1/s, leader (or centroid) to goal
-  r_cp: 0.5                 # m, cyclic pursuit radius about c_B
-  pursuit_gain: 0.3         # 1/s, rotated pursuit term: rotation speed Omega = 2 k sin(pi/N)
+  r_cp: 0.5                 # m, cyclic pursuit radius about c_B (0.3 was a closed fence: gap midline
+                            # 0.176 m vs eps_d 0.17; at 0.5 the ring leaks unless F sets it up)
+  pursuit_gain: 0.3         # 1/s, rotated pursuit term: rotation speed Omega = 2 k sin(pi/N); edge
+                            # speed 2 k sin(pi/N) r_cp = 0.18 m/s must stay below si_speed_max
   radius_gain: 4.0          # 1/(m^2 s), Stuart-Landau regulation of the pentagon radius
   centre_gain: 1.0          # 1/s, centroid to c_B in cyclic pursuit
-  delta_f: 0.25              # m, leader-follower chain spacing
+  delta_f: 0.25             # m, leader-follower chain spacing
   r_circle: 0.5             # m, circle formation radius (regular N-gon centred in B)
   wedge_spacing: 0.25       # m, distance between consecutive robots along a wedge wing
   wedge_half_angle: 35.0    # degrees, half opening of the wedge
   r_star: 0.25              # m, star arm length (leader at the centre)
-  r_block: 0.85             # m, star/wedge goal: this far from c_B towards the threat
+  r_block: 0.85             # m, star/wedge goal: at most this far from c_B towards the intruders they
+                            # see (those farther than r_r; all if none is)
 
 expert:
   r_gather: 0.6             # m, team "gathered about B" when every robot is this close to c_B
