@@ -147,6 +147,9 @@ def format_report(rep: dict[str, Any]) -> str:
     lines.append("F's share of time per controller: " + ", ".join(
         f"{name} {f['controller_share'][name]:.3f}" for name in CONTROLLERS))
     lines.append(f"Phi_RAND switch rate (MLE on F's intervals): {rep['random_switch_rate']:.4f} 1/s")
+    if rep["missions"] < 10:
+        lines.append(f"note: {rep['missions']} missions: the mission-bootstrap and paired intervals need many "
+                     "missions (use --episodes >= 400)")
     v = rep["verdict"]
     for name, ok in v["checks"].items():
         lines.append(f"  [{'pass' if ok else 'FAIL'}] {name}")

@@ -27,7 +27,7 @@ def test_defaults_load(cfg):
     (lambda d: d["team"].__setitem__("n_robots", 2), "team.n_robots", "2"),
     (lambda d: d["team"].__setitem__("n_robots", 4.5), "team.n_robots", "4.5"),
     (lambda d: d["regions"].__setitem__("r_B", -0.1), "regions.r_B", "-0.1"),
-    (lambda d: d["regions"].__setitem__("r_r", 0.9), "regions.r_r", "0.9"),
+    (lambda d: d["regions"].__setitem__("r_r", 0.99), "regions.r_r", "0.99"),  # above r_R 0.95
     (lambda d: d["noise"].__setitem__("dropout_rate", 1.5), "noise.dropout_rate", "1.5"),
     (lambda d: d["noise"].__setitem__("sigma_z", "small"), "noise.sigma_z", "'small'"),
     (lambda d: d["intruders"].__setitem__("n_intruders", True), "intruders.n_intruders", "True"),
