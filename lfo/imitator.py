@@ -54,6 +54,17 @@ def layout_from_config(cfg) -> FeatureLayout:
                          cfg.intruders.n_intruders)
 
 
+def feature_names(layout: FeatureLayout) -> list[str]:
+    """Column names of :func:`features`, in order: ``robot<i>_x``, ``robot<i>_y``,
+    ``intruder<m>_x``, ``intruder<m>_y`` (m = 0 nearest c_B when sorted),
+    ``intruder<m>_distance``, ``previous_<controller>``."""
+    names = {"team": [f"robot{i}_{a}" for i in range(layout.n_robots) for a in "xy"],
+             "intruders": [f"intruder{m}_{a}" for m in range(layout.n_intruders) for a in "xy"],
+             "intruder_distances": [f"intruder{m}_distance" for m in range(layout.n_intruders)],
+             "previous_controller": [f"previous_{c}" for c in CONTROLLERS]}
+    return [n for f in layout.features for n in names[f]]
+
+
 def features(layout: FeatureLayout, p: np.ndarray, e_hat: np.ndarray, previous: np.ndarray | None = None
              ) -> np.ndarray:
     """p [..., robot, 2], e_hat [..., intruder, 2], previous [...] (int, -1 = none) -> [..., F]."""
@@ -224,6 +235,7 @@ class MLPPolicy:
         self.mean, self.std = blob["mean"].numpy(), blob["std"].numpy()
         self._layers = [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
                         for m in self.model if isinstance(m, nn.Linear)]
+        self.activation, self.controllers = blob["activation"], tuple(blob["controllers"])
         self._act = np.tanh if blob["activation"] == "tanh" else (lambda a: np.maximum(a, 0.0))
 
     def logits(self, X: np.ndarray) -> np.ndarray:

@@ -9,16 +9,19 @@ from . import workers  # noqa: F401  (uniform command interface)
 
 #: the policy each variant trains, as named in reports and figures
 POLICY_NAMES = {"gt": "Phi_GT", "imm": "Phi_IMM", "imm_smoothed": "Phi_IMM-smoothed"}
+#: the keys of reports/train/<variant>.json (DVC metrics); the rest is in the detail file
+HEADLINE = ("rows", "epochs_run", "label_accuracy_vs_truth", "train_accuracy", "validation_accuracy",
+            "test_accuracy", "test_balanced_accuracy", "test_accuracy_vs_truth")
 
 
 def run(args) -> int:
     from tqdm import tqdm
 
-    from .. import plots
+    from .. import plots, serving
     from ..datasets import build_dataset
-    from ..imitator import (SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, layout_from_config, save_policy,
-                            split_episodes, train_policy)
-    from ..io.reports import write_json, write_timing
+    from ..imitator import (SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, feature_names, layout_from_config,
+                            save_policy, split_episodes, train_policy)
+    from ..io.reports import detail_path, pick, write_json, write_timing
     from ..metrics import accuracy_report
     from ..tracking import stage_run
     import torch
@@ -56,7 +59,10 @@ def run(args) -> int:
         report["test_balanced_accuracy"] = report["test"]["balanced_accuracy"]
         report["test_vs_truth"] = accuracy_report(ds.truth[test], pred[test])
         report["test_accuracy_vs_truth"] = report["test_vs_truth"]["accuracy"]
-        write_json(args.report, report)
+        # DVC's metrics file: the headline accuracies; everything (history, per-controller
+        # reports, split sizes) in <variant>_detail.json beside it
+        write_json(args.report, pick(report, HEADLINE))
+        write_json(detail_path(args.report), report)
         write_timing(Path(args.report).with_name(f"{variant}_timing.json"), {"wall_seconds": seconds})
         plots.learning_curve(args.curve, res.history, f"Learning curve, {POLICY_NAMES[variant]}")
         tracker.log_metrics({k: v for k, v in report.items() if k not in ("history",)})
@@ -66,8 +72,10 @@ def run(args) -> int:
             tracker.log_metrics({"epoch_train_loss": tl, "epoch_val_loss": vl, "epoch_train_accuracy": ta,
                                  "epoch_val_accuracy": va}, step=epoch)
         tracker.log_artifact(args.report)
+        tracker.log_artifact(detail_path(args.report))
         tracker.log_artifact(args.curve)
-        tracker.log_model(pol.model, ds.X[:5], f"{args.out}/policy.pt")
+        serving.log(tracker, pol, feature_names(layout), ds.X[:5], f"phi_{variant}")  # the whole policy
+        tracker.log_artifact(f"{args.out}/policy.pt")
     print(f"train {variant}: accuracy train {report['train_accuracy']:.3f}, validation {report['validation_accuracy']:.3f}, "
           f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
           f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")

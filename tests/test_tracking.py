@@ -1,0 +1,92 @@
+"""lfo.tracking on a scratch sqlite store (no DVC): where artifacts land, what runs are
+called, how params read; and lfo.io.reports.pick (the headline subset of a report)."""
+import os
+import subprocess
+
+import pytest
+
+from lfo import tracking
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    """A scratch repository (its own dvc.yaml, a git commit) with tracking on."""
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    subprocess.run(git + ["add", "-A"], cwd=tmp_path, check=True)
+    subprocess.run(git + ["commit", "-qm", "x"], cwd=tmp_path, check=True)
+    for var in ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_EXP_NAME", "LFO_PIPELINE_ID"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("LFO_TRACKING", "1")
+    monkeypatch.chdir(tmp_path)
+    yield tmp_path
+    import mlflow
+    mlflow.set_tracking_uri(None)
+    os.environ.pop("MLFLOW_TRACKING_URI", None)  # MLflow 3 exported it
+
+
+def _runs(root):
+    import mlflow
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{root / 'mlflow.db'}")
+    exp = client.get_experiment_by_name(tracking.EXPERIMENT)
+    return exp, client.search_runs([exp.experiment_id])
+
+
+def test_artifacts_land_in_the_repository_mlartifacts(store, monkeypatch):
+    """The first stage creates the experiment with <repo>/mlartifacts, even though
+    MLflow 3's set_tracking_uri exports MLFLOW_TRACKING_URI; a stage started from
+    another folder (a queued experiment's temp copy, DVC_ROOT naming the repo) too."""
+    elsewhere = store / "tmpcopy"
+    elsewhere.mkdir()
+    monkeypatch.setenv("DVC_ROOT", str(store))
+    monkeypatch.chdir(elsewhere)
+    with tracking.stage_run("label", {"imm": {"stay_probability": 0.99}}) as t:
+        (elsewhere / "m.json").write_text("{}")
+        t.log_artifact(elsewhere / "m.json")
+    with tracking.stage_run("train_gt", {}) as t:
+        t.log_artifact(elsewhere / "m.json")
+    exp, runs = _runs(store)
+    assert exp.artifact_location == (store / "mlartifacts").as_uri()
+    assert len(runs) == 2 and not (elsewhere / "mlruns").exists() and not (store / "mlruns").exists()
+    for r in runs:
+        assert r.info.artifact_uri.startswith((store / "mlartifacts").as_uri() + "/")
+        assert (store / "mlartifacts" / r.info.artifact_uri.split("/mlartifacts/")[1] / "m.json").is_file()
+
+
+def test_run_names_carry_stage_and_experiment(store, monkeypatch):
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=store, capture_output=True, text=True).stdout.strip()
+    with tracking.stage_run("evaluate", {}):
+        pass
+    monkeypatch.setenv("DVC_EXP_NAME", "noise-2")
+    with tracking.stage_run("evaluate", {}):
+        pass
+    _, runs = _runs(store)
+    assert sorted(r.info.run_name for r in runs) == sorted([f"evaluate@{commit[:7]}", "evaluate@noise-2"])
+    assert sorted(r.data.tags["experiment"] for r in runs) == sorted([commit[:7], "noise-2"])
+
+
+def test_params_are_values_a_user_filters_on(store):
+    params = {"train": {"features": ("team", "intruders"), "hidden": [64, 64], "sort_intruders": True,
+                        "learning_rate": 0.001}, "imm": {"em": None}}
+    with tracking.stage_run("train_gt", params):
+        pass
+    import mlflow
+    exp, (run,) = _runs(store)
+    assert run.data.params == {"train.features": "team,intruders", "train.hidden": "64,64",
+                               "train.sort_intruders": "true", "train.learning_rate": "0.001", "imm.em": "null"}
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{store / 'mlflow.db'}")
+    assert client.search_runs([exp.experiment_id], "params.train.features = 'team,intruders'")
+
+
+def test_pick_keeps_the_named_paths_only():
+    from lfo.io.reports import pick
+    d = {"policies": {"a": {"x": 1, "y": [0, 1], "z": {"deep": 1}}, "b": {"x": 2}}, "v": {"q": 1}, "w": 3}
+    assert pick(d, ["v", "policies.*.x", "policies.*.y", "missing.k"]) == {
+        "v": {"q": 1}, "policies": {"a": {"x": 1, "y": [0, 1]}, "b": {"x": 2}}}
+
+
+def test_detail_path():
+    from lfo.io.reports import detail_path
+    assert str(detail_path("reports/label/metrics.json")) == "reports/label/detail.json"
+    assert str(detail_path("reports/train/imm.json")) == "reports/train/imm_detail.json"
