@@ -1,6 +1,9 @@
 # The lfo pipeline.  `dvc repro` rebuilds everything; `dvc dag` shows the graph.
 # Each stage runs its stages/ script (a thin wrapper of `lfo <stage>`); deps list the
-# lfo modules it imports, params the keys it reads.
+# lfo modules it imports, params the keys it reads.  Metrics files hold the headline
+# numbers (the README's table); the detail (per controller, per mission, histories) is
+# in the */detail.json outputs beside them: uncached like the metrics, so versioned by
+# git in every experiment's commit, but not flattened into `dvc metrics show`.
 stages:
   simulate:
     cmd: python stages/simulate.py
@@ -128,6 +131,9 @@ stages:
       - imm
     outs:
       - data/labels
+      # per-controller recall, counts, confusion: in git beside the metrics, not DVC metrics
+      - reports/label/detail.json:
+          cache: false
     metrics:
       - reports/label/metrics.json:
           cache: false
@@ -218,6 +224,7 @@ stages:
       - lfo/plots.py
       - lfo/robotarium.py
       - lfo/schema.py
+      - lfo/serving.py
       - lfo/tracking.py
     params:
       - team
@@ -225,6 +232,8 @@ stages:
       - train
     outs:
       - data/models/gt
+      - reports/train/gt_detail.json:
+          cache: false
     metrics:
       - reports/train/gt.json:
           cache: false
@@ -262,6 +271,7 @@ stages:
       - lfo/plots.py
       - lfo/robotarium.py
       - lfo/schema.py
+      - lfo/serving.py
       - lfo/tracking.py
     params:
       - team
@@ -270,6 +280,8 @@ stages:
       - imm
     outs:
       - data/models/imm
+      - reports/train/imm_detail.json:
+          cache: false
     metrics:
       - reports/train/imm.json:
           cache: false
@@ -307,6 +319,7 @@ stages:
       - lfo/plots.py
       - lfo/robotarium.py
       - lfo/schema.py
+      - lfo/serving.py
       - lfo/tracking.py
     params:
       - team
@@ -315,6 +328,8 @@ stages:
       - imm
     outs:
       - data/models/imm_smoothed
+      - reports/train/imm_smoothed_detail.json:
+          cache: false
     metrics:
       - reports/train/imm_smoothed.json:
           cache: false
@@ -337,6 +352,9 @@ stages:
       - reports/train/gt.json
       - reports/train/imm.json
       - reports/train/imm_smoothed.json
+      - reports/train/gt_detail.json
+      - reports/train/imm_detail.json
+      - reports/train/imm_smoothed_detail.json
       - lfo/__init__.py
       - lfo/cli.py
       - lfo/commands/__init__.py
@@ -380,6 +398,8 @@ stages:
       - evaluate
     outs:
       - data/evaluate
+      - reports/evaluate/detail.json:
+          cache: false
     metrics:
       - reports/evaluate/metrics.json:
           cache: false

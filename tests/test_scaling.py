@@ -119,7 +119,7 @@ def test_a_team_of_eight_runs_every_stage(tmp_path, cfg):
     assert cli.main(["evaluate", "--params", params, "--workers", "2", "--truth", truth,
                      "--models", str(tmp_path / "models"), "--train-reports", str(tmp_path),
                      "--episodes-out", str(tmp_path / "evaluate"), "--out", str(tmp_path / "report")]) == 0
-    ev = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    ev = json.loads((tmp_path / "report" / "detail.json").read_text())
     for name, pol in ev["policies"].items():
         assert pol["episodes"] == 2 and pol["collisions"] == 0, name
     assert os.path.getsize(tmp_path / "evaluate" / "phi_imm" / "mission_0000.mcap") > 0

@@ -7,10 +7,18 @@ from .. import config
 from . import workers
 
 
+#: the keys of reports/evaluate/metrics.json (DVC metrics); the rest is in detail.json
+HEADLINE = ("episodes_per_policy", "missions_per_policy", "vs_expert", "switch_rates",
+            *(f"policies.*.{k}" for k in ("mission_performance", "thwarted", "breached", "censored", "decided",
+                                         "ci95_wilson", "ci95_bootstrap", "imitation_accuracy",
+                                         "imitation_balanced_accuracy", "switch_rate", "collisions", "arena_exits",
+                                         "qp_infeasible")))
+
+
 def run(args) -> int:
     from .. import plots
     from ..evaluate import LEARNED, POLICIES, PRETTY, evaluate, random_rate
-    from ..io.reports import read_json, write_json, write_timing
+    from ..io.reports import detail_path, pick, read_json, write_json, write_timing
     from ..io.tables import read_truth_column
     from ..tracking import stage_run
     cfg = config.load(args.params)
@@ -24,11 +32,12 @@ def run(args) -> int:
         keep = ("phi_imm", cfg.evaluate.animation_mission)
         metrics, kept = evaluate(cfg, models, rate, args.episodes_out, workers(args), keep)
         seconds = time.perf_counter() - t0
-        train = {v: read_json(f"{args.train_reports}/{v}.json") for v in variants}
+        train = {v: read_json(detail_path(f"{args.train_reports}/{v}.json")) for v in variants}
         metrics["learning"] = {f"phi_{v}": {k: train[v][k] for k in (
             "train_accuracy", "validation_accuracy", "test_accuracy", "test_balanced_accuracy",
             "test_accuracy_vs_truth")} for v in variants}
-        write_json(f"{args.out}/metrics.json", metrics)
+        write_json(f"{args.out}/metrics.json", pick(metrics, HEADLINE))  # DVC's: the README's numbers
+        write_json(detail_path(f"{args.out}/metrics.json"), metrics)  # and all of it
         write_timing(f"{args.out}/timing.json", {"wall_seconds": seconds})
         pol = metrics["policies"]
         ev = cfg.evaluate
@@ -49,7 +58,7 @@ def run(args) -> int:
         tracker.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k not in ("imitation", "per_mission")}
                                           for p in POLICIES}, "vs_expert": metrics["vs_expert"],
                              "switch_rates": metrics["switch_rates"], "wall_seconds": seconds})
-        for name in ("metrics.json", "mission_performance.png", "imitation.png", "learning_accuracy.png",
+        for name in ("metrics.json", "detail.json", "mission_performance.png", "imitation.png", "learning_accuracy.png",
                      "episode.gif"):
             tracker.log_artifact(f"{args.out}/{name}")
     vs = metrics["vs_expert"]

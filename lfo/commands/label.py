@@ -12,7 +12,7 @@ def run(args) -> int:
     import numpy as np
 
     from .. import plots
-    from ..io.reports import write_json, write_timing
+    from ..io.reports import detail_path, pick, write_json, write_timing
     from ..io.tables import ObservationReader, read_truth_column, write_labels
     from ..label import METHOD_NAMES, METHODS, label_missions
     from ..metrics import accuracy_report
@@ -45,7 +45,11 @@ def run(args) -> int:
             metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64))
         if cfg.imm.em_iterations:
             metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
-        write_json(args.metrics, metrics)
+        # DVC's metrics file holds the headline numbers (README table); per-controller
+        # recall, counts and confusion matrices go to detail.json beside it
+        write_json(args.metrics, pick(metrics, ["steps", "missions", *(f"{m}.{k}" for m in METHODS
+                                                                        for k in ("accuracy", "balanced_accuracy"))]))
+        write_json(detail_path(args.metrics), metrics)
         timing = {"wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
         write_timing(Path(args.metrics).with_name("timing.json"), timing)
         plots.occurrence_bars(args.figure, metrics["online"]["occurrences"],
@@ -61,7 +65,7 @@ def run(args) -> int:
                             f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)")
         tracker.log_metrics({k: v for k, v in metrics.items() if k != "em_transition_matrix"})
         tracker.log_metrics(timing)
-        for path in (args.metrics, args.figure, args.timeline):
+        for path in (args.metrics, detail_path(args.metrics), args.figure, args.timeline):
             tracker.log_artifact(path)
     print("label: inference accuracy (pooled / balanced) " + ", ".join(
         f"{m} {metrics[m]['accuracy']:.3f} / {metrics[m]['balanced_accuracy']:.3f}" for m in METHODS)

@@ -33,6 +33,39 @@ def write_timing(path: str | Path, data: dict[str, Any]) -> None:
     write_json(path, data)
 
 
+def detail_path(report: str | Path) -> Path:
+    """Where a DVC metrics file's detail goes: ``<dir>/metrics.json`` -> ``<dir>/detail.json``,
+    ``<dir>/<name>.json`` -> ``<dir>/<name>_detail.json``.  The metrics file keeps the
+    headline numbers only, so that ``dvc metrics show`` / ``dvc exp show`` stay readable."""
+    report = Path(report)
+    return report.with_name("detail.json" if report.stem == "metrics" else f"{report.stem}_detail.json")
+
+
+def pick(data: dict[str, Any], keys) -> dict[str, Any]:
+    """The headline subset of a report: ``keys`` are top-level names, or
+    ``"a.b"`` / ``"a.*.b"`` paths (``*``: every key at that level)."""
+    out: dict[str, Any] = {}
+    for key in keys:
+        head, _, rest = key.partition(".")
+        heads = list(data) if head == "*" else [head] if head in data else []
+        for h in heads:
+            if not rest:
+                out[h] = data[h]
+            elif isinstance(data[h], dict):
+                sub = pick(data[h], [rest])
+                if sub:
+                    _merge(out.setdefault(h, {}), sub)
+    return out
+
+
+def _merge(into: dict, new: dict) -> None:
+    for k, v in new.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+
+
 def read_json(path: str | Path) -> Any:
     path = Path(path)
     try:
