@@ -1,7 +1,7 @@
-"""The ``lfo`` command line: ``lfo <command> [options]``.
+"""The lfo command line: lfo <command> [options].
 
-Each pipeline stage is a command here, and ``stages/<name>.py`` runs exactly it.  The
-commands live in :mod:`lfo.commands` (one module each); this module only parses.
+Each pipeline stage is a command here, and stages/<name>.py runs exactly it; the
+commands live in lfo/commands (one module each); this module only parses.
 """
 from __future__ import annotations
 
@@ -32,65 +32,91 @@ def _stop_cleanly() -> Iterator[None]:
             signal.signal(s, handler)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="lfo", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+DESCRIPTION = __doc__.strip() + """
 
-    def cmd(name: str, func, help: str):
-        p = sub.add_parser(name, help=help)
-        p.add_argument("--params", default="params.yaml", help="parameter file (default: params.yaml)")
-        p.add_argument("--workers", type=int, default=None,
-                       help="worker processes (default: $LFO_WORKERS or all cores)")
-        p.set_defaults(module=func)
+Every option's default is shown by lfo <command> --help."""
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows every default, except where the help text already names it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or action.required:
+            return text
+        return super()._get_help_string(action)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lfo", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="<command>")
+
+    def cmd(name: str, func, help: str, parallel: bool = False):
+        p = sub.add_parser(name, help=help, description=help, formatter_class=_Help)
+        p.add_argument("--params", default="params.yaml", help="parameter file")
+        if parallel:  # only where the work goes through lfo.parallel's pool
+            p.add_argument("--workers", type=int, default=None,
+                           help="worker processes (default: $LFO_WORKERS, else all cores)")
+        p.set_defaults(module=func, workers=None)
         return p
 
-    sc = cmd("scenario-check", "scenario_check", "expert vs random thwart rates, controller shares, safety")
+    sc = cmd("scenario-check", "scenario_check", "expert vs random thwart rates, controller shares, safety",
+             parallel=True)
     sc.add_argument("--episodes", type=int, default=200, help="at least this many episodes per policy")
     sc.add_argument("--json", default=None, help="also write the report as JSON here")
-    sim = cmd("simulate", "simulate", "expert missions -> data/episodes/*.mcap")
-    sim.add_argument("--out", default="data/episodes")
-    sim.add_argument("--metrics", default="reports/simulate/metrics.json")
-    ex = cmd("extract", "extract", "MCAP missions -> data/observations/*.parquet")
-    ex.add_argument("--episodes", default="data/episodes")
-    ex.add_argument("--out", default="data/observations")
-    ex.add_argument("--metrics", default="reports/extract/metrics.json")
-    lb = cmd("label", "label", "IMM filter bank: infer the controller at every step")
-    lb.add_argument("--observations", default="data/observations/observations.parquet")
-    lb.add_argument("--truth", default="data/observations/truth.parquet", help="for scoring only")
-    lb.add_argument("--out", default="data/labels/labels.parquet")
-    lb.add_argument("--metrics", default="reports/label/metrics.json")
-    lb.add_argument("--figure", default="reports/label/inference.png")
-    lb.add_argument("--timeline", default="reports/label/timeline.png")
-    va = cmd("validate", "validate", "the paper's IMM validation (fig. 4): random switching, no mission")
-    va.add_argument("--out", default="reports/validation")
-    tr = cmd("train", "train", "learn Phi_GT or Phi_IMM (MLP controller-selection policy)")
+    sim = cmd("simulate", "simulate", "expert missions -> data/episodes/*.mcap", parallel=True)
+    sim.add_argument("--out", default="data/episodes", help="folder of the mission MCAP files")
+    sim.add_argument("--metrics", default="reports/simulate/metrics.json", help="metrics file")
+    ex = cmd("extract", "extract", "MCAP missions -> data/observations/*.parquet", parallel=True)
+    ex.add_argument("--episodes", default="data/episodes", help="folder of the mission MCAP files")
+    ex.add_argument("--out", default="data/observations", help="folder of the parquet tables")
+    ex.add_argument("--metrics", default="reports/extract/metrics.json", help="metrics file")
+    lb = cmd("label", "label", "IMM filter bank: infer the controller at every step", parallel=True)
+    lb.add_argument("--observations", default="data/observations/observations.parquet", help="observations table")
+    lb.add_argument("--truth", default="data/observations/truth.parquet", help="true controllers, for scoring only")
+    lb.add_argument("--out", default="data/labels/labels.parquet", help="labels table")
+    lb.add_argument("--metrics", default="reports/label/metrics.json", help="headline metrics file")
+    lb.add_argument("--figure", default="reports/label/inference.png", help="inference figure (fig. 6)")
+    lb.add_argument("--timeline", default="reports/label/timeline.png", help="timeline figure")
+    va = cmd("validate", "validate", "the paper's IMM validation (fig. 4): random switching, no mission",
+             parallel=True)
+    va.add_argument("--out", default="reports/validation", help="folder of the metrics and figures")
+    tr = cmd("train", "train", "learn Phi_GT, Phi_IMM or Phi_IMM-smoothed (MLP controller-selection policy)")
     tr.add_argument("--variant", choices=("gt", "imm", "imm_smoothed"), required=True,
-                    help="gt: true labels; imm: online IMM labels (the paper); imm_smoothed: smoothed IMM labels")
-    tr.add_argument("--observations", default="data/observations/observations.parquet")
-    tr.add_argument("--truth", default="data/observations/truth.parquet")
-    tr.add_argument("--labels", default="data/labels/labels.parquet")
-    tr.add_argument("--out", default=None, help="default: data/models/<variant>")
-    tr.add_argument("--report", default=None, help="default: reports/train/<variant>.json")
-    tr.add_argument("--curve", default=None, help="default: reports/train/<variant>_curve.png")
-    ev = cmd("evaluate", "evaluate", "closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the evaluation missions")
-    ev.add_argument("--truth", default="data/observations/truth.parquet", help="demonstrations (Phi_RAND's rate)")
-    ev.add_argument("--models", default="data/models")
-    ev.add_argument("--train-reports", default="reports/train")
+                    help="gt: true labels; imm: online IMM labels (the paper); imm_smoothed: smoothed IMM "
+                         "labels (required)")
+    tr.add_argument("--observations", default="data/observations/observations.parquet", help="observations table")
+    tr.add_argument("--truth", default="data/observations/truth.parquet", help="true controllers (gt's labels)")
+    tr.add_argument("--labels", default="data/labels/labels.parquet", help="IMM labels (imm, imm_smoothed)")
+    tr.add_argument("--out", default=None, help="model folder (default: data/models/<variant>)")
+    tr.add_argument("--report", default=None, help="metrics file (default: reports/train/<variant>.json)")
+    tr.add_argument("--curve", default=None, help="learning curve (default: reports/train/<variant>_curve.png)")
+    ev = cmd("evaluate", "evaluate", "closed loop: F, Phi_GT, Phi_IMM, Phi_IMM-smoothed, Phi_RAND on the "
+             "evaluation missions", parallel=True)
+    ev.add_argument("--truth", default="data/observations/truth.parquet",
+                    help="demonstrations' true controllers (Phi_RAND's switching rate)")
+    ev.add_argument("--models", default="data/models", help="folder holding <variant>/policy.pt")
+    ev.add_argument("--train-reports", default="reports/train", help="folder of the train stages' reports")
     ev.add_argument("--episodes-out", default="data/evaluate", help="evaluation missions as MCAP")
-    ev.add_argument("--out", default="reports/evaluate")
+    ev.add_argument("--out", default="reports/evaluate", help="folder of the metrics and figures")
     swp = cmd("sweep", "sweep", "ablations: queue and run one DVC experiment per sweep point, then compare")
     swp.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
     swp.add_argument("--jobs", type=int, default=1, help="experiments run at once (dvc queue start -j)")
     swp.add_argument("--queue-only", action="store_true", help="only queue; run with `dvc queue start`")
     swp.add_argument("--no-compare", action="store_true", help="do not gather the tables afterwards")
     swp.add_argument("--poll", type=float, default=5.0, help="s between two looks at the queue")
-    swp.add_argument("--out", default="reports/ablations")
+    swp.add_argument("--out", default="reports/ablations", help="folder of the study tables")
     swp.add_argument("--exp-json", default=None, help=argparse.SUPPRESS)
     cmp_ = cmd("compare", "compare", "ablations: gather finished sweep experiments into reports/ablations")
     cmp_.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
-    cmp_.add_argument("--out", default="reports/ablations")
+    cmp_.add_argument("--out", default="reports/ablations", help="folder of the study tables")
     cmp_.add_argument("--exp-json", default=None, help="read a saved `dvc exp show --json --all-commits`")
+    res = cmd("results", "results", "the README's headline table, for the workspace or experiments side by side")
+    res.add_argument("experiments", nargs="*", metavar="EXPERIMENT",
+                     help="DVC experiment names or git revisions (none: the workspace's reports/)")
+    res.add_argument("--reports", default="reports", help="the workspace's reports folder")
+    res.add_argument("--md", action="store_true", help="a Markdown table")
     args = ap.parse_args(argv)
     if args.command == "train":
         args.out = args.out or f"data/models/{args.variant}"

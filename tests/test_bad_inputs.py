@@ -72,7 +72,7 @@ def _train(p, tmp_path, variant):
     return _run(["train", "--variant", variant, "--params", str(p["params"]),
                  "--observations", str(p["observations"]), "--truth", str(p["truth"]),
                  "--labels", str(p["labels"]), "--out", str(tmp_path / "model"),
-                 "--report", str(tmp_path / "r.json"), "--curve", str(tmp_path / "c.png"), "--workers", "1"])
+                 "--report", str(tmp_path / "r.json"), "--curve", str(tmp_path / "c.png")])
 
 
 def _refused(rc, err, *words):
