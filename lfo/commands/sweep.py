@@ -5,8 +5,10 @@ Each point becomes ``dvc exp run --queue -n <study>-<k> -S key=value ... <stages
 ``dvc queue start -j <jobs>`` runs them in temporary copies of the repository, with the
 DVC run-cache restoring every stage whose inputs an earlier run already produced (so
 a study that varies only the IMM re-runs only the label stage).  Experiments of the
-same names on the current commit are replaced.  Commit (or ``git add``) code changes
-first: queued experiments see the repository as git does.
+same names on the current commit are replaced.  Commit code changes first: queued
+experiments see the repository as git does, plus the workspace's uncommitted changes,
+which is why a sweep refuses to start while params.yaml, dvc.yaml or its sweep files
+differ from the commit (a leftover ``dvc exp run -S`` override would enter every point).
 """
 from __future__ import annotations
 
@@ -42,6 +44,14 @@ def queue_busy() -> bool:
     return False
 
 
+def uncommitted(paths) -> list[str]:
+    """Those of ``paths`` whose workspace or staged content differs from HEAD.  DVC 3.67's
+    queue (and ``--temp``) runs a copy of the workspace *with* its uncommitted changes, so
+    a leftover override in params.yaml would enter every point of a sweep."""
+    out = subprocess.run(["git", "diff", "--name-only", "HEAD", "--", *paths], capture_output=True, text=True)
+    return out.stdout.split()
+
+
 def stage_names() -> set[str]:
     import yaml
     return set((yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {}))
@@ -68,6 +78,11 @@ def run(args) -> int:
     baseline = git_commit(Path.cwd())  # the experiments hang off this commit, even if HEAD moves
     if baseline == "unknown":
         raise LfoError("lfo sweep needs a git repository with a commit: DVC experiments hang off one")
+    dirty = uncommitted(("params.yaml", "dvc.yaml", *args.sweeps))
+    if dirty:
+        raise LfoError(f"{', '.join(dirty)} differ from the commit: a queued experiment would silently include "
+                       "the change (e.g. a plain `dvc exp run -S` or `dvc exp apply` leaves its override in "
+                       "params.yaml); commit it or `git checkout -- " + " ".join(dirty) + "` first")
     stale = sorted(finished_experiments(baseline) & set(names))
     if stale:
         dvc("exp", "remove", *stale)
