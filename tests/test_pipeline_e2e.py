@@ -92,6 +92,45 @@ def test_every_output_and_metric_exists(repo):
     assert ev["mission_performance"] == ev["thwarted"] / (ev["thwarted"] + ev["breached"])
 
 
+def test_metrics_files_hold_the_headline_and_detail_files_the_rest(repo):
+    """DVC's metrics stay readable (the per-controller detail is in */detail.json);
+    the README table's key paths are all in the metrics files."""
+    dst, env, _ = repo
+    from lfo.tracking import flatten
+    shown = json.loads(_run(["dvc", "metrics", "show", "--json"], dst, env).strip().splitlines()[-1])
+    (workspace,) = shown.values()
+    columns = {k for d in workspace["data"].values() for k in flatten(d.get("data", {}))}
+    assert len(columns) <= 120, len(columns)  # `dvc metrics show` columns: 107 here, 228 before
+    moved = {k for f, d in workspace["data"].items() if f.startswith(("reports/label", "reports/train",
+                                                                       "reports/evaluate"))
+             for k in flatten(d.get("data", {}))}
+    assert not [c for c in moved if any(w in c for w in ("per_controller", "confusion", "occurrences",
+                                                           "per_mission", "history", ".imitation."))]
+    label = json.loads((dst / "reports/label/metrics.json").read_text())
+    assert set(label) == {"steps", "missions", "online", "lagged", "smoothed", "viterbi"}
+    assert all(set(label[m]) == {"accuracy", "balanced_accuracy"} for m in ("online", "lagged", "smoothed", "viterbi"))
+    detail = json.loads((dst / "reports/label/detail.json").read_text())
+    assert detail["online"]["accuracy"] == label["online"]["accuracy"] and "confusion" in detail["online"]
+    for v in ("gt", "imm", "imm_smoothed"):
+        rep = json.loads((dst / f"reports/train/{v}.json").read_text())
+        assert {"test_accuracy", "test_accuracy_vs_truth", "test_balanced_accuracy", "train_accuracy",
+                "validation_accuracy"} <= set(rep) and "history" not in rep
+        assert "history" in json.loads((dst / f"reports/train/{v}_detail.json").read_text())
+    ev = json.loads((dst / "reports/evaluate/metrics.json").read_text())
+    for p, m in ev["policies"].items():
+        assert {"mission_performance", "thwarted", "breached", "censored", "decided", "imitation_accuracy",
+                "imitation_balanced_accuracy", "switch_rate", "collisions", "arena_exits", "qp_infeasible",
+                "ci95_wilson", "ci95_bootstrap"} == set(m), p
+    assert set(ev["vs_expert"]) == {"phi_gt", "phi_imm", "phi_imm_smoothed", "phi_rand"}
+    assert "per_mission" in json.loads((dst / "reports/evaluate/detail.json").read_text())["policies"]["expert"]
+    # lfo results: the README's table from those files
+    out = _run(["lfo", "results"], dst, env)
+    assert f"{label['online']['accuracy']:.3f}" in out.splitlines()[2] and "workspace" in out.splitlines()[0]
+    mp = ev["policies"]["phi_rand"]
+    assert out.splitlines()[-1].split()[-3:] == [f"{mp['mission_performance']:.3f}", f"[{mp['ci95_wilson'][0]:.3f},",
+                                                  f"{mp['ci95_wilson'][1]:.3f}]"]
+
+
 def test_mlflow_holds_a_run_per_stage(repo):
     dst, _, _ = repo
     import mlflow
@@ -107,7 +146,62 @@ def test_mlflow_holds_a_run_per_stage(repo):
     assert "mission_performance" in " ".join(by_stage["evaluate"].data.metrics)
     assert by_stage["label"].data.params["imm.stay_probability"] == "0.99"
     models = client.search_logged_models([exp.experiment_id])
-    assert len(models) >= 3  # Phi_GT, Phi_IMM, Phi_IMM-smoothed through mlflow.pytorch.log_model
+    assert sorted(m.name for m in models) == ["phi_gt", "phi_imm", "phi_imm_smoothed"]
+    # runs named by stage and experiment (here the commit); list params filterable
+    commit = by_stage["label"].data.tags["git_commit"]
+    assert {r.info.run_name for r in runs} == {f"{s}@{commit[:7]}" for s in STAGES}
+    features = yaml.safe_load((dst / "params.yaml").read_text())["train"]["features"]
+    assert by_stage["train_gt"].data.params["train.features"] == ",".join(features)
+    assert client.search_runs([exp.experiment_id], f"params.train.features = '{','.join(features)}'")
+    # artifacts in <repo>/mlartifacts, not ./mlruns (MLflow 3 exports MLFLOW_TRACKING_URI)
+    assert exp.artifact_location == (dst / "mlartifacts").as_uri()
+    assert not (dst / "mlruns").exists()
+    for r in runs:
+        assert r.info.artifact_uri.startswith((dst / "mlartifacts").as_uri() + "/"), r.info.artifact_uri
+    # one registered model per policy, a version per run, tagged with the run's experiment
+    for v in ("gt", "imm", "imm_smoothed"):
+        (version,) = client.search_model_versions(f"name = 'phi_{v}'")
+        assert version.run_id == by_stage[f"train_{v}"].info.run_id
+        assert version.tags["experiment"] == commit[:7]
+
+
+def test_the_registered_model_is_the_policy(repo):
+    """mlflow.pyfunc.load_model from the tracking store, fed raw feature columns, picks
+    the controller lfo's policy picks: on held-out rows and on random states."""
+    dst, _, _ = repo
+    import mlflow
+    import numpy as np
+    import pandas as pd
+
+    from lfo import config
+    from lfo.controllers import CONTROLLERS
+    from lfo.datasets import build_dataset
+    from lfo.imitator import TEST, MLPPolicy, feature_names, features, layout_from_config, split_episodes
+    cfg = config.load(dst / "params.yaml")
+    layout = layout_from_config(cfg)
+    rng = np.random.default_rng(7)
+    mlflow.set_tracking_uri(f"sqlite:///{dst / 'mlflow.db'}")
+    try:
+        for v in ("gt", "imm", "imm_smoothed"):
+            pol = MLPPolicy(dst / f"data/models/{v}/policy.pt", layout)
+            model = mlflow.pyfunc.load_model(f"models:/phi_{v}/1")
+            assert model.metadata.get_input_schema().input_names() == feature_names(layout)
+            ds = build_dataset(v, layout, dst / "data/observations/observations.parquet",
+                               dst / "data/observations/truth.parquet", dst / "data/labels/labels.parquet")
+            held = ds.X[split_episodes(ds.keys, cfg.train.validation_fraction, cfg.train.test_fraction,
+                                       cfg.train.seed) == TEST]
+            n = 2000
+            p = rng.uniform(-1.6, 1.6, (n, cfg.team.n_robots, 2))
+            e = rng.uniform(-1.6, 1.6, (n, cfg.intruders.n_intruders, 2))
+            rand = features(layout, p, e, rng.integers(-1, len(CONTROLLERS), n))
+            for X in (held, rand):
+                out = model.predict(pd.DataFrame(X, columns=feature_names(layout)))
+                want = pol.logits(X).argmax(-1)
+                assert (out["controller_index"].to_numpy() == want).all(), v
+                assert list(out["controller"]) == [CONTROLLERS[i] for i in want], v
+            assert len(held) > 0 and len(set(want.tolist())) > 1  # a test that can fail: not one class
+    finally:
+        mlflow.set_tracking_uri(None)
 
 
 def test_second_repro_is_a_noop_and_params_invalidate_downstream(repo):
@@ -146,7 +240,16 @@ def test_a_two_point_sweep_queues_runs_and_compares(repo):
     (dst / "sweeps" / "tiny.yaml").write_text(TINY_SWEEP)
     _run(git + ["add", "sweeps/tiny.yaml"], dst, env)
     _run(git + ["commit", "-qm", "tiny sweep"], dst, env)
+    # a leftover override in params.yaml would enter every queued point: refused
+    params = (dst / "params.yaml").read_text()
+    stale = yaml.safe_load(params)
+    stale["noise"]["sigma_z"] = 0.03  # as a plain `dvc exp run -S noise.sigma_z=0.03` leaves it
+    (dst / "params.yaml").write_text(yaml.safe_dump(stale, sort_keys=False))
+    out = subprocess.run(["lfo", "sweep", "sweeps/tiny.yaml"], cwd=dst, env=env, capture_output=True, text=True)
+    assert out.returncode == 2 and "params.yaml differ from the commit" in out.stderr, out.stderr
+    (dst / "params.yaml").write_text(params)
     _run(["lfo", "sweep", "sweeps/tiny.yaml", "--poll", "1"], dst, env)
+    assert subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml"], cwd=dst).returncode == 0
     out = dst / "reports" / "ablations" / "tiny"
     table = (out / "table.csv").read_text().splitlines()
     assert table[0] == "point,experiment,imm.stay_probability,online MAP,smoothed"
@@ -170,6 +273,10 @@ def test_a_two_point_sweep_queues_runs_and_compares(repo):
     for name, value in (("tiny-0", "0.9"), ("tiny-1", "0.999")):
         runs = client.search_runs([exp.experiment_id], f"tags.dvc_exp = '{name}' and tags.stage = 'label'")
         assert len(runs) == 1 and runs[0].data.params["imm.stay_probability"] == value
+        # named after the experiment; artifacts in <repo>/mlartifacts, not in the queue's temp copy
+        assert runs[0].info.run_name == f"label@{name}"
+        assert runs[0].info.artifact_uri.startswith((dst / "mlartifacts").as_uri() + "/"), runs[0].info.artifact_uri
+        assert (dst / "mlartifacts" / runs[0].info.artifact_uri.split("/mlartifacts/")[1] / "metrics.json").is_file()
         assert "smoothed.accuracy" in runs[0].data.metrics
     # one summary run per sweep point, however DVC's run-cache served its stages; not
     # duplicated by the second compare
@@ -177,3 +284,40 @@ def test_a_two_point_sweep_queues_runs_and_compares(repo):
     assert sorted(r.data.tags["dvc_exp"] for r in sweep_runs) == ["tiny-0", "tiny-1"]
     for r in sweep_runs:
         assert r.data.params["imm.stay_probability"] in ("0.9", "0.999") and "smoothed" in r.data.metrics
+    # lfo results: the two experiments side by side, each column from its own commit
+    shown = _run(["lfo", "results", "tiny-0", "tiny-1"], dst, env).splitlines()
+    assert shown[0].split()[-2:] == ["tiny-0", "tiny-1"]
+    online = [json.loads(subprocess.run(["git", "show", f"{revs[n]}:reports/label/metrics.json"], cwd=dst,
+                                        capture_output=True, text=True, check=True).stdout)["online"]["accuracy"]
+              for n in ("tiny-0", "tiny-1")]
+    assert shown[2].split()[-2:] == [f"{a:.3f}" for a in online]
+
+
+def test_the_foxglove_layout_uses_only_recorded_topics_and_fields(repo):
+    """Every topic (and lfo message field) foxglove/episode_layout.json names is in a
+    recorded episode, demonstration and evaluation alike."""
+    import re
+
+    from mcap.reader import make_reader
+
+    from lfo.io import messages
+    dst, _, _ = repo
+    layout = json.loads((ROOT / "foxglove" / "episode_layout.json").read_text())
+    panels = layout["configById"]
+    ids = re.findall(r'"([A-Za-z0-9]+![a-z-]+)"', json.dumps(layout["layout"]))
+    assert sorted(ids) == sorted(panels)  # every panel placed, none dangling
+    paths = [p["value"] for c in panels.values() for p in c.get("paths", [])]
+    paths += [c["topicPath"] for c in panels.values() if "topicPath" in c]
+    topics = {t for c in panels.values() for t in c.get("topics", {})} | {re.match(r"(/[a-z/]+)", p).group(1)
+                                                                          for p in paths}
+    assert {"/arena", "/scene", "/lfo/controller", "/lfo/attack"} <= topics
+    for mcap in (dst / "data/episodes/mission_0000.mcap", dst / "data/evaluate/phi_imm/mission_0000.mcap"):
+        with open(mcap, "rb") as f:
+            recorded = {c.topic for c in make_reader(f).get_summary().channels.values()}
+        assert topics <= recorded, topics - recorded
+    kinds = {t: k for t, k in messages.TOPICS.items()}
+    for p in paths:
+        m = re.match(r"(/[a-z/]+)\.([a-z_]+)", p)
+        if m:
+            fields = {f.name for f in kinds[m.group(1)].DESCRIPTOR.fields}
+            assert m.group(2) in fields, p
