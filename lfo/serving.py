@@ -21,6 +21,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 try:  # the class must subclass PythonModel when MLflow loads it; lfo itself needs no mlflow here
     from mlflow.pyfunc import PythonModel
@@ -48,7 +49,6 @@ def log(tracker, policy, columns, example, name: str) -> None:
         return
     import tempfile
 
-    import pandas as pd
     import mlflow
     with tempfile.TemporaryDirectory() as tmp:
         artifacts = export(tmp, columns, policy.mean, policy.std, policy._layers, policy.activation,
@@ -85,8 +85,7 @@ class PolicyModel(PythonModel):
                 h = self.act(h)
         return h
 
-    def predict(self, context, model_input, params=None):
-        import pandas as pd
+    def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
         X = (model_input[self.columns] if isinstance(model_input, pd.DataFrame) else model_input)
         idx = self.logits(np.asarray(X, dtype=np.float64)).argmax(-1)
         return pd.DataFrame({"controller": self.controllers[idx], "controller_index": idx.astype(np.int64)})

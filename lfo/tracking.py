@@ -150,9 +150,13 @@ def _open_store(mlflow) -> tuple[Path, str]:
 
 
 def _quiet_store_logs() -> None:
-    """MLflow's and alembic's INFO lines on creating / migrating the sqlite store."""
+    """MLflow's and alembic's INFO lines on creating / migrating the sqlite store, the
+    input-example check and the artifact progress bars of log_model (stage logs show the
+    stage's own progress only)."""
     import logging
-    for name in ("alembic", "alembic.runtime.migration", "mlflow.store.db.utils", "mlflow.store.db"):
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    for name in ("alembic", "alembic.runtime.migration", "mlflow.store.db.utils", "mlflow.store.db",
+                 "mlflow.pyfunc"):
         logging.getLogger(name).setLevel(logging.WARNING)
 
 
