@@ -130,5 +130,9 @@ def run(args) -> int:
         columns = {"workspace": read_reports(None, args.reports)}
     else:
         columns = {e: read_reports(resolve(e)) for e in args.experiments}
+    for name, files in columns.items():
+        if not any(files.values()):
+            where = args.reports if name == "workspace" else f"the commit of {name}"
+            raise LfoError(f"{where}: no report of {', '.join(FILES)} could be read (run dvc repro first?)")
     print(table(columns, args.md))
     return 0
