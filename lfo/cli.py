@@ -6,30 +6,12 @@ commands live in lfo/commands (one module each); this module only parses.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import signal
 import sys
-import threading
-from typing import Iterator
 
 from .errors import LfoError
-from .io.atomic import Stopped, on_signal
-
-
-@contextlib.contextmanager
-def _stop_cleanly() -> Iterator[None]:
-    """SIGTERM and SIGINT raise in this thread, so that every atomic output removes its
-    temp file on the way out (Python's default SIGTERM ends the process on the spot)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    before = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for s, handler in before.items():
-            signal.signal(s, handler)
+from .io.atomic import Stopped, stoppable
 
 
 DESCRIPTION = __doc__.strip() + """
@@ -127,9 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     rb.set_defaults(module="robotarium", workers=None)
     act = rb.add_subparsers(dest="action", required=True, metavar="<action>")
 
-    def action(name: str, help: str):
+    def action(name: str, help: str, params: bool = True):
         p = act.add_parser(name, help=help, description=help, formatter_class=_Help)
-        p.add_argument("--params", default="params.yaml", help="parameter file")
+        if params:  # check and import read only the folder's own experiment.json / run.json
+            p.add_argument("--params", default="params.yaml", help="parameter file")
         return p
 
     rex = action("export", "an experiment folder the Robotarium runs: main.py, the policy's arrays, lfo_runtime/")
@@ -142,11 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     rex.add_argument("--purpose", choices=("demonstration", "evaluation"), default=None,
                      help="whose seeds (default: demonstration for the expert, evaluation otherwise)")
     rex.add_argument("--models", default="data/models", help="folder holding <variant>/policy.pt")
-    rch = action("check", "run an exported folder in the installed rps, no window: rps's verdict, mission metrics")
+    rch = action("check", "run an exported folder in the installed rps, no window: rps's verdict, mission metrics",
+                 params=False)
     rch.add_argument("folder", metavar="OUT/", help="experiment folder (lfo robotarium export)")
     rch.add_argument("--run", default=None, help="where the recording goes (default: OUT/run)")
     rch.add_argument("--json", default=None, help="also write the verdict and metrics as JSON here")
-    rim = action("import", "a recording (RUN/: the .npy files and run.json) -> an episode MCAP extract accepts")
+    rim = action("import", "a recording (RUN/: the .npy files and run.json) -> an episode MCAP extract accepts",
+                 params=False)
     rim.add_argument("run", metavar="RUN/", help="recording folder")
     rim.add_argument("mcap", metavar="OUT.mcap", help="episode file to write")
     rcm = action("compare", "K expert missions run in rps vs in lfo: IMM inference accuracy; Phi_IMM's thwart rate")
@@ -161,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         args.report = args.report or f"reports/train/{args.variant}.json"
         args.curve = args.curve or f"reports/train/{args.variant}_curve.png"
     try:
-        with _stop_cleanly():
+        with stoppable():  # SIGTERM/SIGINT: every atomic output removes its temp file
             return importlib.import_module(f"lfo.commands.{args.module}").run(args)
     except LfoError as exc:  # bad input: one line; anything else is a bug and keeps its traceback
         print(f"lfo {args.command}: error: {exc}", file=sys.stderr)

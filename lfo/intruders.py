@@ -9,8 +9,9 @@ Each intruder is a point agent in one of three modes:
   switches to RETREAT;
 * RETREAT: heads to a uniform point of S at ``speed_retreat``, then LOITERs.
 
-Attack initiations (Poisson instants, a uniformly random number of the loitering
-intruders) are scheduled by :mod:`lfo.mission`.
+Attack initiations are Poisson instants (:func:`next_initiation`) at which a uniformly
+random number of the loitering intruders attack (:func:`initiate_attack`); the mission
+loops (:func:`lfo.mission.run_mission`, the Robotarium export's) call both.
 """
 from __future__ import annotations
 
@@ -82,6 +83,25 @@ def launch(state: IntruderState, which: np.ndarray) -> IntruderState:
     mode = state.mode.copy()
     mode[which] = ATTACK
     return IntruderState(state.pos, mode, state.target)
+
+
+def next_initiation(rng: np.random.Generator, after_s: float, cfg: Config) -> int:
+    """The step of the next attack-initiation instant after ``after_s`` seconds: a
+    Poisson process of rate ``intruders.attack_rate`` (one exponential draw)."""
+    return int(np.ceil((after_s + rng.exponential(1.0 / cfg.intruders.attack_rate)) / cfg.robot.dt))
+
+
+def initiate_attack(state: IntruderState, rng: np.random.Generator) -> tuple[IntruderState, np.ndarray]:
+    """An attack initiation: 1 to L of the L loitering intruders, the number and the
+    intruders uniformly random ("a uniformly distributed random number of intruders"),
+    switch to ATTACK.  Returns the new state and the attackers, sorted; there must be
+    at least one loitering intruder (the caller thins the instant otherwise)."""
+    loitering = np.flatnonzero(state.mode == LOITER)
+    if not len(loitering):
+        raise ValueError("an attack initiation needs a loitering intruder")
+    count = 1 + int(rng.integers(len(loitering)))
+    which = np.sort(rng.permutation(loitering)[:count])
+    return launch(state, which), which
 
 
 def step_intruders(state: IntruderState, centres: np.ndarray, cfg: Config,

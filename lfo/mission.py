@@ -152,27 +152,20 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
     open_attack: dict[int, int] = {}  # intruder -> attack index
     a_start, a_int, a_end, a_out, a_ep = [], [], [], [], []
 
-    def next_event(after: float) -> int:
-        return int(np.ceil((after + rs["attack_times"].exponential(1.0 / cfg.intruders.attack_rate)) / dt))
-
     is_expert = isinstance(policy, Expert)
     own_view = purpose != EVALUATION and nz.imitator_view == "independent"
     rec_ea = np.empty((T, m_int, 2))
-    event_step = next_event(0.0)
+    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg)
     initiations = 0
     previous = -1
     k = 0
     while k < T:
         if k >= event_step:  # attack initiation (thinned if nobody is loitering)
-            loitering = np.flatnonzero(state.mode == intr.LOITER)
-            event_step = next_event(k * dt)
-            if len(loitering):
+            event_step = intr.next_initiation(rs["attack_times"], k * dt, cfg)
+            if np.any(state.mode == intr.LOITER):
                 if initiations == cfg.mission.episodes_per_mission:
                     break
-                ch = rs["attack_choice"]
-                count = 1 + int(ch.integers(len(loitering)))
-                which = np.sort(ch.permutation(loitering)[:count])
-                state = intr.launch(state, which)
+                state, which = intr.initiate_attack(state, rs["attack_choice"])
                 initiations += 1
                 for w in which:
                     open_attack[int(w)] = len(a_start)

@@ -29,6 +29,7 @@ from typing import Callable, Iterable, Iterator, TypeVar
 from tqdm import tqdm
 
 from .errors import LfoError
+from .io.atomic import raise_if_stopped, uninterrupted
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -67,12 +68,19 @@ def executor(workers: int | None = None) -> Iterator[tuple[Executor | None, int]
     try:
         yield ex, workers
     except BaseException:  # a failed task, a stopped stage: end the tasks in flight now
-        procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown() forgets them
-        ex.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.terminate()
+        # Kill the workers, then shut down waiting: the pool's manager thread sees its
+        # workers gone, fails what is pending and ends, and is joined here.  (Python
+        # 3.11's shutdown(wait=False) left that thread running into the interpreter's
+        # exit hook, which raced it: "Bad file descriptor", or a hang, under load.)
+        # SIGKILL, not SIGTERM: a worker forked just before the stop still runs the
+        # stage's handler until its initializer replaces it, and that handler ignores
+        # a second stop (measured: an orphan worker holding the stage's pipes open).
+        # Workers hold nothing to save: the stage process writes every file.
+        for proc in list((getattr(ex, "_processes", None) or {}).values()):
+            proc.kill()
+        ex.shutdown(wait=True, cancel_futures=True)
         raise
-    finally:
+    else:
         ex.shutdown(wait=True)
 
 
@@ -80,6 +88,7 @@ def _result(future: Future) -> R:
     """``future.result()`` in short waits: a signal that the kernel hands to another
     thread of this process runs its Python handler only when the main thread wakes."""
     while True:
+        raise_if_stopped()  # a stop lost inside a callback (see lfo.io.atomic) ends the wait
         try:
             return future.result(timeout=0.1)
         except FutureTimeout:
@@ -87,7 +96,7 @@ def _result(future: Future) -> R:
 
 
 def _worker_signals() -> None:
-    """In a pool worker: SIGTERM ends it (the stage process sends it when it stops);
+    """In a pool worker: SIGTERM ends it (a stopping stage process kills it outright);
     SIGINT, which a terminal sends to the whole group, is the stage process's to handle."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -106,6 +115,7 @@ def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None =
         with contextlib.nullcontext((None, 1)) if single else executor(workers) as (ex, n):
             if ex is None:
                 for it in items:
+                    raise_if_stopped()
                     yield fn(it)
                     bar.update()
                 return
@@ -114,7 +124,10 @@ def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None =
 
             def fill() -> None:
                 for it in todo:
-                    pending.append(ex.submit(fn, it))
+                    # a stop held while submit forks the pool's workers: one forked but not
+                    # yet recorded by the pool would outlive the stage (it holds the pipes)
+                    with uninterrupted():
+                        pending.append(ex.submit(fn, it))
                     if len(pending) >= limit:
                         return
 

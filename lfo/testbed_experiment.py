@@ -213,9 +213,6 @@ def run_experiment(robotarium_cls, cfg, spec: Spec, policy: NumpyMLP | None = No
     attacks: list[list[int]] = []  # start, intruder, end, outcome, episode
     open_attack: dict[int, int] = {}
 
-    def next_event(after: float) -> int:
-        return int(np.ceil((after + rs["attack_times"].exponential(1.0 / cfg.intruders.attack_rate)) / dt))
-
     def intruder_step(centres: np.ndarray, k: int):
         nonlocal state
         state, events = intr.step_intruders(state, centres, cfg, rs["waypoints"])
@@ -226,22 +223,18 @@ def run_experiment(robotarium_cls, cfg, spec: Spec, policy: NumpyMLP | None = No
     own_view = spec.purpose != EVALUATION and nz.imitator_view == "independent"
     ids = np.arange(n + m_int)
     cap = cfg.controllers.si_speed_max
-    event_step = next_event(0.0)
+    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg)
     initiations, previous, k = 0, -1, 0
     while k < T:
         x = np.asarray(r.get_poses(), float).T.copy()  # [robot, 3]
         if k > 0:  # the intruders' step of k - 1, on the defender centres it ended with
             intruder_step(x[:n, :2], k)
-        if k >= event_step:
-            loitering = np.flatnonzero(state.mode == intr.LOITER)
-            event_step = next_event(k * dt)
-            if len(loitering):
+        if k >= event_step:  # attack initiation (thinned if nobody is loitering)
+            event_step = intr.next_initiation(rs["attack_times"], k * dt, cfg)
+            if np.any(state.mode == intr.LOITER):
                 if initiations == spec.episodes:
                     break
-                ch = rs["attack_choice"]
-                count = 1 + int(ch.integers(len(loitering)))
-                which = np.sort(ch.permutation(loitering)[:count])
-                state = intr.launch(state, which)
+                state, which = intr.initiate_attack(state, rs["attack_choice"])
                 initiations += 1
                 for w in which:
                     open_attack[int(w)] = len(attacks)

@@ -60,3 +60,42 @@ def test_mission_attack_log_is_consistent(tiny_cfg):
     # episodes start at attack initiations
     starts = np.flatnonzero(np.diff(rec.episode)) + 1
     assert set(starts) <= set(rec.attack_start)
+
+
+def test_attack_initiation_draws_a_uniform_number_of_uniform_loiterers():
+    """Brute force: with intruders 0, 2, 3 loitering and 1 attacking, every count 1..3
+    and, for a count, every subset of the loiterers is equally likely; the attacking
+    intruder is never drawn and the input state is untouched."""
+    from collections import Counter
+    from itertools import combinations
+    mode = np.array([intr.LOITER, intr.ATTACK, intr.LOITER, intr.LOITER], np.int8)
+    state = intr.IntruderState(np.zeros((4, 2)), mode, np.zeros((4, 2)))
+    rng, n = np.random.default_rng(0), 12000
+    seen = Counter()
+    for _ in range(n):
+        new, which = intr.initiate_attack(state, rng)
+        assert list(which) == sorted(which) and set(np.flatnonzero(new.mode == intr.ATTACK)) == set(which) | {1}
+        seen[tuple(int(w) for w in which)] += 1
+    np.testing.assert_array_equal(state.mode, mode)
+    for count in (1, 2, 3):
+        subsets = list(combinations((0, 2, 3), count))
+        expected = n / 3 / len(subsets)  # count uniform, then the subset uniform
+        for s in subsets:  # 5 sigma of a binomial count
+            assert abs(seen[s] - expected) < 5 * np.sqrt(expected), (s, seen[s], expected)
+    assert sum(seen.values()) == n and set(seen) <= {s for c in (1, 2, 3) for s in combinations((0, 2, 3), c)}
+
+
+def test_attack_initiation_refuses_a_team_with_nobody_loitering():
+    import pytest
+    state = intr.IntruderState(np.zeros((2, 2)), np.array([intr.ATTACK, intr.RETREAT], np.int8), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="loitering"):
+        intr.initiate_attack(state, np.random.default_rng(0))
+
+
+def test_initiation_instants_are_a_poisson_process(cfg):
+    """Gaps between instants (from 0 s) are exponential with mean 1/attack_rate, up to the step rounding."""
+    rng = np.random.default_rng(1)
+    steps = np.array([intr.next_initiation(rng, 0.0, cfg) for _ in range(20000)])
+    mean_s = steps.mean() * cfg.robot.dt
+    expected = 1.0 / cfg.intruders.attack_rate + cfg.robot.dt / 2  # ceil adds half a step on average
+    assert abs(mean_s - expected) < 4 * (1.0 / cfg.intruders.attack_rate) / np.sqrt(len(steps))

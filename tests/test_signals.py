@@ -52,3 +52,50 @@ def test_a_stopped_stage_leaves_no_partial_file(missions, tmp_path, signum):
     assert sorted(p.name for p in out.iterdir()) == [], "partial or temp files left behind"
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, f"worker processes outlived the stage: {alive}"
+
+
+def test_a_stop_lost_in_a_callback_still_stops_the_stage(tmp_path, capfd):
+    """A signal handled inside a callback whose exceptions Python only prints (here a
+    __del__; in the stage it was logging's at-fork hook during a worker's fork) must not
+    let the stage finish: the next commit raises the stop again, writes nothing, and
+    prints no traceback.  After the stoppable block, outputs are written again."""
+    import gc
+
+    from lfo.io import atomic
+
+    class Finalised:
+        def __del__(self):
+            atomic.on_signal(signal.SIGTERM, None)  # what the kernel's SIGTERM runs here
+
+    target = tmp_path / "out.json"
+    with pytest.raises(atomic.Stopped) as stop:
+        with atomic.stoppable():
+            Finalised()  # collected at once: the raise inside __del__ is lost
+            gc.collect()
+            atomic.write_text(target, "{}")
+    assert stop.value.signum == signal.SIGTERM and stop.value.code == 128 + signal.SIGTERM
+    assert list(tmp_path.iterdir()) == [], "an output appeared after a stop"
+    assert "Traceback" not in capfd.readouterr().err
+    atomic.write_text(target, "{}")  # the stop state ends with the block
+    assert target.read_text() == "{}"
+
+
+def test_a_lost_stop_ends_the_parallel_map_between_tasks():
+    from lfo.io import atomic
+    from lfo.parallel import imap_ordered
+
+    done = []
+
+    def task(i):
+        if i == 1:
+            class Finalised:
+                def __del__(self):
+                    atomic.on_signal(signal.SIGINT, None)
+            Finalised()
+        done.append(i)
+        return i
+
+    with pytest.raises(KeyboardInterrupt):
+        with atomic.stoppable():
+            list(imap_ordered(task, range(5), workers=1))
+    assert done == [0, 1], "the map went on after the stop"

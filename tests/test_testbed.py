@@ -227,7 +227,7 @@ def test_check_command_prints_rps_verdict_and_metrics(short_cfg, tmp_path, capsy
     import yaml
     params.write_text(yaml.safe_dump(json.loads(json.dumps(short_cfg.to_dict()))))
     assert main(["robotarium", "export", "--params", str(params), "--episodes", "1", str(tmp_path / "x")]) == 0
-    assert main(["robotarium", "check", "--params", str(params), str(tmp_path / "x"), "--json",
+    assert main(["robotarium", "check", str(tmp_path / "x"), "--json",
                  str(tmp_path / "c.json")]) == 0
     text = capsys.readouterr().out
     assert "rps: No errors in your simulation!" in text and "rps verdict OK (boundary 0, collision 0, actuator 0)" in text

@@ -36,8 +36,6 @@ def run(args) -> int:
         print(f"robotarium import: {info['policy']} mission {info['mission']}, {info['steps']} steps -> {args.mcap} "
               f"(extract it with params whose mission section matches {args.run}/run.json)")
         return 0
-    # check and import read the params the experiment was exported with (experiment.json,
-    # run.json); their --params is not used
     cfg = config.load(args.params)
     res = testbed.compare(cfg, args.missions, args.episodes, args.models, args.work)
     from ..io.reports import write_json

@@ -4,6 +4,13 @@ A stage stopped by SIGINT or SIGTERM leaves no partial file: :func:`on_signal` (
 ``lfo.cli.main`` installs for both) raises in the main thread, so every temp file is
 removed as the exception unwinds; a signal that arrives while a temp file is being
 created or a group renamed is held until that is done.
+
+Python runs a signal handler between any two bytecodes, also inside callbacks whose
+exceptions it only prints ("Exception ignored in ...": at-fork hooks, ``__del__``,
+weakref callbacks): a stop raised there would be lost and the stage would finish as
+if never stopped.  So a received stop is remembered, :func:`raise_if_stopped` raises it
+again (the parallel map calls it between tasks), every commit of an output calls it
+first, and :func:`quiet_lost_stops` keeps the lost raise from printing a traceback.
 """
 from __future__ import annotations
 
@@ -11,7 +18,9 @@ import contextlib
 import os
 import signal
 import stat
+import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -33,14 +42,54 @@ class Stopped(SystemExit):
         self.signum = signum
 
 
-_held = {"depth": 0, "pending": None, "stopping": False}
+_held = {"depth": 0, "pending": None, "stopping": False, "received": None}
+
+
+def _raise(signum: int) -> None:
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise Stopped(signum)
 
 
 def _stop(signum: int) -> None:
     _held["stopping"] = True  # later signals must not break off the clean-up
-    if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-    raise Stopped(signum)
+    _held["received"] = signum
+    _raise(signum)
+
+
+def raise_if_stopped() -> None:
+    """Raise the stop :func:`on_signal` received, if one was (and got lost on its way)."""
+    if _held["received"] is not None:
+        _raise(_held["received"])
+
+
+@contextlib.contextmanager
+def stoppable() -> Iterator[None]:
+    """While the block runs, SIGTERM and SIGINT go to :func:`on_signal` (in the main
+    thread; elsewhere Python cannot set handlers and this does nothing), and a stop
+    raised where Python can only print it (an unraisable exception) prints nothing,
+    :func:`raise_if_stopped` raising it again.  Afterwards the handlers, the hook and
+    the stop state are as before (so that one in-process ``lfo.cli.main`` call that was
+    stopped does not stop the next)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before_hook = sys.unraisablehook
+
+    def hook(unraisable) -> None:
+        if isinstance(unraisable.exc_value, (KeyboardInterrupt, Stopped)) and _held["received"] is not None:
+            return
+        before_hook(unraisable)
+
+    before = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        sys.unraisablehook = before_hook
+        _held.update(pending=None, stopping=False, received=None)
 
 
 def on_signal(signum: int, frame) -> None:
@@ -54,8 +103,9 @@ def on_signal(signum: int, frame) -> None:
 
 
 @contextlib.contextmanager
-def _uninterrupted() -> Iterator[None]:
-    """Hold :func:`on_signal` until the block is done (a temp file made and recorded)."""
+def uninterrupted() -> Iterator[None]:
+    """Hold :func:`on_signal` until the block is done (a temp file made and recorded, a
+    task submitted and its worker processes forked and recorded)."""
     _held["depth"] += 1
     try:
         yield
@@ -82,10 +132,12 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     ``target`` (atomic on POSIX), on any error it is removed and ``target`` untouched."""
     tmp_path = None
     try:
-        with _uninterrupted():
+        with uninterrupted():
             tmp_path = _temp_beside(Path(target))
         yield tmp_path
-        os.replace(tmp_path, target)
+        with uninterrupted():
+            raise_if_stopped()  # a stop that was lost: the output must not appear
+            os.replace(tmp_path, target)
     except BaseException:
         if tmp_path is not None:
             tmp_path.unlink(missing_ok=True)
@@ -111,12 +163,13 @@ class AtomicGroup:
 
     def path(self, target: str | Path) -> Path:
         target = Path(target)
-        with _uninterrupted():
+        with uninterrupted():
             tmp = self._pending[target] = _temp_beside(target)
         return tmp
 
     def commit(self) -> None:
-        with _uninterrupted():
+        with uninterrupted():
+            raise_if_stopped()
             for target, tmp in self._pending.items():
                 os.replace(tmp, target)
             self._pending.clear()
