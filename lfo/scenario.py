@@ -13,7 +13,14 @@ smallest centre distance); and F's share of time in each controller.
 
 The verdict applies the criteria of issue 16 (:data:`CRITERIA`), each reported on
 its own; numbers are evidence only on seeds never used for choosing the params
-(``--seed``).
+(``--seed``).  The issue asks Phi_RAND to be "20 points below F (15 at the very
+least)": the 15-point floor is required, the 20 a target, so the verdict is
+*meaningful, every target met*, *meaningful* (a required check each passes, the target
+not), or *NOT meaningful* (a required check fails).
+
+``python -m lfo.scenario REPORT.json [--text OUT.txt]`` re-judges a saved check
+(``lfo scenario-check --json``) by the current criteria without re-running it: the
+measurements are kept, the verdict recomputed, the report printed (and written).
 """
 from __future__ import annotations
 
@@ -110,6 +117,8 @@ def verdict(rep: dict[str, Any], crit: Criteria = CRITERIA) -> dict[str, Any]:
     checks: dict[str, bool] = {}
     enough = rep.get("missions", 0) >= crit.min_missions
 
+    targets: set[str] = set()  # checks that are targets, not requirements
+
     def below_f(kind: str, gap: float) -> bool:  # F - policy >= gap and its interval excludes 0
         d = pol[kind]["vs_expert"]
         return enough and -d["difference"] >= gap and d["ci95_bootstrap"][1] < 0
@@ -119,7 +128,9 @@ def verdict(rep: dict[str, Any], crit: Criteria = CRITERIA) -> dict[str, Any]:
         if kind in pol:
             checks[f"F - {kind} >= {crit.held_gap:.2f}, interval > 0"] = below_f(kind, crit.held_gap)
     if RANDOM in pol:
-        checks[f"F - {RANDOM} >= {crit.random_gap:.2f}, interval > 0"] = below_f(RANDOM, crit.random_gap)
+        name = f"F - {RANDOM} >= {crit.random_gap:.2f}, interval > 0 (target)"
+        checks[name] = below_f(RANDOM, crit.random_gap)
+        targets.add(name)
         checks[f"F - {RANDOM} >= {crit.random_gap_floor:.2f} (the very least), interval > 0"] = below_f(
             RANDOM, crit.random_gap_floor)
     checks[f"every controller >= {crit.min_share:.0%} of F's time"] = (
@@ -130,7 +141,18 @@ def verdict(rep: dict[str, Any], crit: Criteria = CRITERIA) -> dict[str, Any]:
                                                                 for p in pol.values())
     all_policies = set(POLICIES) <= set(pol)
     checks["every policy run (F, Phi_RAND, the five held controllers)"] = all_policies
-    return {"checks": checks, "meaningful": all(checks.values())}
+    meaningful = all(ok for name, ok in checks.items() if name not in targets)
+    return {"checks": checks, "targets": sorted(targets), "meaningful": meaningful,
+            "targets_met": meaningful and all(checks[name] for name in targets)}
+
+
+def verdict_line(v: dict[str, Any]) -> str:
+    if not v["meaningful"]:
+        return "verdict: NOT meaningful (a required check fails)"
+    if v["targets_met"]:
+        return "verdict: meaningful, every target met"
+    missed = [name.removesuffix(" (target)") for name in v["targets"] if not v["checks"][name]]
+    return "verdict: meaningful (every required check passes; target not met: " + "; ".join(missed) + ")"
 
 
 def _iv(x) -> str:
@@ -160,5 +182,52 @@ def format_report(rep: dict[str, Any]) -> str:
     v = rep["verdict"]
     for name, ok in v["checks"].items():
         lines.append(f"  [{'pass' if ok else 'FAIL'}] {name}")
-    lines.append("verdict: " + ("meaningful" if v["meaningful"] else "NOT meaningful"))
+    lines.append(verdict_line(v))
     return "\n".join(lines)
+
+
+def rejudge(path: str) -> dict[str, Any]:
+    """A saved check (``lfo scenario-check --json``) with its verdict recomputed by the
+    current criteria; raises :class:`~lfo.errors.LfoError` naming the file if it is not one."""
+    import json
+
+    from .errors import LfoError
+    try:
+        with open(path) as fh:
+            rep = json.load(fh)
+        missing = {"seed", "missions", "random_switch_rate", "policies"} - set(rep)
+    except (OSError, ValueError) as exc:
+        raise LfoError(f"{path}: cannot read a scenario check ({exc})") from exc
+    if missing or not isinstance(rep.get("policies"), dict) or EXPERT not in rep["policies"]:
+        raise LfoError(f"{path}: not a scenario check report (lfo scenario-check --json): "
+                       f"missing {sorted(missing) or ['policies.' + EXPERT]}")
+    return {**rep, "verdict": verdict(rep)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    import sys
+
+    from .errors import LfoError
+    from .io.atomic import write_text
+    ap = argparse.ArgumentParser(prog="python -m lfo.scenario",
+                                 description="re-judge a saved scenario check by the current criteria")
+    ap.add_argument("report", help="JSON written by lfo scenario-check --json (rewritten with the new verdict)")
+    ap.add_argument("--text", default=None, help="also write the text report here")
+    args = ap.parse_args(argv)
+    try:
+        rep = rejudge(args.report)
+    except LfoError as exc:
+        print(f"python -m lfo.scenario: error: {exc}", file=sys.stderr)
+        return 2
+    text = format_report(rep)
+    write_text(args.report, json.dumps(rep, indent=2))
+    if args.text:
+        write_text(args.text, text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

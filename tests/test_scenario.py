@@ -6,7 +6,9 @@ import pytest
 
 from lfo import config
 from lfo.controllers import CONTROLLERS
-from lfo.scenario import EXPERT, HELD, POLICIES, RANDOM, format_report, scenario_check, verdict
+from lfo.errors import LfoError
+from lfo.scenario import (EXPERT, HELD, POLICIES, RANDOM, format_report, main, rejudge, scenario_check,
+                          verdict, verdict_line)
 
 
 def _gap(gap, lo):
@@ -34,7 +36,8 @@ def good():
 
 def test_verdict_passes_when_every_criterion_holds(good):
     v = verdict(good)
-    assert v["meaningful"] and all(v["checks"].values())
+    assert v["meaningful"] and v["targets_met"] and all(v["checks"].values())
+    assert verdict_line(v) == "verdict: meaningful, every target met"
 
 
 @pytest.mark.parametrize("break_it, failing", [
@@ -54,16 +57,22 @@ def test_verdict_fails_exactly_the_broken_criterion(good, break_it, failing):
     rep = copy.deepcopy(good)
     break_it(rep)
     v = verdict(rep)
-    assert not v["meaningful"]
     failed = [name for name, ok in v["checks"].items() if not ok]
     failing = (failing,) if isinstance(failing, str) else failing
     assert len(failed) == len(failing) and all(f in name for f, name in zip(failing, failed)), failed
+    assert not v["targets_met"]
+    # only the 20-point target missed: still meaningful; any required check failed: not
+    assert v["meaningful"] == (failing == (">= 0.20",))
+    assert verdict_line(v).startswith("verdict: meaningful (" if v["meaningful"] else "verdict: NOT meaningful")
 
 
 def test_random_between_floor_and_target_passes_only_the_floor(good):
     good["policies"][RANDOM]["vs_expert"] = _gap(0.17, 0.05)
-    failed = [n for n, ok in verdict(good)["checks"].items() if not ok]
-    assert len(failed) == 1 and ">= 0.20" in failed[0]
+    v = verdict(good)
+    failed = [n for n, ok in v["checks"].items() if not ok]
+    assert len(failed) == 1 and ">= 0.20" in failed[0] and failed == v["targets"]
+    assert v["meaningful"] and not v["targets_met"]
+    assert "target not met: F - phi_rand >= 0.20" in verdict_line(v)
 
 
 def test_intervals_from_too_few_missions_are_not_evidence(good):
@@ -88,3 +97,36 @@ def test_instrument_runs_every_policy_on_the_same_missions(cfg):
                                                             nan_ok=True)
     text = format_report(rep)
     assert all(kind in text for kind in POLICIES) and "verdict:" in text
+
+
+def test_a_saved_check_is_rejudged_by_the_current_criteria(good, tmp_path, capsys):
+    """The measurements stay as saved; the verdict is recomputed (a stale one replaced)."""
+    import json
+    rep = copy.deepcopy(good)
+    rep.update(seed=777, random_switch_rate=0.2)
+    for p in rep["policies"].values():
+        p.update(decided=700, ci95_wilson=[0.1, 0.2], ci95_bootstrap=[0.1, 0.2], min_separation=0.2)
+        p.setdefault("vs_expert", {"difference": 0.0, "ci95_bootstrap": [0.0, 0.0]})
+    rep["policies"][RANDOM]["vs_expert"] = _gap(0.17, 0.05)  # between the floor and the target
+    rep["verdict"] = {"checks": {"an old criterion": False}, "meaningful": False}
+    path = tmp_path / "check.json"
+    path.write_text(json.dumps(rep))
+    assert main([str(path), "--text", str(tmp_path / "check.txt")]) == 0
+    saved = json.loads(path.read_text())
+    assert saved["policies"] == json.loads(json.dumps(rep["policies"]))
+    assert saved["verdict"] == rejudge(str(path))["verdict"] and saved["verdict"]["meaningful"]
+    assert "an old criterion" not in saved["verdict"]["checks"]
+    text = (tmp_path / "check.txt").read_text()
+    assert "verdict: meaningful (every required check passes; target not met" in text
+    assert text.strip() == capsys.readouterr().out.strip()
+
+
+def test_rejudging_a_file_that_is_not_a_check_names_it(tmp_path):
+    bad = tmp_path / "metrics.json"
+    bad.write_text('{"policies": {}}')
+    with pytest.raises(LfoError, match="metrics.json.*not a scenario check"):
+        rejudge(str(bad))
+    (tmp_path / "broken.json").write_text("{")
+    with pytest.raises(LfoError, match="broken.json: cannot read"):
+        rejudge(str(tmp_path / "broken.json"))
+    assert main([str(tmp_path / "broken.json")]) == 2

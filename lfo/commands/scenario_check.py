@@ -12,6 +12,6 @@ def run(args) -> int:
     rep = scenario_check(config.load(args.params), args.episodes, workers(args), seed=args.seed)
     print(format_report(rep))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rep, fh, indent=2)
+        from ..io.atomic import write_text
+        write_text(args.json, json.dumps(rep, indent=2))
     return 0
