@@ -106,6 +106,29 @@ def initial_poses(rng: np.random.Generator, cfg: Config, n: int | None = None,
     raise LfoError(f"team.n_robots = {n}: could not place the robots apart: arena too small for the team")
 
 
+class Observation(NamedTuple):
+    """What one step shows: the expert's and the imitator's view of the intruders, and
+    the noisy SI points the IMM observes (NaN on a dropped-out step)."""
+
+    e_act: np.ndarray  # [intruder, 2] the intruders as F sees them (and acts on)
+    e_hat: np.ndarray  # [intruder, 2] as the imitator sees them (e_act when shared)
+    z: np.ndarray  # [robot, 2] noisy SI points
+
+
+def observe(state: intr.IntruderState, p: np.ndarray, rs: dict[str, np.random.Generator], cfg: Config,
+            own_view: bool) -> Observation:
+    """The observation model of one step (DESIGN.md section 5): sigma_e on the intruders
+    (a second independent draw for the imitator if ``own_view``), sigma_z on the team's
+    SI points ``p``, and the whole step dropped with probability dropout_rate."""
+    nz = cfg.noise
+    e_act = state.pos + rs["e"].normal(0.0, nz.sigma_e, state.pos.shape)
+    e_hat = state.pos + rs["e_imitator"].normal(0.0, nz.sigma_e, state.pos.shape) if own_view else e_act
+    z = p + rs["z"].normal(0.0, nz.sigma_z, p.shape)
+    if nz.dropout_rate > 0 and rs["dropout"].random() < nz.dropout_rate:
+        z[:] = np.nan
+    return Observation(e_act, e_hat, z)
+
+
 class World:
     """Everything constant across the steps of a mission, built once from the config."""
 
@@ -175,11 +198,7 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
                     a_out.append(intr.CENSORED)
                     a_ep.append(initiations - 1)
         p = projected_points(pose, d)
-        e_act = state.pos + rs["e"].normal(0.0, nz.sigma_e, state.pos.shape)
-        e_hat = state.pos + rs["e_imitator"].normal(0.0, nz.sigma_e, state.pos.shape) if own_view else e_act
-        z = p + rs["z"].normal(0.0, nz.sigma_z, p.shape)
-        if nz.dropout_rate > 0 and rs["dropout"].random() < nz.dropout_rate:
-            z[:] = np.nan
+        e_act, e_hat, z = observe(state, p, rs, cfg, own_view)
         choice = int(expert_policy(p, e_act, cfg))
         if is_expert:  # the same function: no need to evaluate it twice
             j = choice

@@ -40,7 +40,7 @@ import numpy as np
 from . import intruders as intr
 from .controllers import N_CONTROLLERS, Library
 from .expert import expert_policy
-from .mission import EVALUATION, initial_poses, mission_streams
+from .mission import EVALUATION, initial_poses, mission_streams, observe
 from .robotarium import barrier_filter, projected_points, si_to_unicycle, unicycle_step
 
 #: the recording: file -> (dtype, shape after the time axis; "n" defenders, "m" intruders, "a" all robots)
@@ -241,11 +241,7 @@ def run_experiment(robotarium_cls, cfg, spec: Spec, policy: NumpyMLP | None = No
                     attacks.append([k, int(w), -1, intr.CENSORED, initiations - 1])
         pose = x[:n]
         p = projected_points(pose, d)
-        e_act = state.pos + rs["e"].normal(0.0, nz.sigma_e, state.pos.shape)
-        e_hat = state.pos + rs["e_imitator"].normal(0.0, nz.sigma_e, state.pos.shape) if own_view else e_act
-        z = p + rs["z"].normal(0.0, nz.sigma_z, p.shape)
-        if nz.dropout_rate > 0 and rs["dropout"].random() < nz.dropout_rate:
-            z[:] = np.nan
+        e_act, e_hat, z = observe(state, p, rs, cfg, own_view)
         choice = int(expert_policy(p, e_act, cfg))
         j = choice if policy is None else policy.choose(p, e_act, previous)
         if not 0 <= j < N_CONTROLLERS:
