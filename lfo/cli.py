@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     sc = cmd("scenario-check", "scenario_check",
              "F, Phi_RAND and each held controller on the same missions: thwart rates, paired gaps, safety",
              parallel=True)
-    sc.add_argument("--episodes", type=int, default=200, help="at least this many episodes per policy")
+    sc.add_argument("--episodes", type=int, default=400,
+                    help="at least this many episodes per policy (the verdict asks for 400)")
     sc.add_argument("--json", default=None, help="also write the report as JSON here")
     sc.add_argument("--seed", type=int, default=None,
                     help="root seed of the missions (default: params.yaml's); report on seeds never tuned on")

@@ -99,3 +99,52 @@ def test_a_lost_stop_ends_the_parallel_map_between_tasks():
         with atomic.stoppable():
             list(imap_ordered(task, range(5), workers=1))
     assert done == [0, 1], "the map went on after the stop"
+
+
+def test_after_a_lost_stop_a_further_signal_stops_at_once():
+    """The lost stop must not leave the stage deaf: the next signal raises where it lands
+    (a training run has no checkpoint for minutes)."""
+    from lfo.io import atomic
+
+    class Finalised:
+        def __del__(self):
+            atomic.on_signal(signal.SIGTERM, None)
+
+    with pytest.raises(KeyboardInterrupt):
+        with atomic.stoppable():
+            Finalised()
+            atomic.on_signal(signal.SIGINT, None)  # a further signal, before any checkpoint
+            pytest.fail("the further signal was ignored")
+
+
+def test_a_lost_stop_ends_the_process_pool_map_and_its_workers():
+    """The pool path: a stop lost in the stage process while workers compute ends the map
+    at its next wait, and no worker process outlives it."""
+    from lfo.io import atomic
+    from lfo.parallel import imap_ordered
+
+    class Finalised:
+        def __del__(self):
+            atomic.on_signal(signal.SIGTERM, None)
+
+    got = []
+    with pytest.raises(atomic.Stopped):
+        with atomic.stoppable():
+            for r in imap_ordered(time.sleep, [0.3] * 8, workers=2):
+                got.append(r)
+                Finalised()  # lost: the map must raise it at its next wait
+    assert len(got) == 1, got
+    _, alive = psutil.wait_procs(psutil.Process().children(recursive=True), timeout=10)
+    assert not alive, f"worker processes outlived the map: {alive}"
+
+
+def test_scenario_check_runs_by_default_as_many_episodes_as_its_verdict_asks():
+    import argparse
+    from unittest import mock
+
+    from lfo import cli
+    from lfo.scenario import CRITERIA
+    with mock.patch("importlib.import_module") as imp:
+        cli.main(["scenario-check"])
+    (args,), _ = imp.return_value.run.call_args
+    assert isinstance(args, argparse.Namespace) and args.episodes == CRITERIA.min_episodes

@@ -23,6 +23,7 @@ def run(args) -> int:
                             save_policy, split_episodes, train_policy)
     from ..io.reports import detail_path, pick, write_json, write_timing
     from ..metrics import accuracy_report
+    from ..io.atomic import raise_if_stopped
     from ..tracking import stage_run
     import torch
     cfg = config.load(args.params)
@@ -36,8 +37,13 @@ def run(args) -> int:
         ds = build_dataset(variant, layout, args.observations, args.truth, args.labels)
         split = split_episodes(ds.keys, cfg.train.validation_fraction, cfg.train.test_fraction, cfg.train.seed)
         bar = tqdm(total=cfg.train.epochs, desc=f"train {variant}", unit="epoch", leave=False)
-        res = train_policy(ds.X, ds.y, split, cfg.train,
-                           on_epoch=lambda e, h: (bar.update(), bar.set_postfix(val_acc=f"{h['val_accuracy'][-1]:.3f}")))
+
+        def on_epoch(epoch, history) -> None:
+            raise_if_stopped()  # a stop lost in a callback ends training at the epoch's end
+            bar.update()
+            bar.set_postfix(val_acc=f"{history['val_accuracy'][-1]:.3f}")
+
+        res = train_policy(ds.X, ds.y, split, cfg.train, on_epoch=on_epoch)
         bar.close()
         seconds = time.perf_counter() - t0
         save_policy(f"{args.out}/policy.pt", res, layout, cfg.train, variant)

@@ -10,7 +10,7 @@ exceptions it only prints ("Exception ignored in ...": at-fork hooks, ``__del__`
 weakref callbacks): a stop raised there would be lost and the stage would finish as
 if never stopped.  So a received stop is remembered, :func:`raise_if_stopped` raises it
 again (the parallel map calls it between tasks), every commit of an output calls it
-first, and :func:`quiet_lost_stops` keeps the lost raise from printing a traceback.
+first, and :func:`stoppable` keeps the lost raise from printing a traceback.
 """
 from __future__ import annotations
 
@@ -68,8 +68,9 @@ def stoppable() -> Iterator[None]:
     """While the block runs, SIGTERM and SIGINT go to :func:`on_signal` (in the main
     thread; elsewhere Python cannot set handlers and this does nothing), and a stop
     raised where Python can only print it (an unraisable exception) prints nothing,
-    :func:`raise_if_stopped` raising it again.  Afterwards the handlers, the hook and
-    the stop state are as before (so that one in-process ``lfo.cli.main`` call that was
+    :func:`raise_if_stopped` raising it again (and a further signal raising at once).
+    The block starts with no stop received; afterwards the handlers, the hook and the
+    stop state are as they were (so that one in-process ``lfo.cli.main`` call that was
     stopped does not stop the next)."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -78,9 +79,14 @@ def stoppable() -> Iterator[None]:
 
     def hook(unraisable) -> None:
         if isinstance(unraisable.exc_value, (KeyboardInterrupt, Stopped)) and _held["received"] is not None:
+            # the stop is lost: no clean-up is under way, so a further signal must raise
+            # at once (not wait for the next checkpoint, minutes away in a training run)
+            _held["stopping"] = False
             return
         before_hook(unraisable)
 
+    state = dict(_held)
+    _held.update(pending=None, stopping=False, received=None)
     before = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     sys.unraisablehook = hook
     try:
@@ -89,7 +95,7 @@ def stoppable() -> Iterator[None]:
         for s, handler in before.items():
             signal.signal(s, handler)
         sys.unraisablehook = before_hook
-        _held.update(pending=None, stopping=False, received=None)
+        _held.update(state)
 
 
 def on_signal(signum: int, frame) -> None:
