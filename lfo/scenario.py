@@ -18,9 +18,10 @@ least)": the 15-point floor is required, the 20 a target, so the verdict is
 *meaningful, every target met*, *meaningful* (a required check each passes, the target
 not), or *NOT meaningful* (a required check fails).
 
-``python -m lfo.scenario REPORT.json [--text OUT.txt]`` re-judges a saved check
-(``lfo scenario-check --json``) by the current criteria without re-running it: the
-measurements are kept, the verdict recomputed, the report printed (and written).
+``python -m lfo.scenario REPORT.json [--json OUT.json] [--text OUT.txt]`` re-judges a
+saved check (``lfo scenario-check --json``) by the current criteria without re-running
+it: the measurements are kept, the verdict recomputed, the report printed (and written
+only where asked; exit 0 meaningful, 1 not, 2 bad input).
 """
 from __future__ import annotations
 
@@ -186,47 +187,109 @@ def format_report(rep: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+_NUMBER = (int, float)
+#: what a saved check must hold for the verdict and the report (field -> kind)
+_REPORT_FIELDS = {"seed": "int", "missions": "int", "random_switch_rate": "number", "policies": "dict"}
+_POLICY_FIELDS = {"mission_performance": "number", "decided": "int", "episodes": "int", "collisions": "int",
+                  "arena_exits": "int", "qp_infeasible": "int", "min_separation": "number",
+                  "ci95_wilson": "interval", "ci95_bootstrap": "interval", "vs_expert": "dict"}
+
+
+def _kind_ok(value: Any, kind: str) -> bool:
+    if kind == "int":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind == "number":
+        return isinstance(value, _NUMBER) and not isinstance(value, bool)
+    if kind == "interval":
+        return isinstance(value, list) and len(value) == 2 and all(_kind_ok(v, "number") for v in value)
+    return isinstance(value, dict)
+
+
 def rejudge(path: str) -> dict[str, Any]:
     """A saved check (``lfo scenario-check --json``) with its verdict recomputed by the
-    current criteria; raises :class:`~lfo.errors.LfoError` naming the file if it is not one."""
+    current criteria; raises :class:`~lfo.errors.LfoError` naming the file, the policy
+    and the field of anything the verdict or the report cannot use."""
     import json
 
     from .errors import LfoError
     try:
         with open(path) as fh:
             rep = json.load(fh)
-        missing = {"seed", "missions", "random_switch_rate", "policies"} - set(rep)
     except (OSError, ValueError) as exc:
         raise LfoError(f"{path}: cannot read a scenario check ({exc})") from exc
-    if missing or not isinstance(rep.get("policies"), dict) or EXPERT not in rep["policies"]:
-        raise LfoError(f"{path}: not a scenario check report (lfo scenario-check --json): "
-                       f"missing {sorted(missing) or ['policies.' + EXPERT]}")
+
+    def bad(where: str, kind: str, value: Any = None, missing: bool = False) -> LfoError:
+        what = "missing" if missing else f"{value!r} is not {'an' if kind[0] in 'aeiou' else 'a'} {kind}"
+        return LfoError(f"{path}: {where}: {what} (not a report of lfo scenario-check --json?)")
+
+    if not isinstance(rep, dict):
+        raise bad("the file", "dict", rep)
+    for field, kind in _REPORT_FIELDS.items():
+        if field not in rep:
+            raise bad(field, kind, missing=True)
+        if not _kind_ok(rep[field], kind):
+            raise bad(field, kind, rep[field])
+    if EXPERT not in rep["policies"]:
+        raise bad(f"policies.{EXPERT}", "dict", missing=True)
+    for name, pol in rep["policies"].items():
+        if not isinstance(pol, dict):
+            raise bad(f"policies.{name}", "dict", pol)
+        fields = dict(_POLICY_FIELDS, **({"controller_share": "dict"} if name == EXPERT else {}))
+        for field, kind in fields.items():
+            if field not in pol:
+                raise bad(f"policies.{name}.{field}", kind, missing=True)
+            if not _kind_ok(pol[field], kind):
+                raise bad(f"policies.{name}.{field}", kind, pol[field])
+        for field, kind in (("difference", "number"), ("ci95_bootstrap", "interval")):
+            value = pol["vs_expert"].get(field)
+            if not _kind_ok(value, kind):
+                raise bad(f"policies.{name}.vs_expert.{field}", kind, value, missing=value is None)
+    share = rep["policies"][EXPERT]["controller_share"]
+    for ctrl in CONTROLLERS:
+        if not _kind_ok(share.get(ctrl), "number"):
+            raise bad(f"policies.{EXPERT}.controller_share.{ctrl}", "number", share.get(ctrl),
+                      missing=ctrl not in share)
     return {**rep, "verdict": verdict(rep)}
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit 0 if the re-judged check is meaningful, 1 if not, 2 on bad input."""
     import argparse
     import json
+    import os
     import sys
 
     from .errors import LfoError
-    from .io.atomic import write_text
+    from .io.atomic import AtomicGroup, stoppable
     ap = argparse.ArgumentParser(prog="python -m lfo.scenario",
-                                 description="re-judge a saved scenario check by the current criteria")
-    ap.add_argument("report", help="JSON written by lfo scenario-check --json (rewritten with the new verdict)")
-    ap.add_argument("--text", default=None, help="also write the text report here")
+                                 description="re-judge a saved scenario check by the current criteria "
+                                             "(exit 0 meaningful, 1 not, 2 bad input)")
+    ap.add_argument("report", help="JSON written by lfo scenario-check --json (read only)")
+    ap.add_argument("--json", default=None, help="write the re-judged report as JSON here (may be the input)")
+    ap.add_argument("--text", default=None, help="write the text report here")
     args = ap.parse_args(argv)
     try:
-        rep = rejudge(args.report)
+        with stoppable():
+            rep = rejudge(args.report)
+            text = format_report(rep)
+            targets = [(t, body) for t, body in ((args.json, json.dumps(rep, indent=2)), (args.text, text + "\n"))
+                       if t]
+            for target, _ in targets:
+                if os.path.isdir(target):
+                    raise LfoError(f"{target}: is a folder, not a file to write")
+            out = AtomicGroup()  # both files or neither (short of a failing rename)
+            try:
+                with out:
+                    for target, body in targets:
+                        out.path(target).write_text(body)
+            except OSError as exc:
+                out.abort()
+                raise LfoError(f"cannot write {exc.filename}: {exc.strerror}") from exc
     except LfoError as exc:
         print(f"python -m lfo.scenario: error: {exc}", file=sys.stderr)
         return 2
-    text = format_report(rep)
-    write_text(args.report, json.dumps(rep, indent=2))
-    if args.text:
-        write_text(args.text, text + "\n")
     print(text)
-    return 0
+    return 0 if rep["verdict"]["meaningful"] else 1
 
 
 if __name__ == "__main__":

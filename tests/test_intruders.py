@@ -94,8 +94,10 @@ def test_attack_initiation_refuses_a_team_with_nobody_loitering():
 
 def test_initiation_instants_are_a_poisson_process(cfg):
     """Gaps between instants (from 0 s) are exponential with mean 1/attack_rate, up to the step rounding."""
-    rng = np.random.default_rng(1)
-    steps = np.array([intr.next_initiation(rng, 0.0, cfg) for _ in range(20000)])
-    mean_s = steps.mean() * cfg.robot.dt
-    expected = 1.0 / cfg.intruders.attack_rate + cfg.robot.dt / 2  # ceil adds half a step on average
-    assert abs(mean_s - expected) < 4 * (1.0 / cfg.intruders.attack_rate) / np.sqrt(len(steps))
+    for after_s in (0.0, 37.3):  # the gap is drawn from the instant given, not from 0
+        rng = np.random.default_rng(1)
+        steps = np.array([intr.next_initiation(rng, after_s, cfg) for _ in range(20000)])
+        assert steps.min() * cfg.robot.dt >= after_s
+        mean_s = steps.mean() * cfg.robot.dt - after_s
+        expected = 1.0 / cfg.intruders.attack_rate + cfg.robot.dt / 2  # ceil adds half a step on average
+        assert abs(mean_s - expected) < 4 * (1.0 / cfg.intruders.attack_rate) / np.sqrt(len(steps))

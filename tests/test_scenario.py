@@ -1,6 +1,7 @@
 """The scenario-check verdict (issue 16's criteria) on constructed numbers, and one
 tiny end-to-end run of the instrument."""
 import copy
+import re
 
 import pytest
 
@@ -102,16 +103,14 @@ def test_instrument_runs_every_policy_on_the_same_missions(cfg):
 def test_a_saved_check_is_rejudged_by_the_current_criteria(good, tmp_path, capsys):
     """The measurements stay as saved; the verdict is recomputed (a stale one replaced)."""
     import json
-    rep = copy.deepcopy(good)
-    rep.update(seed=777, random_switch_rate=0.2)
-    for p in rep["policies"].values():
-        p.update(decided=700, ci95_wilson=[0.1, 0.2], ci95_bootstrap=[0.1, 0.2], min_separation=0.2)
-        p.setdefault("vs_expert", {"difference": 0.0, "ci95_bootstrap": [0.0, 0.0]})
+    rep = _saved(good)
     rep["policies"][RANDOM]["vs_expert"] = _gap(0.17, 0.05)  # between the floor and the target
     rep["verdict"] = {"checks": {"an old criterion": False}, "meaningful": False}
     path = tmp_path / "check.json"
     path.write_text(json.dumps(rep))
-    assert main([str(path), "--text", str(tmp_path / "check.txt")]) == 0
+    assert main([str(path)]) == 0 and json.loads(path.read_text()) == json.loads(json.dumps(rep))  # read only
+    capsys.readouterr()
+    assert main([str(path), "--json", str(path), "--text", str(tmp_path / "check.txt")]) == 0
     saved = json.loads(path.read_text())
     assert saved["policies"] == json.loads(json.dumps(rep["policies"]))
     assert saved["verdict"] == rejudge(str(path))["verdict"] and saved["verdict"]["meaningful"]
@@ -121,12 +120,49 @@ def test_a_saved_check_is_rejudged_by_the_current_criteria(good, tmp_path, capsy
     assert text.strip() == capsys.readouterr().out.strip()
 
 
-def test_rejudging_a_file_that_is_not_a_check_names_it(tmp_path):
-    bad = tmp_path / "metrics.json"
-    bad.write_text('{"policies": {}}')
-    with pytest.raises(LfoError, match="metrics.json.*not a scenario check"):
-        rejudge(str(bad))
+def _saved(good):
+    rep = copy.deepcopy(good)
+    rep.update(seed=777, random_switch_rate=0.2)
+    for p in rep["policies"].values():
+        p.update(decided=700, ci95_wilson=[0.1, 0.2], ci95_bootstrap=[0.1, 0.2], min_separation=0.2)
+        p.setdefault("vs_expert", {"difference": 0.0, "ci95_bootstrap": [0.0, 0.0]})
+    return rep
+
+
+@pytest.mark.parametrize("spoil, named", [
+    (lambda r: None, "the file"),
+    (lambda r: r.pop("missions"), "missions: missing"),
+    (lambda r: r.update(policies="x"), "policies: 'x' is not a dict"),
+    (lambda r: r["policies"].pop(EXPERT), "policies.expert: missing"),
+    (lambda r: r["policies"]["held_star"].pop("vs_expert"), "policies.held_star.vs_expert: missing"),
+    (lambda r: r["policies"][RANDOM].update(collisions="0"), "policies.phi_rand.collisions: '0' is not an int"),
+    (lambda r: r["policies"][RANDOM]["vs_expert"].update(ci95_bootstrap=[0.1]),
+     "policies.phi_rand.vs_expert.ci95_bootstrap: [0.1] is not an interval"),
+    (lambda r: r["policies"][EXPERT]["controller_share"].pop("wedge"),
+     "policies.expert.controller_share.wedge: missing"),
+])
+def test_rejudging_a_report_it_cannot_use_names_the_field(good, tmp_path, spoil, named):
+    import json
+    rep = _saved(good)
+    spoil(rep)
+    path = tmp_path / "check.json"
+    path.write_text(json.dumps(None if named == "the file" else rep))
+    with pytest.raises(LfoError, match=re.escape(f"check.json: {named}")):
+        rejudge(str(path))
+    assert main([str(path), "--text", str(tmp_path / "t.txt")]) == 2 and not (tmp_path / "t.txt").exists()
+
+
+def test_rejudging_a_file_that_is_not_a_check_names_it(good, tmp_path, capsys):
+    import json
     (tmp_path / "broken.json").write_text("{")
     with pytest.raises(LfoError, match="broken.json: cannot read"):
         rejudge(str(tmp_path / "broken.json"))
     assert main([str(tmp_path / "broken.json")]) == 2
+    (tmp_path / "ok.json").write_text(json.dumps(_saved(good)))
+    assert main([str(tmp_path / "ok.json"), "--text", str(tmp_path)]) == 2  # a folder: named, nothing written
+    assert "is a folder" in capsys.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == [
+        "broken.json", "ok.json"]
+    bad = _saved(good)
+    bad["policies"][EXPERT]["mission_performance"] = 0.5  # F below 0.85: not meaningful, exit 1
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    assert main([str(tmp_path / "bad.json")]) == 1

@@ -1,8 +1,6 @@
 """`lfo robotarium export|check|import|compare`: lfo on the real Robotarium (no DVC stage)."""
 from __future__ import annotations
 
-import json
-
 from .. import config
 
 
@@ -53,5 +51,4 @@ def run(args) -> int:
               f"{phi[side]['censored']} censored); F on the demonstrations {exp[side]['thwart_rate']:.3f} "
               f"({exp[side]['thwarted']}/{exp[side]['thwarted'] + exp[side]['breached']})")
     print(f"  -> {args.out}")
-    json.dumps(res)  # fail here, not later, if something is not JSON
     return 0

@@ -14,4 +14,4 @@ def run(args) -> int:
     if args.json:
         from ..io.atomic import write_text
         write_text(args.json, json.dumps(rep, indent=2))
-    return 0
+    return 0 if rep["verdict"]["meaningful"] else 1  # usable as a gate
