@@ -166,3 +166,15 @@ def test_rejudging_a_file_that_is_not_a_check_names_it(good, tmp_path, capsys):
     bad["policies"][EXPERT]["mission_performance"] = 0.5  # F below 0.85: not meaningful, exit 1
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     assert main([str(tmp_path / "bad.json")]) == 1
+
+
+def test_scenario_check_runs_by_default_as_many_episodes_as_its_verdict_asks():
+    import argparse
+    from unittest import mock
+
+    from lfo import cli
+    from lfo.scenario import CRITERIA
+    with mock.patch("importlib.import_module") as imp:
+        cli.main(["scenario-check"])
+    (args,), _ = imp.return_value.run.call_args
+    assert isinstance(args, argparse.Namespace) and args.episodes == CRITERIA.min_episodes

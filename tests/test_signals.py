@@ -137,14 +137,3 @@ def test_a_lost_stop_ends_the_process_pool_map_and_its_workers():
     _, alive = psutil.wait_procs(psutil.Process().children(recursive=True), timeout=10)
     assert not alive, f"worker processes outlived the map: {alive}"
 
-
-def test_scenario_check_runs_by_default_as_many_episodes_as_its_verdict_asks():
-    import argparse
-    from unittest import mock
-
-    from lfo import cli
-    from lfo.scenario import CRITERIA
-    with mock.patch("importlib.import_module") as imp:
-        cli.main(["scenario-check"])
-    (args,), _ = imp.return_value.run.call_args
-    assert isinstance(args, argparse.Namespace) and args.episodes == CRITERIA.min_episodes
