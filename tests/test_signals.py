@@ -127,13 +127,17 @@ def test_a_lost_stop_ends_the_process_pool_map_and_its_workers():
         def __del__(self):
             atomic.on_signal(signal.SIGTERM, None)
 
-    got = []
+    here = psutil.Process()
+    before = {p.pid for p in here.children(recursive=True)}  # other tests' (a Dask cluster's) children
+    got, pool = [], []
     with pytest.raises(atomic.Stopped):
         with atomic.stoppable():
             for r in imap_ordered(time.sleep, [0.3] * 8, workers=2):
                 got.append(r)
+                pool = [p for p in here.children(recursive=True) if p.pid not in before]
                 Finalised()  # lost: the map must raise it at its next wait
     assert len(got) == 1, got
-    _, alive = psutil.wait_procs(psutil.Process().children(recursive=True), timeout=10)
+    assert len(pool) >= 2, "the map ran no pool: the test proves nothing"
+    _, alive = psutil.wait_procs(pool, timeout=10)
     assert not alive, f"worker processes outlived the map: {alive}"
 
