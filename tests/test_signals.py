@@ -54,6 +54,19 @@ def test_a_stopped_stage_leaves_no_partial_file(missions, tmp_path, signum):
     assert not alive, f"worker processes outlived the stage: {alive}"
 
 
+def _lose_a_stop(signum):
+    """Handle ``signum`` inside a ``__del__``, a callback whose exceptions Python only
+    prints (in the stage it was logging's at-fork hook during a worker's fork): the
+    object is collected at once, and the stop its handler raises there is lost."""
+    from lfo.io import atomic
+
+    class Finalised:
+        def __del__(self):
+            atomic.on_signal(signum, None)  # what the kernel's signal runs here
+
+    Finalised()
+
+
 def test_a_stop_lost_in_a_callback_still_stops_the_stage(tmp_path, capfd):
     """A signal handled inside a callback whose exceptions Python only prints (here a
     __del__; in the stage it was logging's at-fork hook during a worker's fork) must not
@@ -63,14 +76,10 @@ def test_a_stop_lost_in_a_callback_still_stops_the_stage(tmp_path, capfd):
 
     from lfo.io import atomic
 
-    class Finalised:
-        def __del__(self):
-            atomic.on_signal(signal.SIGTERM, None)  # what the kernel's SIGTERM runs here
-
     target = tmp_path / "out.json"
     with pytest.raises(atomic.Stopped) as stop:
         with atomic.stoppable():
-            Finalised()  # collected at once: the raise inside __del__ is lost
+            _lose_a_stop(signal.SIGTERM)
             gc.collect()
             atomic.write_text(target, "{}")
     assert stop.value.signum == signal.SIGTERM and stop.value.code == 128 + signal.SIGTERM
@@ -88,10 +97,7 @@ def test_a_lost_stop_ends_the_parallel_map_between_tasks():
 
     def task(i):
         if i == 1:
-            class Finalised:
-                def __del__(self):
-                    atomic.on_signal(signal.SIGINT, None)
-            Finalised()
+            _lose_a_stop(signal.SIGINT)
         done.append(i)
         return i
 
@@ -106,13 +112,9 @@ def test_after_a_lost_stop_a_further_signal_stops_at_once():
     (a training run has no checkpoint for minutes)."""
     from lfo.io import atomic
 
-    class Finalised:
-        def __del__(self):
-            atomic.on_signal(signal.SIGTERM, None)
-
     with pytest.raises(KeyboardInterrupt):
         with atomic.stoppable():
-            Finalised()
+            _lose_a_stop(signal.SIGTERM)
             atomic.on_signal(signal.SIGINT, None)  # a further signal, before any checkpoint
             pytest.fail("the further signal was ignored")
 
@@ -123,10 +125,6 @@ def test_a_lost_stop_ends_the_process_pool_map_and_its_workers():
     from lfo.io import atomic
     from lfo.parallel import imap_ordered
 
-    class Finalised:
-        def __del__(self):
-            atomic.on_signal(signal.SIGTERM, None)
-
     here = psutil.Process()
     before = {p.pid for p in here.children(recursive=True)}  # other tests' (a Dask cluster's) children
     got, pool = [], []
@@ -135,7 +133,7 @@ def test_a_lost_stop_ends_the_process_pool_map_and_its_workers():
             for r in imap_ordered(time.sleep, [0.3] * 8, workers=2):
                 got.append(r)
                 pool = [p for p in here.children(recursive=True) if p.pid not in before]
-                Finalised()  # lost: the map must raise it at its next wait
+                _lose_a_stop(signal.SIGTERM)  # the map must raise it at its next wait
     assert len(got) == 1, got
     assert len(pool) >= 2, "the map ran no pool: the test proves nothing"
     _, alive = psutil.wait_procs(pool, timeout=10)
