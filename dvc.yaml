@@ -119,6 +119,7 @@ stages:
       - lfo/parallel.py
       - lfo/plots.py
       - lfo/robotarium.py
+      - lfo/safety.py
       - lfo/schema.py
       - lfo/tracking.py
     params:
@@ -169,6 +170,7 @@ stages:
       - lfo/plots.py
       - lfo/policies.py
       - lfo/robotarium.py
+      - lfo/safety.py
       - lfo/schema.py
       - lfo/tracking.py
       - lfo/validation.py
@@ -223,6 +225,7 @@ stages:
       - lfo/parallel.py
       - lfo/plots.py
       - lfo/robotarium.py
+      - lfo/safety.py
       - lfo/schema.py
       - lfo/serving.py
       - lfo/tracking.py
@@ -270,6 +273,7 @@ stages:
       - lfo/parallel.py
       - lfo/plots.py
       - lfo/robotarium.py
+      - lfo/safety.py
       - lfo/schema.py
       - lfo/serving.py
       - lfo/tracking.py
@@ -318,6 +322,7 @@ stages:
       - lfo/parallel.py
       - lfo/plots.py
       - lfo/robotarium.py
+      - lfo/safety.py
       - lfo/schema.py
       - lfo/serving.py
       - lfo/tracking.py

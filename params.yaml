@@ -87,8 +87,11 @@ recording:                  # MCAP episodes (data/episodes)
   scene_every: 3            # steps between two Foxglove scene updates (3 -> 10 Hz); lfo channels every step
 
 imm:                        # the IMM filter bank (label stage)
-  process_std: 0.004        # m per step: model mismatch (barriers, unicycle, wheel limits) + v(k)
-  stay_probability: 0.99    # Pi[i, i] = P(same controller next step); off-diagonal uniform
+  motion_model: safety_filtered  # nominal: x + dt sat(f_j) (the paper's); safety_filtered: sat(f_j) through
+                            # the barrier QP's pair rows (barrier: above), what the team actually runs
+  process_std: 0.004        # m per step: model mismatch (wheel and wall rows, unicycle, state error) + v(k)
+  stay_probability: 0.9     # Pi[i, i] = P(same controller next step); off-diagonal uniform (0.9 chosen
+                            # on seed 1001 for the safety-filtered models, docs/inference.md; was 0.99)
   em_iterations: 0          # Baum-Welch re-estimations of Pi before labelling (0: off)
   batch_missions: 25        # missions filtered together (sorted by length, so little padding)
 

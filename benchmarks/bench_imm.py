@@ -1,5 +1,7 @@
 """IMM throughput: lfo's batched IMM vs filterpy 2.0's IMMEstimator on the same data,
-one core, one run; then the wall time of labelling the paper's 1000 episodes.
+one core, one run, for both motion models (nominal, safety-filtered: filterpy with the
+same transition, quadprog per mode and step), and the safety-filtered bank's cost beside
+the nominal one's at the same batch.
 
     python benchmarks/bench_imm.py [--batches 25,50,100] [--steps 1500] [--filterpy-steps 600]
 """
@@ -27,19 +29,25 @@ def main():
     cfg = config.load(args.params)
     sizes = [int(b) for b in args.batches.split(",")] if args.batches else [cfg.imm.batch_missions, 50, 100]
     seq = switching_sequences(cfg, max(sizes), args.steps * cfg.robot.dt, 2.0, 0.3, workers=None)
-    model = build_model(cfg)
     n = min(args.filterpy_steps, args.steps)
-    t0 = time.perf_counter()
-    run_filterpy(model.library, model.dt, np.exp(model.log_pi), model.Q, model.R, seq.z[0, :n], seq.e_hat[0, :n])
-    fp_rate = n / (time.perf_counter() - t0)
-    print(f"{'IMM (5 modes, 10 states), one core':44s}{'episode-steps/s':>16s}{'vs filterpy':>12s}")
-    print(f"{'filterpy 2.0 IMMEstimator + EKF subclass':44s}{fp_rate:>16.0f}{1.0:>11.1f}x")
-    for B in sizes:
+    print(f"{'IMM (5 modes, 10 states), one core':52s}{'episode-steps/s':>16s}{'vs filterpy':>12s}"
+          f"{'vs nominal':>12s}")
+    nominal_rate = {}
+    for mm in ("nominal", "safety_filtered"):
+        model = build_model(config.replace(cfg, **{"imm.motion_model": mm}))
         t0 = time.perf_counter()
-        imm.imm_filter(seq.z[:B], seq.e_hat[:B], model, keep_covariance=False)
-        rate = B * args.steps / (time.perf_counter() - t0)
-        print(f"{'lfo batched IMM, batch of ' + str(B) + ' episodes':44s}{rate:>16.0f}{rate / fp_rate:>11.1f}x")
-    print("target: >= 30x filterpy per core; the label stage prints its own wall time at the paper's scale")
+        run_filterpy(model.library, model.dt, np.exp(model.log_pi), model.Q, model.R, seq.z[0, :n],
+                     seq.e_hat[0, :n], model.barrier)
+        fp_rate = n / (time.perf_counter() - t0)
+        print(f"{mm + ': filterpy 2.0 IMMEstimator + EKF subclass':52s}{fp_rate:>16.0f}{1.0:>11.1f}x")
+        for B in sizes:
+            t0 = time.perf_counter()
+            imm.imm_filter(seq.z[:B], seq.e_hat[:B], model, keep_covariance=False)
+            rate = B * args.steps / (time.perf_counter() - t0)
+            nominal_rate.setdefault(B, rate)
+            print(f"{mm + ': lfo batched IMM, batch of ' + str(B) + ' episodes':52s}{rate:>16.0f}"
+                  f"{rate / fp_rate:>11.1f}x{rate / nominal_rate[B]:>11.2f}x")
+    print("the label stage prints its own wall time and rate at the paper's scale (reports/label/timing.json)")
 
 
 if __name__ == "__main__":

@@ -239,14 +239,22 @@ class Recording:
         chk.require(self.scene_every >= 1, "scene_every", self.scene_every, "must be at least 1")
 
 
+MOTION_MODELS = ("nominal", "safety_filtered")
+
+
 @dataclass(frozen=True)
 class IMM:
+    #: what each mode model predicts the team runs: "nominal" (the paper's sat(f_j)) or
+    #: "safety_filtered" (sat(f_j) through the barrier QP's pair rows, lfo/safety.py)
+    motion_model: str
     process_std: float  #: m per step, std of q in every mode model
     stay_probability: float  #: Pi[i, i]; the rest spread uniformly
     em_iterations: int  #: Baum-Welch re-estimations of Pi before labelling (0: off)
     batch_missions: int  #: missions filtered together (fixed by params, not by workers)
 
     def _check(self, chk: "_Checker") -> None:
+        chk.require(self.motion_model in MOTION_MODELS, "motion_model", self.motion_model,
+                    f"must be one of {MOTION_MODELS}")
         chk.positive("process_std", self.process_std)
         chk.require(0.0 < self.stay_probability < 1.0, "stay_probability", self.stay_probability,
                     "must lie in (0, 1)")

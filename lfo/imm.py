@@ -4,8 +4,12 @@
 Model of mode j (one EKF per controller of the library), state x = the team's 2N
 stacked SI positions (robot-major: x0, y0, x1, y1, ...)::
 
-    x(k+1) = x(k) + dt * sat(f_j(x(k); e_hat(k))) + q,   q ~ N(0, process_std^2 I)
-    z(k)   = x(k) + r,                                   r ~ N(0, sigma_z^2 I)
+    x(k+1) = x(k) + dt * u_j(x(k); e_hat(k)) + q,   q ~ N(0, process_std^2 I)
+    z(k)   = x(k) + r,                              r ~ N(0, sigma_z^2 I)
+
+with ``u_j = sat(f_j)`` (the paper's *nominal* model) or ``u_j = filter(sat(f_j))``,
+the command after the barrier QP's pair rows (the *safety-filtered* model,
+:mod:`lfo.safety`; ``imm.motion_model`` in params.yaml chooses).
 
 Transition convention, written once: ``Pi[i, j] = P(mode_k = j | mode_{k-1} = i)``;
 rows sum to 1 (filterpy's IMMEstimator code uses the same, whatever its docstring says).
@@ -15,8 +19,8 @@ One IMM step (batched over a leading episode axis B; M modes; n = 2N):
 1. mixing, in the log domain: ``log cbar_j = logsumexp_i(log Pi_ij + log mu_i)``,
    ``omega_ij = exp(log Pi_ij + log mu_i - log cbar_j)``;
    ``x0_j = sum_i omega_ij x_i``, ``P0_j = sum_i omega_ij (P_i + (x_i - x0_j)(x_i - x0_j)^T)``;
-2. EKF prediction at the mixed mean: ``x_j^- = x0_j + dt sat(f_j(x0_j))``,
-   ``F_j = I + dt d sat(f_j)/dx (x0_j)``, ``P_j^- = F_j P0_j F_j^T + Q``;
+2. EKF prediction at the mixed mean: ``x_j^- = x0_j + dt u_j(x0_j)``,
+   ``F_j = I + dt d u_j/dx (x0_j)``, ``P_j^- = F_j P0_j F_j^T + Q``;
 3. EKF update with z (H = I): ``S = P^- + R = L L^T`` (Cholesky),
    ``log Lambda_j = -1/2 (||L^-1 y||^2 + 2 sum log diag L + n log 2 pi)``,
    ``K = P^- S^-1``, Joseph form ``P = (I - K) P^- (I - K)^T + K R K^T``, symmetrised;
@@ -40,7 +44,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import linalg
+from . import linalg, safety
+from .config import Barrier
 from .controllers import Library
 
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -94,15 +99,20 @@ class IMMModel(NamedTuple):
     log_pi: np.ndarray  # [M, M]
     Q: np.ndarray  # [n, n]
     R: np.ndarray  # [n, n]
+    #: the safety filter the mode models pass sat(f_j) through (its pair rows,
+    #: :mod:`lfo.safety`); None: the paper's nominal models
+    barrier: Barrier | None = None
 
 
-def make_model(library: Library, dt: float, pi: np.ndarray, process_std: float, sigma_z: float) -> IMMModel:
+def make_model(library: Library, dt: float, pi: np.ndarray, process_std: float, sigma_z: float,
+               barrier: Barrier | None = None) -> IMMModel:
+    """The filter bank; ``barrier`` given: safety-filtered mode models (module doc)."""
     n = 2 * library.n
     if not np.allclose(pi.sum(axis=1), 1.0):
         raise ValueError("transition matrix rows must sum to 1 (Pi[i, j] = P(j now | i before))")
     with np.errstate(divide="ignore"):
         log_pi = np.log(pi)
-    return IMMModel(library, dt, log_pi, process_std ** 2 * np.eye(n), sigma_z ** 2 * np.eye(n))
+    return IMMModel(library, dt, log_pi, process_std ** 2 * np.eye(n), sigma_z ** 2 * np.eye(n), barrier)
 
 
 def initial_state(z0: np.ndarray, model: IMMModel, mu0: np.ndarray | None = None) -> IMMState:
@@ -151,7 +161,10 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
     x0, P0 = _moments(np.swapaxes(omega, 1, 2), state.x, state.P)
     # 2. EKF predictions at the mixed means
     eye = np.eye(n)
-    u, J = lib.bank(x0.reshape(B, M, lib.n, 2), e_hat)
+    p0 = x0.reshape(B, M, lib.n, 2)
+    u, J = lib.bank(p0, e_hat)
+    if model.barrier is not None:  # what the team runs: sat(f_j) through its safety filter
+        u, J = safety.filter_with_jacobian(u, J, p0, model.barrier)[:2]
     F = eye + dt * J.reshape(B, M, n, n)
     xp = x0 + dt * u.reshape(B, M, n)
     Pp = F @ P0 @ np.swapaxes(F, -1, -2) + model.Q

@@ -37,7 +37,8 @@ def build_model(cfg: Config, sigma_z: float | None = None, pi: np.ndarray | None
     lib = Library.from_config(cfg)
     pi = imm.transition_matrix(N_CONTROLLERS, cfg.imm.stay_probability) if pi is None else pi
     return imm.make_model(lib, cfg.robot.dt, pi, cfg.imm.process_std,
-                          cfg.noise.sigma_z if sigma_z is None else sigma_z)
+                          cfg.noise.sigma_z if sigma_z is None else sigma_z,
+                          cfg.barrier if cfg.imm.motion_model == "safety_filtered" else None)
 
 
 def _pad(seqs: list[np.ndarray], fill: float) -> np.ndarray:

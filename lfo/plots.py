@@ -24,23 +24,43 @@ def _save(fig, path: str | Path) -> None:
     plt.close(fig)
 
 
-def occurrence_bars(path: str | Path, occurrences: Mapping[str, int], correct: Mapping[str, Mapping[str, int]],
-                    title: str, ylabel: str = "instants") -> None:
-    """Paper figs. 6 and 8: translucent bars = occurrences per controller, solid bars =
-    correctly inferred/imitated, one solid series per method."""
+def inference_recall(path: str | Path, reports: Mapping[str, Mapping], confusions: Sequence[str], title: str) -> None:
+    """Paper fig. 6, normalised: per-controller recall (correct / occurrences) of every
+    labelling method, each controller's share of the steps under its name (a frequent
+    controller cannot hide the others), and the row-normalised confusion matrices of
+    the methods named in ``confusions`` (rows: true controller; columns: label).
+    ``reports``: method name -> :func:`lfo.metrics.accuracy_report`."""
     names = list(CONTROLLERS)
+    occ = next(iter(reports.values()))["occurrences"]
+    total = max(sum(occ.values()), 1)
+    fig = plt.figure(figsize=(7 + 3.2 * len(confusions), 3.9))
+    grid = fig.add_gridspec(1, 1 + len(confusions), width_ratios=[7] + [3.2] * len(confusions))
+    ax = fig.add_subplot(grid[0, 0])
     x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.bar(x, [occurrences[n] for n in names], width=0.8, color="tab:blue", alpha=0.25, label="occurrences")
-    k = len(correct)
-    width = 0.8 / max(k, 1)
-    for i, (method, corr) in enumerate(correct.items()):
-        vals = [corr[n] for n in names]
-        ax.bar(x - 0.4 + width * (i + 0.5), vals, width=width * 0.9, label=f"correct: {method}")
-    ax.set_xticks(x, [PRETTY[n] for n in names])
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.legend(fontsize=8)
+    width = 0.8 / max(len(reports), 1)
+    for i, (method, rep) in enumerate(reports.items()):
+        vals = [rep["per_controller"][n] if rep["per_controller"][n] is not None else np.nan for n in names]
+        ax.bar(x - 0.4 + width * (i + 0.5), vals, width=width * 0.9, label=method)
+    ax.set_xticks(x, [f"{PRETTY[n]}\n{100 * occ[n] / total:.1f}% of steps" for n in names], fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("recall (correct / occurrences)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="lower left")
+    short = [PRETTY[n].replace("leader-follower", "LF").replace("cyclic pursuit", "CP") for n in names]
+    for c, method in enumerate(confusions):
+        C = np.asarray(reports[method]["confusion"], float)
+        R = C / np.maximum(C.sum(axis=1, keepdims=True), 1.0)
+        axc = fig.add_subplot(grid[0, 1 + c])
+        axc.imshow(R, vmin=0, vmax=1, cmap="Blues")
+        for i in range(len(names)):
+            for j in range(len(names)):
+                axc.text(j, i, f"{R[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                         color="white" if R[i, j] > 0.5 else "black")
+        axc.set_xticks(range(len(names)), short, fontsize=7, rotation=45)
+        axc.set_yticks(range(len(names)), short, fontsize=7)
+        axc.set_xlabel("label", fontsize=8)
+        axc.set_ylabel("true controller", fontsize=8)
+        axc.set_title(textwrap.fill(method, 32), fontsize=8)
     _save(fig, path)
 
 
@@ -49,7 +69,7 @@ def mode_timeline(path: str | Path, t: np.ndarray, truth: np.ndarray, estimates:
     """Paper fig. 4: the controller executed (solid) and the IMM's estimates (dashed)."""
     fig, ax = plt.subplots(figsize=(9, 3.2))
     ax.step(t, truth + 1, where="post", color="k", lw=2, label="expert (true)")
-    styles = ["--", ":", "-."]
+    styles = ["--", ":", "-.", (0, (1, 3))]
     for (name, est), ls in zip(estimates.items(), styles):
         ax.step(t, est + 1, where="post", ls=ls, lw=1.3, label=name)
     ax.set_yticks(range(1, len(CONTROLLERS) + 1), [f"{i + 1} {PRETTY[n]}" for i, n in enumerate(CONTROLLERS)])

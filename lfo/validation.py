@@ -23,7 +23,8 @@ import numpy as np
 
 from . import imm
 from . import intruders as intr
-from .config import Config
+from . import config
+from .config import MOTION_MODELS, Config
 from .controllers import N_CONTROLLERS
 from .label import METHODS, build_model
 from .metrics import accuracy_report
@@ -93,13 +94,25 @@ def _score(cfg: Config, seq: Sequences, sigma_z: float | None = None) -> tuple[d
 
 
 def validate(cfg: Config, workers: int | None = None) -> dict[str, Any]:
+    """The fig. 4 experiment: the timeline setting scored with the configured motion
+    model (``timeline``) and with each of the two (``timeline_motion_models``, the same
+    sequences), then the sweeps with the configured model."""
     v = cfg.validation
     out: dict[str, Any] = {}
     seq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, None, workers)
-    scores, lab = _score(cfg, seq)
-    out["timeline"] = {"min_sojourn_s": v.min_sojourn_s, **scores,
-                       "per_controller_smoothed": accuracy_report(seq.controller, lab.smoothed)["per_controller"]}
-    out["_timeline_arrays"] = (seq.controller[0], lab.online[0], lab.smoothed[0])
+    out["timeline_motion_models"], labels = {}, {}
+    for mm in MOTION_MODELS:
+        scores, labels[mm] = _score(config.replace(cfg, **{"imm.motion_model": mm}), seq)
+        out["timeline_motion_models"][mm] = {
+            "min_sojourn_s": v.min_sojourn_s, **scores,
+            **{f"per_controller_{m}": accuracy_report(seq.controller, getattr(labels[mm], m))["per_controller"]
+               for m in ("online", "smoothed")}}
+    mine = cfg.imm.motion_model
+    other = next(m for m in MOTION_MODELS if m != mine)
+    out["timeline"] = out["timeline_motion_models"][mine]
+    out["_timeline_arrays"] = {"truth": seq.controller[0], f"{mine}: online MAP": labels[mine].online[0],
+                               f"{mine}: smoothed": labels[mine].smoothed[0],
+                               f"{other}: online MAP": labels[other].online[0]}
     out["sweep_min_sojourn"] = []
     for s in v.sweep_min_sojourn_s:
         sq = switching_sequences(cfg, v.n_sequences, v.duration_s, s, v.switch_rate, None, workers)

@@ -4,10 +4,12 @@ import itertools
 import numpy as np
 import pytest
 
-from lfo import imm, linalg
-from lfo.controllers import Library
+from lfo import config, imm, linalg
+from lfo.controllers import LEADER_FOLLOWER, STAR, WEDGE, Library
+from lfo.expert import Expert
 from lfo.label import build_model
 from lfo.oracle import filterpy_imm, run_filterpy
+from lfo.mission import run_mission
 from lfo.validation import switching_sequences
 
 
@@ -37,19 +39,44 @@ def test_transition_convention():
         imm.transition_matrix(5, 1.0)
 
 
-def test_matches_filterpy_imm(cfg, sequences):
-    model = build_model(cfg)
+@pytest.mark.parametrize("motion_model", ["nominal", "safety_filtered"])
+def test_matches_filterpy_imm(cfg, sequences, motion_model):
+    model = build_model(config.replace(cfg, **{"imm.motion_model": motion_model}))
+    assert (model.barrier is None) == (motion_model == "nominal")
     pi = np.exp(model.log_pi)
     res = imm.imm_filter(sequences.z, sequences.e_hat, model)
     for b in range(sequences.z.shape[0]):
-        mu_f, x_f = run_filterpy(model.library, model.dt, pi, model.Q, model.R, sequences.z[b], sequences.e_hat[b])
-        np.testing.assert_allclose(res.mu[b], mu_f, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(res.x_hat[b], x_f, rtol=0, atol=1e-9)
+        mu_f, x_f = run_filterpy(model.library, model.dt, pi, model.Q, model.R, sequences.z[b], sequences.e_hat[b],
+                                 model.barrier)
+        np.testing.assert_allclose(res.mu[b], mu_f, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(res.x_hat[b], x_f, rtol=0, atol=1e-10)
     # and the filter is informative: over twice the 0.2 of guessing among five controllers
     # (12 s of switching every ~3 s; star, wedge and leader-follower, compact at the
-    # default formation sizes, are often confused: 0.51 measured)
+    # default formation sizes, are often confused by the nominal models: 0.51 measured)
     lab = imm.label_sequence(sequences.z, sequences.e_hat, model)
     assert (lab.online == sequences.controller).mean() > 0.4
+
+
+def test_safety_filtered_matches_filterpy_on_a_real_mission(cfg):
+    """A demonstration mission (the expert, lfo's simulator, barrier active on most star,
+    wedge and leader-follower steps): filterpy with the same safety-filtered transition
+    (quadprog, the KKT Jacobian of lfo.oracle) gives lfo's mu and x_hat to 1e-10, and
+    the safety-filtered models recognise the controllers better than the nominal ones."""
+    short = config.replace(cfg, **{"mission.max_steps": 900})
+    rec = run_mission(short, 6, Expert(short))
+    used = np.bincount(rec.controller, minlength=5)
+    assert (used[[LEADER_FOLLOWER, WEDGE, STAR]] > 40).all() and rec.barrier_intervened.mean() > 0.3
+    z, e = rec.z.reshape(1, len(rec.z), -1), rec.e_hat[None]
+    model = build_model(cfg)
+    assert model.barrier is not None  # the default
+    res = imm.imm_filter(z, e, model)
+    mu_f, x_f = run_filterpy(model.library, model.dt, np.exp(model.log_pi), model.Q, model.R, z[0], e[0],
+                             model.barrier)
+    np.testing.assert_allclose(res.mu[0], mu_f, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(res.x_hat[0], x_f, rtol=0, atol=1e-10)
+    filtered = imm.label_sequence(z, e, model).smoothed[0]
+    nominal = imm.label_sequence(z, e, model._replace(barrier=None)).smoothed[0]
+    assert (filtered == rec.controller).mean() > (nominal == rec.controller).mean() + 0.1
 
 
 def test_underflow_keeps_the_ranking(cfg, sequences):

@@ -34,6 +34,10 @@ def test_equal_settings_of_a_sweep_give_equal_scores(cfg):
                                    "validation.min_sojourn_s": 0.5, "validation.sweep_min_sojourn_s": [0.5, 0.5],
                                    "validation.sweep_sigma_z": [cfg.noise.sigma_z, cfg.noise.sigma_z]})
     res = validate(small, workers=1)
-    tl = {k: v for k, v in res["timeline"].items() if k not in ("min_sojourn_s", "per_controller_smoothed")}
+    tl = {k: v for k, v in res["timeline"].items() if k != "min_sojourn_s" and not k.startswith("per_controller")}
     for row in res["sweep_min_sojourn"] + res["sweep_sigma_z"]:
         assert {k: row[k] for k in tl} == tl
+    # the timeline setting is scored with both motion models, on the same sequences
+    both = res["timeline_motion_models"]
+    assert set(both) == {"nominal", "safety_filtered"} and both[cfg.imm.motion_model] == res["timeline"]
+    assert both["nominal"]["online"] != both["safety_filtered"]["online"]

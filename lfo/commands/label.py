@@ -45,18 +45,20 @@ def run(args) -> int:
             metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64))
         if cfg.imm.em_iterations:
             metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
-        # DVC's metrics file holds the headline numbers (README table); per-controller
-        # recall, counts and confusion matrices go to detail.json beside it
+        # DVC's metrics file holds the headline numbers (README table: pooled, balanced and
+        # per-controller recall of every method); counts and confusion matrices go to
+        # detail.json beside it
         write_json(args.metrics, pick(metrics, ["steps", "missions", *(f"{m}.{k}" for m in METHODS
-                                                                        for k in ("accuracy", "balanced_accuracy"))]))
+                                                                        for k in ("accuracy", "balanced_accuracy", "per_controller"))]))
         write_json(detail_path(args.metrics), metrics)
         timing = {"wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
         write_timing(Path(args.metrics).with_name("timing.json"), timing)
-        plots.occurrence_bars(args.figure, metrics["online"]["occurrences"],
-                              {f"{METHOD_NAMES[m]}: {metrics[m]['accuracy']:.3f} pooled, "
-                               f"{metrics[m]['balanced_accuracy']:.3f} balanced": metrics[m]["correct"]
-                               for m in METHODS},
-                              f"Inference per controller, {len(obs.missions)} demonstration missions (paper fig. 6)")
+        plots.inference_recall(args.figure, {f"{METHOD_NAMES[m]}: {metrics[m]['balanced_accuracy']:.3f} balanced, "
+                                             f"{metrics[m]['accuracy']:.3f} pooled": metrics[m] for m in METHODS},
+                               [f"{METHOD_NAMES[m]}: {metrics[m]['balanced_accuracy']:.3f} balanced, "
+                                f"{metrics[m]['accuracy']:.3f} pooled" for m in ("online", "smoothed")],
+                               f"Inference per controller, {len(obs.missions)} demonstration missions, "
+                               f"{cfg.imm.motion_model.replace('_', '-')} models (paper fig. 6)")
         lab0 = first[0]
         window = slice(0, min(len(lab0.episode), int(120 / cfg.robot.dt)))
         t = np.arange(len(lab0.episode))[window] * cfg.robot.dt

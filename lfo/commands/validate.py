@@ -20,15 +20,17 @@ def run(args) -> int:
     with stage_run("validate", params, args.params) as tracker:
         t0 = time.perf_counter()
         res = validate(cfg, workers(args))
-        truth, online, smoothed = res.pop("_timeline_arrays")
+        series = res.pop("_timeline_arrays")
+        truth = series.pop("truth")
         seconds = time.perf_counter() - t0
         write_json(f"{args.out}/metrics.json", res)
         write_timing(f"{args.out}/timing.json", {"wall_seconds": seconds})
         t = np.arange(len(truth)) * cfg.robot.dt
-        plots.mode_timeline(f"{args.out}/timeline.png", t, truth, {METHOD_NAMES["online"]: online,
-                                                                   METHOD_NAMES["smoothed"]: smoothed},
+        tm = res["timeline_motion_models"]
+        plots.mode_timeline(f"{args.out}/timeline.png", t, truth, series,
                             f"IMM validation: random switching, minimum sojourn {cfg.validation.min_sojourn_s} s "
-                            "(paper fig. 4)")
+                            "(paper fig. 4); online / smoothed over all sequences: "
+                            + ", ".join(f"{m} {tm[m]['online']:.3f} / {tm[m]['smoothed']:.3f}" for m in tm))
         n = cfg.validation.n_sequences
         each = f"{n} sequences x {cfg.validation.duration_s:g} s, the same in every setting; bars: +-1 s.e."
         so = res["sweep_min_sojourn"]
@@ -41,7 +43,7 @@ def run(args) -> int:
                          {METHOD_NAMES[m]: [r[m] for r in sz] for m in METHODS}, "observation noise sigma_z [m]",
                          f"Accuracy vs observation noise\n({each})", logx=True,
                          errors={METHOD_NAMES[m]: [r[f"{m}_sem"] for r in sz] for m in METHODS})
-        tracker.log_metrics({"timeline": res["timeline"], "wall_seconds": seconds})
+        tracker.log_metrics({"timeline": res["timeline"], "timeline_motion_models": tm, "wall_seconds": seconds})
         for name in ("metrics.json", "timeline.png", "sweep_min_sojourn.png", "sweep_sigma_z.png"):
             tracker.log_artifact(f"{args.out}/{name}")
     tl = res["timeline"]
