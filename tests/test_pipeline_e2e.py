@@ -93,22 +93,28 @@ def test_every_output_and_metric_exists(repo):
 
 
 def test_metrics_files_hold_the_headline_and_detail_files_the_rest(repo):
-    """DVC's metrics stay readable (the per-controller detail is in */detail.json);
-    the README table's key paths are all in the metrics files."""
+    """DVC's metrics stay readable (the per-controller detail is in */detail.json, except
+    the inference recall per controller of every labelling method: a headline number since
+    the safety-filtered models, 20 columns); the README table's key paths are all in the
+    metrics files."""
     dst, env, _ = repo
     from lfo.tracking import flatten
     shown = json.loads(_run(["dvc", "metrics", "show", "--json"], dst, env).strip().splitlines()[-1])
     (workspace,) = shown.values()
     columns = {k for d in workspace["data"].values() for k in flatten(d.get("data", {}))}
-    assert len(columns) <= 120, len(columns)  # `dvc metrics show` columns: 107 here, 228 before
+    assert len(columns) <= 160, len(columns)  # `dvc metrics show` columns: 153 here, 228 before
     moved = {k for f, d in workspace["data"].items() if f.startswith(("reports/label", "reports/train",
                                                                        "reports/evaluate"))
              for k in flatten(d.get("data", {}))}
     assert not [c for c in moved if any(w in c for w in ("per_controller", "confusion", "occurrences",
-                                                           "per_mission", "history", ".imitation."))]
+                                                           "per_mission", "history", ".imitation."))
+                and not c.startswith(tuple(f"{m}.per_controller." for m in ("online", "lagged", "smoothed",
+                                                                            "viterbi")))]
     label = json.loads((dst / "reports/label/metrics.json").read_text())
     assert set(label) == {"steps", "missions", "online", "lagged", "smoothed", "viterbi"}
-    assert all(set(label[m]) == {"accuracy", "balanced_accuracy"} for m in ("online", "lagged", "smoothed", "viterbi"))
+    for m in ("online", "lagged", "smoothed", "viterbi"):
+        assert set(label[m]) == {"accuracy", "balanced_accuracy", "per_controller"}
+        assert set(label[m]["per_controller"]) == {"cyclic_pursuit", "leader_follower", "circle", "wedge", "star"}
     detail = json.loads((dst / "reports/label/detail.json").read_text())
     assert detail["online"]["accuracy"] == label["online"]["accuracy"] and "confusion" in detail["online"]
     for v in ("gt", "imm", "imm_smoothed"):
@@ -150,7 +156,7 @@ def test_mlflow_holds_a_run_per_stage(repo):
         assert r.data.metrics, stage
         assert r.data.tags["git_commit"] != "unknown"
     assert "mission_performance" in " ".join(by_stage["evaluate"].data.metrics)
-    assert by_stage["label"].data.params["imm.stay_probability"] == "0.99"
+    assert by_stage["label"].data.params["imm.stay_probability"] == "0.9"
     models = client.search_logged_models([exp.experiment_id])
     assert sorted(m.name for m in models) == ["phi_gt", "phi_imm", "phi_imm_smoothed"]
     # runs named by stage and experiment (here the commit); list params filterable
