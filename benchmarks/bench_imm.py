@@ -30,7 +30,7 @@ def main():
     sizes = [int(b) for b in args.batches.split(",")] if args.batches else [cfg.imm.batch_missions, 50, 100]
     seq = switching_sequences(cfg, max(sizes), args.steps * cfg.robot.dt, 2.0, 0.3, workers=None)
     n = min(args.filterpy_steps, args.steps)
-    print(f"{'IMM (5 modes, 10 states), one core':52s}{'episode-steps/s':>16s}{'vs filterpy':>12s}"
+    print(f"{'IMM (5 modes, 10 states), one core':60s}{'episode-steps/s':>16s}{'vs filterpy':>12s}"
           f"{'vs nominal':>12s}")
     nominal_rate = {}
     for mm in ("nominal", "safety_filtered"):
@@ -39,13 +39,13 @@ def main():
         run_filterpy(model.library, model.dt, np.exp(model.log_pi), model.Q, model.R, seq.z[0, :n],
                      seq.e_hat[0, :n], model.barrier)
         fp_rate = n / (time.perf_counter() - t0)
-        print(f"{mm + ': filterpy 2.0 IMMEstimator + EKF subclass':52s}{fp_rate:>16.0f}{1.0:>11.1f}x")
+        print(f"{mm + ': filterpy 2.0 IMMEstimator + EKF subclass':60s}{fp_rate:>16.0f}{1.0:>11.1f}x")
         for B in sizes:
             t0 = time.perf_counter()
             imm.imm_filter(seq.z[:B], seq.e_hat[:B], model, keep_covariance=False)
             rate = B * args.steps / (time.perf_counter() - t0)
             nominal_rate.setdefault(B, rate)
-            print(f"{mm + ': lfo batched IMM, batch of ' + str(B) + ' episodes':52s}{rate:>16.0f}"
+            print(f"{mm + ': lfo batched IMM, batch of ' + str(B) + ' episodes':60s}{rate:>16.0f}"
                   f"{rate / fp_rate:>11.1f}x{rate / nominal_rate[B]:>11.2f}x")
     print("the label stage prints its own wall time and rate at the paper's scale (reports/label/timing.json)")
 
