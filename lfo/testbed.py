@@ -484,7 +484,7 @@ def check(folder: str | Path, run_dir: str | Path | None = None, python: str = s
 # ----------------------------------------------------------------------- compare
 def compare(cfg: Config, missions: int, episodes: int, models: str | Path, work: str | Path,
             progress: bool = True) -> dict[str, Any]:
-    """Item 4 of the README's "On the Robotarium": K expert demonstration missions run in
+    """Item 4 of docs/robotarium.md: K expert demonstration missions run in
     rps (exported, checked, imported) and the same K in lfo; both extracted and labelled
     by the same IMM (inference accuracy, pooled and balanced); Phi_IMM on K evaluation
     missions in rps and in lfo (thwart rate).  Params: ``cfg`` with
