@@ -75,12 +75,19 @@ class IMMState(NamedTuple):
     log_mu: np.ndarray  # [B, M] log mode probabilities
 
 
+#: what the safety filter did in one mode's prediction (IMMStep.filter_status)
+FILTER_UNTOUCHED, FILTER_SOLVED, FILTER_INFEASIBLE, FILTER_NOT_CONVERGED = -1, 0, 1, 2
+
+
 class IMMStep(NamedTuple):
     state: IMMState
     log_cbar: np.ndarray  # [B, M] predicted log mode probabilities (after mixing)
     log_lik: np.ndarray  # [B, M] per-mode measurement log-likelihoods (0 for a missing frame)
     x_hat: np.ndarray  # [B, n] combined estimate
     P_hat: np.ndarray  # [B, n, n]
+    #: [B, M] int8: FILTER_UNTOUCHED (nominal command safe, or nominal models), else the
+    #: status of the QP solved (lfo.safety: SOLVED, INFEASIBLE, NOT_CONVERGED)
+    filter_status: np.ndarray
 
 
 class IMMResult(NamedTuple):
@@ -91,6 +98,9 @@ class IMMResult(NamedTuple):
     log_cbar: np.ndarray  # [B, T, M] predicted log mode probabilities at step k
     x_hat: np.ndarray  # [B, T, n]
     P_hat: np.ndarray  # [B, T, n, n]
+    #: [B, T, 3] int8: per step into k, how many modes' safety filter solved its QP,
+    #: found it infeasible, did not converge (row 0: zeros)
+    filter_counts: np.ndarray
 
 
 class IMMModel(NamedTuple):
@@ -164,7 +174,11 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
     p0 = x0.reshape(B, M, lib.n, 2)
     u, J = lib.bank(p0, e_hat)
     if model.barrier is not None:  # what the team runs: sat(f_j) through its safety filter
-        u, J = safety.filter_with_jacobian(u, J, p0, model.barrier)[:2]
+        filt = safety.filter_with_jacobian(u, J, p0, model.barrier)
+        u, J = filt.u, filt.J
+        filter_status = np.where(filt.intervened, filt.status, FILTER_UNTOUCHED).astype(np.int8)
+    else:
+        filter_status = np.full((B, M), FILTER_UNTOUCHED, np.int8)
     F = eye + dt * J.reshape(B, M, n, n)
     xp = x0 + dt * u.reshape(B, M, n)
     Pp = F @ P0 @ np.swapaxes(F, -1, -2) + model.Q
@@ -200,7 +214,7 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
         x_hat, P_hat = x_hat[:, 0], P_hat[:, 0]
     else:  # the combined mean only (P_hat left empty)
         x_hat, P_hat = np.einsum("bj,bjn->bn", mu, x_new), np.empty((B, 0, 0))
-    return IMMStep(IMMState(x_new, P_new, log_mu), log_cbar, log_lik, x_hat, P_hat)
+    return IMMStep(IMMState(x_new, P_new, log_mu), log_cbar, log_lik, x_hat, P_hat, filter_status)
 
 
 def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarray | None = None,
@@ -217,6 +231,7 @@ def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarra
     log_cbar = np.empty((B, T, M))
     x_hat = np.empty((B, T, n))
     P_hat = np.empty((B, T, n, n)) if keep_covariance else np.empty((B, 0, n, n))
+    counts = np.zeros((B, T, 3), np.int8)
     mu[:, 0] = np.exp(state.log_mu)
     log_cbar[:, 0] = state.log_mu
     x_hat[:, 0] = z[:, 0]
@@ -231,7 +246,9 @@ def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarra
         x_hat[:, k] = step.x_hat
         if keep_covariance:
             P_hat[:, k] = step.P_hat
-    return IMMResult(mu, log_lik, log_cbar, x_hat, P_hat)
+        for c, code in enumerate((FILTER_SOLVED, FILTER_INFEASIBLE, FILTER_NOT_CONVERGED)):
+            counts[:, k, c] = (step.filter_status == code).sum(-1)
+    return IMMResult(mu, log_lik, log_cbar, x_hat, P_hat, counts)
 
 
 # --------------------------------------------------------------------------- smoothing
@@ -319,6 +336,9 @@ class Labels(NamedTuple):
     viterbi: np.ndarray  # [B, T]
     x_hat: np.ndarray  # [B, T, n] filtered estimate of x(k)
     log_pi: np.ndarray  # [M, M] the transition matrix used (EM-estimated if asked)
+    #: [B, 3] over each sequence's valid steps (final pass): mode predictions whose safety
+    #: filter solved a QP, found it infeasible (safe stop predicted), did not converge
+    filter_counts: np.ndarray
 
 
 def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterations: int = 0,
@@ -344,5 +364,7 @@ def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterati
     emis = res.log_lik[:, 1:]  # emission of controller(k) = likelihood of z(k+1)
     post = forward_backward(emis, model.log_pi, log_prior)
     online, lagged = res.mu[:, :T], res.mu[:, 1:]
+    # the prediction into step k + 1 is controller(k)'s: counted for the valid k
+    counts = (res.filter_counts[:, 1:].astype(np.int64) * mask[..., None]).sum(axis=1)
     return Labels(online, lagged, post.smoothed, online.argmax(-1), lagged.argmax(-1), post.smoothed.argmax(-1),
-                  viterbi(emis, model.log_pi, log_prior), res.x_hat[:, :T], model.log_pi)
+                  viterbi(emis, model.log_pi, log_prior), res.x_hat[:, :T], model.log_pi, counts)

@@ -31,6 +31,7 @@ class MissionLabels(NamedTuple):
     mu_smoothed: np.ndarray  # [time, mode]
     labels: dict  # method -> [time] int8
     x_hat: np.ndarray  # [time, robot, 2]
+    filter_counts: np.ndarray  # [3] mode predictions whose safety filter solved a QP / was infeasible / did not converge
 
 
 def build_model(cfg: Config, sigma_z: float | None = None, pi: np.ndarray | None = None) -> imm.IMMModel:
@@ -65,7 +66,7 @@ def label_batch(batch: list[MissionObservations], cfg: Config) -> tuple[list[Mis
         out.append(MissionLabels(
             o.mission, o.episode, lab.mu_online[b, :T], lab.mu_lagged[b, :T], lab.mu_smoothed[b, :T],
             {m: getattr(lab, m)[b, :T].astype(np.int8) for m in METHODS},
-            lab.x_hat[b, :T].reshape(T, cfg.team.n_robots, 2)))
+            lab.x_hat[b, :T].reshape(T, cfg.team.n_robots, 2), lab.filter_counts[b]))
     return out, np.exp(lab.log_pi)
 
 

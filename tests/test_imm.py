@@ -201,3 +201,22 @@ def test_em_recovers_a_sticky_transition_matrix():
     for _ in range(30):
         log_pi = np.log(imm.em_transition(log_lik[None], log_pi, np.full(M, -np.log(M))))
     np.testing.assert_allclose(np.exp(log_pi), true_pi, atol=0.02)
+
+
+def test_safety_filter_events_are_counted(cfg, sequences):
+    """Every mode prediction whose safety filter solved a QP is counted (and infeasible or
+    unconverged ones apart); the nominal models count nothing."""
+    model = build_model(cfg)
+    res = imm.imm_filter(sequences.z, sequences.e_hat, model, keep_covariance=False)
+    assert (res.filter_counts[:, 0] == 0).all() and res.filter_counts[..., 0].sum() > 100
+    assert res.filter_counts[..., 1:].sum() == 0  # distinct robots: always feasible, always converged
+    # labels count the predictions out of every valid step k: those into 1..T-1 and the one
+    # into the frame label_sequence appends (controller(T-1)'s), at most one per mode
+    lab = imm.label_sequence(sequences.z, sequences.e_hat, model)
+    extra = lab.filter_counts - res.filter_counts[:, 1:].sum(axis=1)
+    assert ((extra >= 0) & (extra <= 5)).all()
+    short = imm.label_sequence(sequences.z, sequences.e_hat, model, lengths=np.array([100, 50]))
+    within = imm.imm_filter(sequences.z[:, :101], sequences.e_hat[:, :101], model, keep_covariance=False)
+    np.testing.assert_array_equal(short.filter_counts[0], within.filter_counts[0, 1:101].sum(axis=0))
+    nominal = imm.imm_filter(sequences.z, sequences.e_hat, model._replace(barrier=None), keep_covariance=False)
+    assert nominal.filter_counts.sum() == 0

@@ -1,6 +1,7 @@
 """`lfo label` (DVC stage label): the IMM filter bank labels every step."""
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -15,6 +16,7 @@ def run(args) -> int:
     from ..io.reports import detail_path, pick, write_json, write_timing
     from ..io.tables import ObservationReader, read_truth_column, write_labels
     from ..label import METHOD_NAMES, METHODS, label_missions
+    from ..controllers import CONTROLLERS
     from ..metrics import accuracy_report
     from ..tracking import stage_run
     cfg = config.load(args.params)
@@ -25,10 +27,12 @@ def run(args) -> int:
         truth = read_truth_column(args.truth, "controller", obs.lengths)
         pred: dict[str, list[np.ndarray]] = {m: [] for m in METHODS}
         true, pis, first = [], [], []
+        filter_counts = np.zeros(3, np.int64)
 
         def stream():  # write each mission as it comes; keep only its labels for scoring
             for lab, pi in label_missions(cfg, obs, workers(args)):
                 true.append(truth[lab.mission])
+                filter_counts[:] += lab.filter_counts
                 for m in METHODS:
                     pred[m].append(lab.labels[m])
                 if not first:
@@ -45,6 +49,15 @@ def run(args) -> int:
             metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64))
         if cfg.imm.em_iterations:
             metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
+        # what the safety filter of the mode models did (never silently: counted, and said)
+        metrics["safety_filter"] = {"motion_model": cfg.imm.motion_model,
+                                    "mode_predictions": int(len(true)) * len(CONTROLLERS),
+                                    **dict(zip(("qp_solved", "infeasible", "not_converged"),
+                                               map(int, filter_counts)))}
+        if filter_counts[1:].any():
+            print(f"label: warning: the mode models' safety filter was infeasible {filter_counts[1]} and did not "
+                  f"converge {filter_counts[2]} times (those predictions: the safe stop / the last iterate); "
+                  f"see {detail_path(args.metrics)}", file=sys.stderr)
         # DVC's metrics file holds the headline numbers (README table: pooled, balanced and
         # per-controller recall of every method); counts and confusion matrices go to
         # detail.json beside it
