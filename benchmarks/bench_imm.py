@@ -8,14 +8,18 @@ the nominal one's at the same batch.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from lfo import config, imm
 from lfo.label import build_model
-from lfo.oracle import run_filterpy
 from lfo.validation import switching_sequences
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.oracle
+from tests.oracle import run_filterpy  # noqa: E402
 
 
 def main():

@@ -8,7 +8,7 @@ from lfo import config, imm, linalg
 from lfo.controllers import LEADER_FOLLOWER, STAR, WEDGE, Library
 from lfo.expert import Expert
 from lfo.label import build_model
-from lfo.oracle import filterpy_imm, run_filterpy
+from tests.oracle import filterpy_imm, run_filterpy
 from lfo.mission import run_mission
 from lfo.validation import switching_sequences
 
@@ -60,7 +60,7 @@ def test_matches_filterpy_imm(cfg, sequences, motion_model):
 def test_safety_filtered_matches_filterpy_on_a_real_mission(cfg):
     """A demonstration mission (the expert, lfo's simulator, barrier active on most star,
     wedge and leader-follower steps): filterpy with the same safety-filtered transition
-    (quadprog, the KKT Jacobian of lfo.oracle) gives lfo's mu and x_hat to 1e-10, and
+    (quadprog, the KKT Jacobian of tests/oracle.py) gives lfo's mu and x_hat to 1e-10, and
     the safety-filtered models recognise the controllers better than the nominal ones."""
     short = config.replace(cfg, **{"mission.max_steps": 900})
     rec = run_mission(short, 6, Expert(short))

@@ -11,9 +11,9 @@ import numpy as np
 import quadprog
 from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator
 
-from .config import Arena, Barrier, Robot
-from .controllers import Library
-from .robotarium import barrier_constraints
+from lfo.config import Arena, Barrier, Robot
+from lfo.controllers import Library
+from lfo.robotarium import barrier_constraints
 
 
 def safety_filtered(u0: np.ndarray, J0: np.ndarray, p: np.ndarray, barrier: Barrier) -> tuple[np.ndarray, np.ndarray]:
