@@ -50,7 +50,7 @@ intruders:
   attack_rate: 0.035        # 1/s, Poisson rate of attack initiations (needs a loitering intruder);
                             # lower: longer quiet spells (held chasers drift out) but smaller shares
 
-controllers:                # the library L (DESIGN.md section 3); gains in SI units
+controllers:                # the library L (docs/design.md section 3); gains in SI units
   si_speed_max: 0.2         # m/s, sat(): each robot's SI velocity norm is clipped to this
   formation_gain: 4.0       # 1/(m^2 s), distance-based formation term
   goal_gain: 1.0            # 1/s, leader (or centroid) to goal

@@ -1,4 +1,4 @@
-"""The controller library L (paper section III-B, DESIGN.md section 3).
+"""The controller library L (paper section III-B, docs/design.md section 3).
 
 Each controller j maps the team's SI points ``p [..., robot, 2]`` and the observed
 intruder positions ``e [..., intruder, 2]`` to single-integrator velocities

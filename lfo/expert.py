@@ -1,4 +1,4 @@
-"""The expert policy F(x, e_hat) -> controller index (paper section V-A-2, DESIGN.md section 4).
+"""The expert policy F(x, e_hat) -> controller index (paper section V-A-2, docs/design.md section 4).
 
 With d_m = ||e_hat_m - c_B|` (c_B = origin):
 

@@ -1,5 +1,5 @@
 """Inferring the expert's controller: a batched Interacting Multiple Model filter bank
-(paper section III, DESIGN.md section 6), and offline smoothing beyond the paper.
+(paper section III, docs/design.md section 6), and offline smoothing beyond the paper.
 
 Model of mode j (one EKF per controller of the library), state x = the team's 2N
 stacked SI positions (robot-major: x0, y0, x1, y1, ...)::

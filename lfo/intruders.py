@@ -1,4 +1,4 @@
-"""Intruders: the environment e(k) (paper section V-A-1, DESIGN.md section 2).
+"""Intruders: the environment e(k) (paper section V-A-1, docs/design.md section 2).
 
 Each intruder is a point agent in one of three modes:
 

@@ -13,7 +13,7 @@ nominal u = sat(f_j(p; e_act)), barrier QP, SI -> unicycle, wheel saturation, Eu
 step, process noise v(k); then the intruders move and attack outcomes are logged;
 then attack initiations.
 
-Two noisy views of the intruders (DESIGN.md section 5):
+Two noisy views of the intruders (docs/design.md section 5):
 
 * ``e_act(k) = e(k) + w_e``: the *acting* team's own view, what its policy and its
   controllers' goal rules act on (the expert in demonstrations, the policy under
@@ -117,7 +117,7 @@ class Observation(NamedTuple):
 
 def observe(state: intr.IntruderState, p: np.ndarray, rs: dict[str, np.random.Generator], cfg: Config,
             own_view: bool) -> Observation:
-    """The observation model of one step (DESIGN.md section 5): sigma_e on the intruders
+    """The observation model of one step (docs/design.md section 5): sigma_e on the intruders
     (a second independent draw for the imitator if ``own_view``), sigma_z on the team's
     SI points ``p``, and the whole step dropped with probability dropout_rate."""
     nz = cfg.noise

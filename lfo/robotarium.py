@@ -1,5 +1,5 @@
 """Robotarium-faithful robot model: unicycle kinematics, wheel limits, SI->unicycle
-map and barrier certificates (DESIGN.md section 2).
+map and barrier certificates (docs/design.md section 2).
 
 Conventions (axis glossary in :mod:`lfo`): ``pose`` is ``[..., robot, 3]`` with
 ``(x, y, theta)``; SI points and velocities are ``[..., robot, 2]``.  Every function
