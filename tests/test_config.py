@@ -32,6 +32,8 @@ def test_defaults_load(cfg):
     (lambda d: d["noise"].__setitem__("sigma_z", "small"), "noise.sigma_z", "'small'"),
     (lambda d: d["intruders"].__setitem__("n_intruders", True), "intruders.n_intruders", "True"),
     (lambda d: d["barrier"].__setitem__("wall_margin", 0.05), "barrier.wall_margin", "0.05"),
+    (lambda d: d["imm"].__setitem__("motion_model", "safety_filterd"), "imm.motion_model", "'safety_filterd'"),
+    (lambda d: d["imm"].__setitem__("motion_model", None), "imm.motion_model", None),
 ])
 def test_bad_params_are_named(mutate, key, value):
     raw = copy.deepcopy(_raw())

@@ -37,7 +37,16 @@ def test_equal_settings_of_a_sweep_give_equal_scores(cfg):
     tl = {k: v for k, v in res["timeline"].items() if k != "min_sojourn_s" and not k.startswith("per_controller")}
     for row in res["sweep_min_sojourn"] + res["sweep_sigma_z"]:
         assert {k: row[k] for k in tl} == tl
-    # the timeline setting is scored with both motion models, on the same sequences
+    # the timeline setting is scored with both motion models, on the same sequences: each
+    # score is what that model's IMM gives on the sequences (computed here independently)
     both = res["timeline_motion_models"]
-    assert set(both) == {"nominal", "safety_filtered"} and both[cfg.imm.motion_model] == res["timeline"]
+    assert set(both) == {"nominal", "safety_filtered"}
+    from lfo import imm
+    from lfo.label import build_model
+    seq = switching_sequences(small, 2, 3.0, 0.5, small.validation.switch_rate)
+    for mm, scores in both.items():
+        lab = imm.label_sequence(seq.z, seq.e_hat, build_model(config.replace(small, **{"imm.motion_model": mm})))
+        assert scores["online"] == (lab.online == seq.controller).mean()
+        assert scores["smoothed"] == (lab.smoothed == seq.controller).mean()
+    assert res["timeline"]["online"] == both[cfg.imm.motion_model]["online"]
     assert both["nominal"]["online"] != both["safety_filtered"]["online"]
