@@ -124,6 +124,7 @@ stages:
       - lfo/tracking.py
     params:
       - robot
+      - barrier
       - team
       - intruders
       - controllers

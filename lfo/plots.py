@@ -45,7 +45,7 @@ def inference_recall(path: str | Path, reports: Mapping[str, Mapping], confusion
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("recall (correct / occurrences)")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)  # below: no bar hidden
     short = [PRETTY[n].replace("leader-follower", "LF").replace("cyclic pursuit", "CP") for n in names]
     for c, method in enumerate(confusions):
         C = np.asarray(reports[method]["confusion"], float)

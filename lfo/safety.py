@@ -22,6 +22,8 @@ set.  With the identity Hessian the step for an added constraint p and active se
 a full step ``t1 = (a_p.u - b_p) / z.a_p`` if z != 0, a partial step ``t2 = min lambda_i / r_i``
 over r_i > 0 that drops that row; exact in finitely many steps.  Problems whose nominal
 command already satisfies every row are not touched (their solution is the nominal).
+Infeasible pair rows need coincident points (for distinct points, u_i = c p_i with c large
+enough satisfies every row); every result is verified against every row.
 Tested against quadprog on the same problems (tests/test_safety.py).
 
 Jacobian on the solver's final active set W (implicit function theorem on the KKT
@@ -103,7 +105,7 @@ def _violation(A: np.ndarray, u: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
-            max_iterations: int | None = None) -> Projection:
+            max_iterations: int | None = None, verify_tol: float = 1e-9) -> Projection:
     """Exact solution of ``min ||u - u0||^2 s.t. A u <= b`` for K problems at once
     (u0 [K, n], A [K, m, n], b [K, m]), by the dual active-set method of the module doc.
 
@@ -111,7 +113,8 @@ def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
     (in that scale) is added next, so the result is a function of the problem alone,
     whatever else is in the batch.  An infeasible problem (a violated row dependent on
     active rows none of which can be dropped) gets status INFEASIBLE and u = 0; one
-    that has not finished after ``max_iterations`` (default 4 m + 8) NOT_CONVERGED.
+    that has not finished after ``max_iterations`` (default 4 m + 8), or whose result
+    breaks a row by more than ``verify_tol`` (scaled as above), NOT_CONVERGED.
     The unfinished problems are kept compacted, so a step costs what they need."""
     K, m, n = A.shape
     max_iterations = 4 * m + 8 if max_iterations is None else max_iterations
@@ -132,8 +135,10 @@ def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
         keep = ~finished
         idx, Al, bl, u, lam, W, pending, scale = (a[keep] for a in (idx, Al, bl, u, lam, W, pending, scale))
 
-    for it in range(1, max_iterations + 1):
-        fresh = pending < 0  # pick the most violated row, or the problem is solved
+    def select():
+        """Rows being added for the problems with none; the ones with no violated row are solved."""
+        nonlocal pending
+        fresh = pending < 0
         if fresh.any():
             s = np.where(W, -np.inf, (np.einsum("kmn,kn->km", Al, u) - bl) / scale)
             worst = s.argmax(-1)
@@ -141,6 +146,9 @@ def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
             pending = np.where(fresh & over, worst, pending)
             if (fresh & ~over).any():
                 settle(fresh & ~over)
+
+    for it in range(1, max_iterations + 1):
+        select()
         L = len(idx)
         if L == 0:
             break
@@ -172,7 +180,14 @@ def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
         if bad.any():
             settle(bad, INFEASIBLE)
     else:
+        select()  # a problem finished by the last allowed step is solved, not unconverged
         settle(np.ones(len(idx), bool), NOT_CONVERGED)
+    # every solution checked against every row (the active ones too): a result that breaks
+    # one beyond verify_tol (scaled), e.g. for points all but coincident, is not SOLVED
+    solved = np.flatnonzero(status == SOLVED)
+    if solved.size:
+        worst = ((np.einsum("kmn,kn->km", A[solved], out_u[solved]) - b[solved]) / (1.0 + np.abs(b[solved]))).max(-1)
+        status[solved[worst > verify_tol]] = NOT_CONVERGED
     out_lam = np.where(out_active, np.maximum(out_lam, 0.0), 0.0)
     return Projection(out_u, out_lam, out_active, status, it)
 

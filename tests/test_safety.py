@@ -109,3 +109,30 @@ def test_jacobian_matches_finite_differences(cfg, j):
         assert np.abs(J[j] - J0).max() > 1e-3
         checked += 1
     assert checked >= 10
+
+
+def test_a_problem_finished_by_the_last_allowed_step_is_solved(cfg):
+    rng = np.random.default_rng(5)
+    p, u0 = _teams(rng, 40)
+    rows = safety.pair_rows(p, cfg.barrier)
+    hard = int(np.argmax(safety.project(u0.reshape(40, 10), rows.A, rows.b).active.sum(-1)))
+    one = (u0[hard:hard + 1].reshape(1, 10), rows.A[hard:hard + 1], rows.b[hard:hard + 1])
+    free = safety.project(*one)
+    steps = free.iterations - 1  # the last iteration only found nothing left to add
+    assert steps >= 3 and free.status[0] == safety.SOLVED
+    exact = safety.project(*one, max_iterations=steps)
+    assert exact.status[0] == safety.SOLVED and exact.u.tobytes() == free.u.tobytes()
+    short = safety.project(*one, max_iterations=steps - 1)
+    assert short.status[0] == safety.NOT_CONVERGED
+
+
+def test_a_result_that_breaks_a_row_is_not_called_solved(cfg):
+    """Two robots 1e-10 m apart: the pair row is all but degenerate; whatever the iterate,
+    it is verified against every row and not reported SOLVED when it breaks one."""
+    p = np.array([[[0.0, 0.0], [1e-10, 0.0], [0.5, 0.0], [0.0, 0.5], [-0.5, 0.0]]])
+    u0 = np.zeros((1, 10))
+    rows = safety.pair_rows(p, cfg.barrier)
+    sol = safety.project(u0, rows.A, rows.b)
+    violation = ((np.einsum("kmn,kn->km", rows.A, sol.u) - rows.b) / (1 + np.abs(rows.b))).max()
+    assert (sol.status[0] == safety.SOLVED) == (violation <= 1e-9)
+    assert sol.status[0] != safety.SOLVED

@@ -20,7 +20,7 @@ def run(args) -> int:
     from ..metrics import accuracy_report
     from ..tracking import stage_run
     cfg = config.load(args.params)
-    params = cfg.sections(("robot", "team", "intruders", "controllers", "regions", "noise", "imm"))
+    params = cfg.sections(("robot", "barrier", "team", "intruders", "controllers", "regions", "noise", "imm"))
     with stage_run("label", params, args.params) as tracker:
         t0 = time.perf_counter()
         obs = ObservationReader(args.observations, cfg.team.n_robots, cfg.intruders.n_intruders)
