@@ -33,6 +33,8 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -41,6 +43,17 @@ from typing import Any, Mapping
 from . import config
 from .errors import LfoError
 from .metrics import wilson_interval
+
+#: DVC, run as this interpreter's module (the one the project installed)
+DVC = [sys.executable, "-m", "dvc"]
+
+
+def dvc(*args: str, check: bool = True) -> str:
+    """``dvc <args>``'s standard output; a failure is an LfoError with DVC's own words."""
+    out = subprocess.run([*DVC, *args], capture_output=True, text=True)
+    if check and out.returncode != 0:
+        raise LfoError(f"`dvc {' '.join(args)}` failed (exit {out.returncode}):\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
+    return out.stdout
 
 _TOP = {"study", "question", "stages", "base", "vary", "points", "columns", "plot"}
 _PLOT = {"x", "x_label", "log_x", "panels"}

@@ -44,12 +44,11 @@ def run(args) -> int:
     from .. import sweep as sw
     from ..io.atomic import write_text
     from ..tracking import log_sweep_point
-    from .sweep import dvc
     sweeps = [sw.load(path, args.params) for path in args.sweeps]
     if args.exp_json:
         exp_show = json.loads(Path(args.exp_json).read_text())
     else:
-        exp_show = json.loads(dvc("exp", "show", "--json", "--all-commits"))
+        exp_show = json.loads(sw.dvc("exp", "show", "--json", "--all-commits"))
     out = Path(args.out)
     for s in sweeps:
         rows = sw.gather(s, exp_show)

@@ -18,15 +18,7 @@ import time
 from pathlib import Path
 
 from ..errors import LfoError
-
-DVC = [sys.executable, "-m", "dvc"]
-
-
-def dvc(*args: str, check: bool = True) -> str:
-    out = subprocess.run([*DVC, *args], capture_output=True, text=True)
-    if check and out.returncode != 0:
-        raise LfoError(f"`dvc {' '.join(args)}` failed (exit {out.returncode}):\n{out.stdout[-2000:]}{out.stderr[-2000:]}")
-    return out.stdout
+from ..sweep import DVC, dvc
 
 
 def finished_experiments(baseline: str = "HEAD") -> set[str]:
