@@ -7,9 +7,9 @@ base:
   mission.n_missions: 25
   evaluate.n_missions: 6
 points:
-  - {label: "stay 0.9", set: {imm.stay_probability: 0.9}}
+  - {label: "stay 0.9 (default)", set: {imm.stay_probability: 0.9}}
   - {label: "stay 0.97", set: {imm.stay_probability: 0.97}}
-  - {label: "stay 0.99 (default)", set: {imm.stay_probability: 0.99}}
+  - {label: "stay 0.99", set: {imm.stay_probability: 0.99}}
   - {label: "stay 0.998", set: {imm.stay_probability: 0.998}}
   - {label: "stay 0.9999", set: {imm.stay_probability: 0.9999}}
   - {label: "EM from 0.9 (5 it.)", set: {imm.stay_probability: 0.9, imm.em_iterations: 5}}
