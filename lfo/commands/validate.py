@@ -16,7 +16,7 @@ def run(args) -> int:
     from ..tracking import stage_run
     from ..validation import validate
     cfg = config.load(args.params)
-    params = cfg.sections(("seed", "robot", "team", "controllers", "noise", "imm", "validation"))
+    params = cfg.sections(("seed", "robot", "barrier", "team", "controllers", "noise", "imm", "validation"))
     with stage_run("validate", params, args.params) as tracker:
         t0 = time.perf_counter()
         res = validate(cfg, workers(args))
