@@ -10,24 +10,26 @@ stages:
     deps:
       - stages/simulate.py
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/simulate.py
       - lfo/config.py
-      - lfo/controllers.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/intruders.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
       - lfo/io/reports.py
-      - lfo/mission.py
       - lfo/parallel.py
-      - lfo/robotarium.py
-      - lfo/simulate.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/simulate.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/demonstrations.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/robot.py
     params:
       - seed
       - arena
@@ -53,27 +55,29 @@ stages:
       - stages/extract.py
       - data/episodes
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/extract.py
       - lfo/config.py
-      - lfo/controllers.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/extract.py
-      - lfo/intruders.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/episodes.py
+      - lfo/io/extraction.py
       - lfo/io/messages.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/mission.py
       - lfo/parallel.py
-      - lfo/robotarium.py
-      - lfo/schema.py
-      - lfo/simulate.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/extract.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/demonstrations.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/robot.py
     params:
       - seed
       - arena
@@ -99,29 +103,33 @@ stages:
       - stages/label.py
       - data/observations
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/label.py
       - lfo/config.py
-      - lfo/controllers.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/imm.py
-      - lfo/intruders.py
+      - lfo/evaluation/__init__.py
+      - lfo/evaluation/metrics.py
+      - lfo/evaluation/plots.py
+      - lfo/inference/__init__.py
+      - lfo/inference/imm.py
+      - lfo/inference/labelling.py
+      - lfo/inference/linalg.py
+      - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/label.py
-      - lfo/linalg.py
-      - lfo/metrics.py
-      - lfo/mission.py
       - lfo/parallel.py
-      - lfo/plots.py
-      - lfo/robotarium.py
-      - lfo/safety.py
-      - lfo/schema.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/label.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/robot.py
     params:
       - robot
       - barrier
@@ -150,31 +158,35 @@ stages:
     deps:
       - stages/validate.py
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/validate.py
       - lfo/config.py
-      - lfo/controllers.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/imm.py
-      - lfo/intruders.py
+      - lfo/evaluation/__init__.py
+      - lfo/evaluation/metrics.py
+      - lfo/evaluation/plots.py
+      - lfo/inference/__init__.py
+      - lfo/inference/imm.py
+      - lfo/inference/labelling.py
+      - lfo/inference/linalg.py
+      - lfo/inference/safety.py
+      - lfo/inference/validation.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/label.py
-      - lfo/linalg.py
-      - lfo/metrics.py
-      - lfo/mission.py
       - lfo/parallel.py
-      - lfo/plots.py
-      - lfo/policies.py
-      - lfo/robotarium.py
-      - lfo/safety.py
-      - lfo/schema.py
-      - lfo/tracking.py
-      - lfo/validation.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/validate.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/policies.py
+      - lfo/world/robot.py
     params:
       - seed
       - arena
@@ -204,32 +216,37 @@ stages:
       - stages/train.py
       - data/observations
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/train.py
       - lfo/config.py
-      - lfo/controllers.py
-      - lfo/datasets.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/imitator.py
-      - lfo/imm.py
-      - lfo/intruders.py
+      - lfo/evaluation/__init__.py
+      - lfo/evaluation/metrics.py
+      - lfo/evaluation/plots.py
+      - lfo/inference/__init__.py
+      - lfo/inference/imm.py
+      - lfo/inference/labelling.py
+      - lfo/inference/linalg.py
+      - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/label.py
-      - lfo/linalg.py
-      - lfo/metrics.py
-      - lfo/mission.py
+      - lfo/learning/__init__.py
+      - lfo/learning/datasets.py
+      - lfo/learning/imitator.py
+      - lfo/learning/serving.py
       - lfo/parallel.py
-      - lfo/plots.py
-      - lfo/robotarium.py
-      - lfo/safety.py
-      - lfo/schema.py
-      - lfo/serving.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/train.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/robot.py
     params:
       - team
       - intruders
@@ -252,32 +269,37 @@ stages:
       - data/observations
       - data/labels
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/train.py
       - lfo/config.py
-      - lfo/controllers.py
-      - lfo/datasets.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/imitator.py
-      - lfo/imm.py
-      - lfo/intruders.py
+      - lfo/evaluation/__init__.py
+      - lfo/evaluation/metrics.py
+      - lfo/evaluation/plots.py
+      - lfo/inference/__init__.py
+      - lfo/inference/imm.py
+      - lfo/inference/labelling.py
+      - lfo/inference/linalg.py
+      - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/label.py
-      - lfo/linalg.py
-      - lfo/metrics.py
-      - lfo/mission.py
+      - lfo/learning/__init__.py
+      - lfo/learning/datasets.py
+      - lfo/learning/imitator.py
+      - lfo/learning/serving.py
       - lfo/parallel.py
-      - lfo/plots.py
-      - lfo/robotarium.py
-      - lfo/safety.py
-      - lfo/schema.py
-      - lfo/serving.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/train.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/robot.py
     params:
       - team
       - intruders
@@ -301,32 +323,37 @@ stages:
       - data/observations
       - data/labels
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/train.py
       - lfo/config.py
-      - lfo/controllers.py
-      - lfo/datasets.py
       - lfo/errors.py
-      - lfo/expert.py
-      - lfo/imitator.py
-      - lfo/imm.py
-      - lfo/intruders.py
+      - lfo/evaluation/__init__.py
+      - lfo/evaluation/metrics.py
+      - lfo/evaluation/plots.py
+      - lfo/inference/__init__.py
+      - lfo/inference/imm.py
+      - lfo/inference/labelling.py
+      - lfo/inference/linalg.py
+      - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/label.py
-      - lfo/linalg.py
-      - lfo/metrics.py
-      - lfo/mission.py
+      - lfo/learning/__init__.py
+      - lfo/learning/datasets.py
+      - lfo/learning/imitator.py
+      - lfo/learning/serving.py
       - lfo/parallel.py
-      - lfo/plots.py
-      - lfo/robotarium.py
-      - lfo/safety.py
-      - lfo/schema.py
-      - lfo/serving.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/train.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/robot.py
     params:
       - team
       - intruders
@@ -362,32 +389,36 @@ stages:
       - reports/train/imm_detail.json
       - reports/train/imm_smoothed_detail.json
       - lfo/__init__.py
-      - lfo/cli.py
-      - lfo/commands/__init__.py
-      - lfo/commands/evaluate.py
       - lfo/config.py
-      - lfo/controllers.py
       - lfo/errors.py
-      - lfo/evaluate.py
-      - lfo/expert.py
-      - lfo/imitator.py
-      - lfo/intruders.py
+      - lfo/evaluation/__init__.py
+      - lfo/evaluation/closed_loop.py
+      - lfo/evaluation/metrics.py
+      - lfo/evaluation/plots.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
       - lfo/io/reports.py
+      - lfo/io/schema.py
       - lfo/io/tables.py
-      - lfo/metrics.py
-      - lfo/mission.py
+      - lfo/learning/__init__.py
+      - lfo/learning/imitator.py
+      - lfo/learning/serving.py
       - lfo/parallel.py
-      - lfo/plots.py
-      - lfo/policies.py
-      - lfo/robotarium.py
-      - lfo/schema.py
-      - lfo/serving.py
-      - lfo/simulate.py
-      - lfo/tracking.py
+      - lfo/pipeline/__init__.py
+      - lfo/pipeline/cli.py
+      - lfo/pipeline/commands/__init__.py
+      - lfo/pipeline/commands/evaluate.py
+      - lfo/pipeline/tracking.py
+      - lfo/world/__init__.py
+      - lfo/world/controllers.py
+      - lfo/world/demonstrations.py
+      - lfo/world/expert.py
+      - lfo/world/intruders.py
+      - lfo/world/mission.py
+      - lfo/world/policies.py
+      - lfo/world/robot.py
     params:
       - seed
       - arena

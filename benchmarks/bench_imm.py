@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lfo import config, imm
-from lfo.label import build_model
-from lfo.validation import switching_sequences
+from lfo import config
+from lfo.inference import imm
+from lfo.inference.labelling import build_model
+from lfo.inference.validation import switching_sequences
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.oracle
 from tests.oracle import run_filterpy  # noqa: E402

@@ -53,7 +53,7 @@ def _fit(x, y) -> float:
 
 
 def episode_curve(cfg, sizes, workdir: Path):
-    lfo = [sys.executable, "-m", "lfo.cli"]
+    lfo = [sys.executable, "-m", "lfo.pipeline.cli"]
     rows = []
     for episodes in sizes:
         per = cfg.mission.episodes_per_mission
@@ -81,10 +81,10 @@ def episode_curve(cfg, sizes, workdir: Path):
 
 
 def team_curve(cfg, teams):
-    from lfo.expert import Expert
+    from lfo.world.expert import Expert
     from lfo.io.tables import MissionObservations
-    from lfo.label import label_batch
-    from lfo.mission import run_mission
+    from lfo.inference.labelling import label_batch
+    from lfo.world.mission import run_mission
     rows = []
     for n in teams:
         c = config.replace(config.for_team(cfg, n), **{"mission.episodes_per_mission": 4})

@@ -11,9 +11,9 @@ import time
 from pathlib import Path
 
 from lfo import config
-from lfo.extract import extract
+from lfo.io.extraction import extract
 from lfo.parallel import default_workers
-from lfo.simulate import simulate
+from lfo.world.demonstrations import simulate
 
 
 def main():

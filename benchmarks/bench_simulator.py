@@ -15,9 +15,9 @@ import numpy as np
 from cvxopt import matrix, solvers
 
 from lfo import config
-from lfo.expert import Expert
-from lfo.mission import World, run_mission
-from lfo.robotarium import QP_INFEASIBLE, QP_OK, BarrierResult, barrier_constraints
+from lfo.world.expert import Expert
+from lfo.world.mission import World, run_mission
+from lfo.world.robot import QP_INFEASIBLE, QP_OK, BarrierResult, barrier_constraints
 
 
 def cvxopt_barrier(u_nom, pose, barrier, arena, robot):
@@ -49,7 +49,7 @@ def robot_steps_per_second(cfg, missions: int) -> tuple[float, float, int]:
     from rps.utilities.barrier_certificates import create_unicycle_barrier_certificate_with_boundary
     from rps.utilities.transformations import create_si_to_uni_mapping
 
-    from lfo.robotarium import barrier_filter, drive, projected_points
+    from lfo.world.robot import barrier_filter, drive, projected_points
     lib = World(cfg).library
     d = cfg.robot.projection_distance
     t_lfo = t_rps = 0.0

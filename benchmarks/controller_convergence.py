@@ -15,9 +15,9 @@ import sys
 import numpy as np
 
 from lfo import config
-from lfo.controllers import CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, formation_error
-from lfo.mission import World
-from lfo.robotarium import projected_points
+from lfo.world.controllers import CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, formation_error
+from lfo.world.mission import World
+from lfo.world.robot import projected_points
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 import test_controllers as tc  # noqa: E402  (the test's start rules and tolerance)

@@ -24,8 +24,8 @@ from pathlib import Path
 import yaml
 
 from lfo import config
-from lfo.cli import main as cli
-from lfo.simulate import mission_path, simulate
+from lfo.pipeline.cli import main as cli
+from lfo.world.demonstrations import mission_path, simulate
 
 TABLES = ("observations", "truth", "attacks")
 

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def missions(root: Path) -> Path:
     from lfo import config
-    from lfo.simulate import simulate
+    from lfo.world.demonstrations import simulate
     cfg = config.replace(config.load(ROOT / "params.yaml"),
                          **{"mission.episodes_per_mission": 2, "mission.n_missions": 3})
     (root / "params.yaml").write_text(yaml.safe_dump(cfg.to_dict()))

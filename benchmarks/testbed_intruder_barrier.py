@@ -11,9 +11,10 @@ import argparse
 
 import numpy as np
 
-from lfo import config, testbed
-from lfo import testbed_experiment as tx
-from lfo.robotarium import BarrierResult, project_to_wheels
+from lfo import config
+from lfo.testbed import export as testbed
+from lfo.testbed import runtime as tx
+from lfo.world.robot import BarrierResult, project_to_wheels
 
 
 def main():

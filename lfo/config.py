@@ -245,7 +245,7 @@ MOTION_MODELS = ("nominal", "safety_filtered")
 @dataclass(frozen=True)
 class IMM:
     #: what each mode model predicts the team runs: "nominal" (the paper's sat(f_j)) or
-    #: "safety_filtered" (sat(f_j) through the barrier QP's pair rows, lfo/safety.py)
+    #: "safety_filtered" (sat(f_j) through the barrier QP's pair rows, lfo/inference/safety.py)
     motion_model: str
     process_std: float  #: m per step, std of q in every mode model
     stay_probability: float  #: Pi[i, i]; the rest spread uniformly
@@ -291,7 +291,7 @@ ACTIVATIONS = ("tanh", "relu")
 
 @dataclass(frozen=True)
 class Train:
-    features: tuple  #: policy inputs, in order (see lfo.imitator.features)
+    features: tuple  #: policy inputs, in order (see lfo.learning.imitator.features)
     sort_intruders: bool  #: order intruders by distance to c_B
     hidden: tuple  #: units per hidden layer
     activation: str  #: tanh or relu

@@ -1,7 +1,7 @@
-"""DVC stage 'evaluate': runs `lfo evaluate` (see lfo/cli.py)."""
+"""DVC stage 'evaluate': runs `lfo evaluate` (see lfo/pipeline/cli.py)."""
 import sys
 
-from lfo.cli import main
+from lfo.pipeline.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["evaluate", *sys.argv[1:]]))

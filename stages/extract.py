@@ -1,7 +1,7 @@
-"""DVC stage 'extract': runs `lfo extract` (see lfo/cli.py)."""
+"""DVC stage 'extract': runs `lfo extract` (see lfo/pipeline/cli.py)."""
 import sys
 
-from lfo.cli import main
+from lfo.pipeline.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["extract", *sys.argv[1:]]))

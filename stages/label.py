@@ -1,7 +1,7 @@
-"""DVC stage 'label': runs `lfo label` (see lfo/cli.py)."""
+"""DVC stage 'label': runs `lfo label` (see lfo/pipeline/cli.py)."""
 import sys
 
-from lfo.cli import main
+from lfo.pipeline.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["label", *sys.argv[1:]]))

@@ -1,7 +1,7 @@
-"""DVC stage 'validate': runs `lfo validate` (see lfo/cli.py)."""
+"""DVC stage 'validate': runs `lfo validate` (see lfo/pipeline/cli.py)."""
 import sys
 
-from lfo.cli import main
+from lfo.pipeline.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["validate", *sys.argv[1:]]))

@@ -12,14 +12,14 @@ import quadprog
 from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator
 
 from lfo.config import Arena, Barrier, Robot
-from lfo.controllers import Library
-from lfo.robotarium import barrier_constraints
+from lfo.world.controllers import Library
+from lfo.world.robot import barrier_constraints
 
 
 def safety_filtered(u0: np.ndarray, J0: np.ndarray, p: np.ndarray, barrier: Barrier) -> tuple[np.ndarray, np.ndarray]:
     """The safety-filtered command and its Jacobian for one team, written independently
-    of :mod:`lfo.safety`: the pair rows taken from the simulator's own
-    :func:`lfo.robotarium.barrier_constraints` (at headings 0, centres d behind p), the QP
+    of :mod:`lfo.inference.safety`: the pair rows taken from the simulator's own
+    :func:`lfo.world.robot.barrier_constraints` (at headings 0, centres d behind p), the QP
     solved by quadprog, and du*/dp from the KKT system of quadprog's active set,
     ``[[I, A_W^T], [A_W, 0]] [du; dlam] = [J0 - d(A^T lam)/dp; d(b_W - A_W u)/dp]``,
     with the row derivatives by finite loops over the pairs.  u0 [N, 2], J0 [N, 2, N, 2]."""

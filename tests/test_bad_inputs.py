@@ -9,14 +9,14 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from lfo import schema
-from lfo.cli import main as cli
+from lfo.io import schema
+from lfo.pipeline.cli import main as cli
 from lfo.io.episodes import params_json
 from lfo.io.tables import table_metadata
 
 
 def _table(cols, missions, meta, rows=5):
-    """A table with the columns ``cols`` (of lfo.schema) and ``rows`` steps per mission."""
+    """A table with the columns ``cols`` (of lfo.io.schema) and ``rows`` steps per mission."""
     rng = np.random.default_rng(0)
     n = rows * len(missions)
     data = {}
@@ -133,11 +133,11 @@ def test_a_directory_in_place_of_a_mission_file_is_refused(cfg, tmp_path):
 def test_a_bug_keeps_its_traceback(tables, tmp_path, monkeypatch):
     """Only the project's error type is an expected failure: a ValueError from inside a
     stage (here injected into the label stage's work) propagates out of ``lfo``."""
-    import lfo.label
+    import lfo.inference.labelling
 
     def broken(*args, **kwargs):
         raise ValueError("a bug")
         yield  # pragma: no cover
-    monkeypatch.setattr(lfo.label, "label_missions", broken)
+    monkeypatch.setattr(lfo.inference.labelling, "label_missions", broken)
     with pytest.raises(ValueError, match="a bug"):
         _label(tables, tmp_path)

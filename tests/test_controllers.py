@@ -1,10 +1,9 @@
 import numpy as np
 import pytest
 
-from lfo.controllers import (CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, Library,
-                             formation_error, template)
-from lfo.mission import World, initial_poses
-from lfo.robotarium import projected_points
+from lfo.world.controllers import CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, Library, formation_error, template
+from lfo.world.mission import World, initial_poses
+from lfo.world.robot import projected_points
 
 
 def _fd_jacobian(fn, p, eps=1e-6):

@@ -4,9 +4,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from lfo.datasets import build_dataset, previous_controller
-from lfo.imitator import FeatureLayout
-from lfo.schema import label_columns, observation_columns, truth_columns
+from lfo.learning.datasets import build_dataset, previous_controller
+from lfo.learning.imitator import FeatureLayout
+from lfo.io.schema import label_columns, observation_columns, truth_columns
 
 LAYOUT = FeatureLayout(("team", "intruders", "previous_controller"), False, 3, 1)
 

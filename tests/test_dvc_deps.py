@@ -62,8 +62,8 @@ def _closure(start: list[str]) -> set[Path]:
 
 
 def _command_modules() -> dict[str, str]:
-    """lfo command name -> its module in lfo.commands, from cli.py's cmd(...) calls."""
-    text = (ROOT / "lfo" / "cli.py").read_text()
+    """lfo command name -> its module in lfo.pipeline.commands, from cli.py's cmd(...) calls."""
+    text = (ROOT / "lfo" / "pipeline" / "cli.py").read_text()
     return dict(re.findall(r'cmd\("([a-z-]+)", "([a-z_]+)"', text))
 
 
@@ -76,8 +76,8 @@ def test_code_deps_are_the_import_closure(stage):
     spec = _stages()[stage]
     script = spec["cmd"].split()[1]
     command = re.search(r'main\(\["([a-z-]+)"', (ROOT / script).read_text()).group(1)
-    module = f"lfo.commands.{_command_modules()[command]}"
-    needed = {Path(script)} | _closure(["lfo.cli", module])
+    module = f"lfo.pipeline.commands.{_command_modules()[command]}"
+    needed = {Path(script)} | _closure(["lfo.pipeline.cli", module])
     deps = {Path(d) for d in spec["deps"] if str(d).endswith(".py")}
     missing, extra = sorted(map(str, needed - deps)), sorted(map(str, deps - needed))
     assert not missing, (f"dvc.yaml stage {stage}: deps miss {missing} (imported by its command; "

@@ -9,13 +9,13 @@ from mcap.reader import make_reader
 from mcap.writer import Writer as RawWriter
 
 from lfo import config
-from lfo.cli import main as cli
-from lfo.expert import Expert
-from lfo.extract import extract
+from lfo.pipeline.cli import main as cli
+from lfo.world.expert import Expert
+from lfo.io.extraction import extract
 from lfo.io.episodes import EpisodeFileError, read_mission, write_mission
 from lfo.io.tables import TABLES, columns_for
-from lfo.mission import run_mission
-from lfo.simulate import mission_path, simulate
+from lfo.world.mission import run_mission
+from lfo.world.demonstrations import mission_path, simulate
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from lfo.controllers import CIRCLE, CYCLIC_PURSUIT, LEADER_FOLLOWER, STAR, WEDGE
-from lfo.expert import expert_policy, gathered
+from lfo.world.controllers import CIRCLE, CYCLIC_PURSUIT, LEADER_FOLLOWER, STAR, WEDGE
+from lfo.world.expert import expert_policy, gathered
 
 FAR = [1.3, 0.0]
 

@@ -3,7 +3,7 @@ is), and the simulator's one-state path equals the batched path the IMM uses."""
 import numpy as np
 import pytest
 
-from lfo.controllers import LEADER_FOLLOWER, STAR, WEDGE, Library
+from lfo.world.controllers import LEADER_FOLLOWER, STAR, WEDGE, Library
 
 
 @pytest.fixture(scope="module")

@@ -4,13 +4,14 @@ import itertools
 import numpy as np
 import pytest
 
-from lfo import config, imm, linalg
-from lfo.controllers import LEADER_FOLLOWER, STAR, WEDGE, Library
-from lfo.expert import Expert
-from lfo.label import build_model
+from lfo import config
+from lfo.inference import imm, linalg
+from lfo.world.controllers import LEADER_FOLLOWER, STAR, WEDGE, Library
+from lfo.world.expert import Expert
+from lfo.inference.labelling import build_model
 from tests.oracle import filterpy_imm, run_filterpy
-from lfo.mission import run_mission
-from lfo.validation import switching_sequences
+from lfo.world.mission import run_mission
+from lfo.inference.validation import switching_sequences
 
 
 @pytest.fixture(scope="module")

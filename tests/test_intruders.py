@@ -1,8 +1,8 @@
 import numpy as np
 
-from lfo import intruders as intr
-from lfo.expert import Expert
-from lfo.mission import run_mission
+from lfo.world import intruders as intr
+from lfo.world.expert import Expert
+from lfo.world.mission import run_mission
 
 
 def _one(pos, mode, target=(1.2, 0.0)):

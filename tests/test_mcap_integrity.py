@@ -10,11 +10,11 @@ import pytest
 import yaml
 
 from lfo import config
-from lfo.cli import main as cli
-from lfo.expert import Expert
+from lfo.pipeline.cli import main as cli
+from lfo.world.expert import Expert
 from lfo.io.episodes import encode_mission
-from lfo.mission import EVALUATION, run_mission
-from lfo.simulate import mission_path, simulate
+from lfo.world.mission import EVALUATION, run_mission
+from lfo.world.demonstrations import mission_path, simulate
 
 TABLES = ("observations", "truth", "attacks")
 

@@ -3,8 +3,8 @@ from functools import partial
 import numpy as np
 import pytest
 
-from lfo.expert import Expert
-from lfo.mission import EVALUATION, run_mission
+from lfo.world.expert import Expert
+from lfo.world.mission import EVALUATION, run_mission
 from lfo.parallel import imap_ordered
 
 
@@ -43,7 +43,7 @@ def test_purposes_use_distinct_streams(tiny_cfg):
 
 def test_records_hold_noisy_observations(tiny_cfg):
     rec = run_mission(tiny_cfg, 0, Expert(tiny_cfg))
-    from lfo.robotarium import projected_points
+    from lfo.world.robot import projected_points
     p = projected_points(rec.pose, tiny_cfg.robot.projection_distance)
     np.testing.assert_allclose((rec.z - p).std(), tiny_cfg.noise.sigma_z, rtol=0.1)
     np.testing.assert_allclose((rec.e_hat - rec.intruder_pos).std(), tiny_cfg.noise.sigma_e, rtol=0.1)
@@ -52,7 +52,7 @@ def test_records_hold_noisy_observations(tiny_cfg):
 
 def _record(pose, cfg):
     """A MissionRecord around given poses [time, robot, 3] (everything else inert)."""
-    from lfo.mission import MissionRecord
+    from lfo.world.mission import MissionRecord
     T, n, _ = pose.shape
     m = cfg.intruders.n_intruders
     z = np.zeros((T, n, 2))
@@ -66,7 +66,7 @@ def _record(pose, cfg):
 def test_summary_counts_collisions_exits_and_the_closest_pair(cfg):
     """Constructed poses: robots 0 and 1 approach through one diameter; robot 4 drives
     its body over the right wall.  Brute force over every step and pair is the reference."""
-    from lfo.mission import summarize
+    from lfo.world.mission import summarize
     T, d = 40, cfg.robot.diameter
     pose = np.zeros((T, 5, 3))
     pose[:, :, 0] = np.array([-0.9, -0.3, 0.3, 0.9, 1.2])
@@ -85,7 +85,7 @@ def test_summary_counts_collisions_exits_and_the_closest_pair(cfg):
 
 
 def test_a_near_miss_is_not_a_collision(cfg):
-    from lfo.mission import summarize
+    from lfo.world.mission import summarize
     T, d = 10, cfg.robot.diameter
     pose = np.zeros((T, 5, 3))
     pose[:, :, 0] = np.array([0.0, d + 1e-6, 0.6, -0.6, 0.0])
@@ -113,13 +113,13 @@ def test_the_imitator_sees_its_own_draw_of_the_intruders(tiny_cfg):
     np.testing.assert_array_equal(shared.e_act, indep.e_act)
     np.testing.assert_array_equal(shared.pose, indep.pose)
     # F's recorded choice is F on the expert's own view
-    from lfo.expert import expert_policy
-    from lfo.robotarium import projected_points
+    from lfo.world.expert import expert_policy
+    from lfo.world.robot import projected_points
     p = projected_points(indep.pose, tiny_cfg.robot.projection_distance)
     np.testing.assert_array_equal(expert_policy(p, indep.e_act, tiny_cfg), indep.expert_choice)
 
 
 def test_in_evaluation_the_acting_team_is_the_imitator(tiny_cfg):
-    from lfo.mission import EVALUATION
+    from lfo.world.mission import EVALUATION
     rec = run_mission(tiny_cfg, 0, Expert(tiny_cfg), purpose=EVALUATION)
     np.testing.assert_array_equal(rec.e_hat, rec.e_act)

@@ -98,7 +98,7 @@ def test_metrics_files_hold_the_headline_and_detail_files_the_rest(repo):
     the safety-filtered models, 20 columns); the README table's key paths are all in the
     metrics files."""
     dst, env, _ = repo
-    from lfo.tracking import flatten
+    from lfo.pipeline.tracking import flatten
     shown = json.loads(_run(["dvc", "metrics", "show", "--json"], dst, env).strip().splitlines()[-1])
     (workspace,) = shown.values()
     columns = {k for d in workspace["data"].values() for k in flatten(d.get("data", {}))}
@@ -186,9 +186,9 @@ def test_the_registered_model_is_the_policy(repo):
     import pandas as pd
 
     from lfo import config
-    from lfo.controllers import CONTROLLERS
-    from lfo.datasets import build_dataset
-    from lfo.imitator import TEST, MLPPolicy, feature_names, features, layout_from_config, split_episodes
+    from lfo.world.controllers import CONTROLLERS
+    from lfo.learning.datasets import build_dataset
+    from lfo.learning.imitator import TEST, MLPPolicy, feature_names, features, layout_from_config, split_episodes
     cfg = config.load(dst / "params.yaml")
     layout = layout_from_config(cfg)
     rng = np.random.default_rng(7)

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from lfo.controllers import N_CONTROLLERS
-from lfo.policies import FixedPolicy, RandomPolicy, fit_switch_rate, redraw_other, switching_intervals
+from lfo.world.controllers import N_CONTROLLERS
+from lfo.world.policies import FixedPolicy, RandomPolicy, fit_switch_rate, redraw_other, switching_intervals
 
 
 class _Inp:

@@ -5,10 +5,8 @@ import pytest
 import quadprog
 from cvxopt import matrix, solvers
 
-from lfo.mission import initial_poses
-from lfo.robotarium import (QP_INFEASIBLE, QP_OK, _projected_nominal, barrier_constraints,
-                            barrier_filter, drive, projected_points, project_to_wheels, saturate_wheels,
-                            si_to_unicycle, unicycle_step, wrap_angle)
+from lfo.world.mission import initial_poses
+from lfo.world.robot import QP_INFEASIBLE, QP_OK, _projected_nominal, barrier_constraints, barrier_filter, drive, projected_points, project_to_wheels, saturate_wheels, si_to_unicycle, unicycle_step, wrap_angle
 
 
 def test_wrap_angle_range():

@@ -1,13 +1,13 @@
-"""The IMM's safety filter (lfo.safety) against independent references: quadprog for the
+"""The IMM's safety filter (lfo.inference.safety) against independent references: quadprog for the
 QP, the simulator's own barrier rows, central finite differences for the Jacobian."""
 import numpy as np
 import pytest
 import quadprog
 
-from lfo import safety
+from lfo.inference import safety
 from lfo.config import Arena
-from lfo.controllers import N_CONTROLLERS, Library
-from lfo.robotarium import barrier_constraints
+from lfo.world.controllers import N_CONTROLLERS, Library
+from lfo.world.robot import barrier_constraints
 
 
 def _teams(rng, K, spread=0.15, n=5):

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from lfo import config
-from lfo.controllers import CONTROLLERS
-from lfo.mission import DEMONSTRATION, run_mission, summarize
-from lfo.policies import FixedPolicy
-from lfo.robotarium import QP_OK, barrier_filter, drive, projected_points
+from lfo.world.controllers import CONTROLLERS
+from lfo.world.mission import DEMONSTRATION, run_mission, summarize
+from lfo.world.policies import FixedPolicy
+from lfo.world.robot import QP_OK, barrier_filter, drive, projected_points
 
 
 @pytest.mark.parametrize("gap", [0.20, 0.18])

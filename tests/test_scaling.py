@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
-from lfo import cli, config
+from lfo.pipeline import cli
+from lfo import config
 from lfo.errors import LfoError
 from lfo.io.tables import ObservationReader
-from lfo.label import label_missions
+from lfo.inference.labelling import label_missions
 from lfo.parallel import SCHEDULER_ENV, imap_ordered
 
 

@@ -6,10 +6,9 @@ import re
 import pytest
 
 from lfo import config
-from lfo.controllers import CONTROLLERS
+from lfo.world.controllers import CONTROLLERS
 from lfo.errors import LfoError
-from lfo.scenario import (EXPERT, HELD, POLICIES, RANDOM, format_report, main, rejudge, scenario_check,
-                          verdict, verdict_line)
+from lfo.evaluation.scenario import EXPERT, HELD, POLICIES, RANDOM, format_report, main, rejudge, scenario_check, verdict, verdict_line
 
 
 def _gap(gap, lo):
@@ -172,8 +171,8 @@ def test_scenario_check_runs_by_default_as_many_episodes_as_its_verdict_asks():
     import argparse
     from unittest import mock
 
-    from lfo import cli
-    from lfo.scenario import CRITERIA
+    from lfo.pipeline import cli
+    from lfo.evaluation.scenario import CRITERIA
     with mock.patch("importlib.import_module") as imp:
         cli.main(["scenario-check"])
     (args,), _ = imp.return_value.run.call_args

@@ -10,7 +10,7 @@ import psutil
 import pytest
 import yaml
 
-from lfo.simulate import simulate
+from lfo.world.demonstrations import simulate
 
 from .conftest import ROOT
 

@@ -4,7 +4,7 @@ import itertools
 import numpy as np
 import pytest
 
-from lfo.metrics import mission_bootstrap, paired_bootstrap, thwart_rate, wilson_interval
+from lfo.evaluation.metrics import mission_bootstrap, paired_bootstrap, thwart_rate, wilson_interval
 
 # four missions of unequal size: per-mission thwarted and decided attacks
 TH = np.array([9, 4, 10, 2])

@@ -2,8 +2,8 @@
 file gets, and gathering rows from `dvc exp show --json` output."""
 import pytest
 
-from lfo import sweep as sw
-from lfo.metrics import wilson_interval
+from lfo.pipeline import sweeps as sw
+from lfo.evaluation.metrics import wilson_interval
 
 from .conftest import ROOT
 

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lfo import config, testbed
-from lfo import testbed_experiment as tx
-from lfo.expert import Expert, expert_policy
-from lfo.imitator import TRAIN, VALIDATION, MLPPolicy, features, layout_from_config, save_policy, train_policy
-from lfo.mission import EVALUATION, World, run_mission
-from lfo.robotarium import barrier_filter, projected_points, unicycle_step
+from lfo import config
+from lfo.testbed import export as testbed
+from lfo.testbed import runtime as tx
+from lfo.world.expert import Expert, expert_policy
+from lfo.learning.imitator import TRAIN, VALIDATION, MLPPolicy, features, layout_from_config, save_policy, train_policy
+from lfo.world.mission import EVALUATION, World, run_mission
+from lfo.world.robot import barrier_filter, projected_points, unicycle_step
 
 rps_robotarium = pytest.importorskip("rps.robotarium")
 pytest.importorskip("cvxopt")
@@ -87,7 +88,7 @@ def test_lfo_robot_step_equals_rps_step():
 
 
 def test_cvxopt_barrier_equals_quadprogs_on_a_missions_states(cfg):
-    from lfo.testbed_qp import barrier_filter_cvxopt
+    from lfo.testbed.qp import barrier_filter_cvxopt
     c = config.replace(cfg, **{"mission.episodes_per_mission": 2})
     rec = run_mission(c, 1, Expert(c))
     lib = World(c).library
@@ -105,7 +106,7 @@ def test_cvxopt_barrier_equals_quadprogs_on_a_missions_states(cfg):
 # --------------------------------------------------------------------- runtime
 def test_runtime_is_lfo_source_with_only_the_named_parts_changed():
     src = testbed.runtime_sources()
-    lfo_dir = Path(testbed.__file__).parent
+    lfo_dir = testbed.PACKAGE
     for module, rule in testbed.RUNTIME_MODULES.items():
         text = src[f"{module}.py"].split("\n", 1)[1]
         original = (lfo_dir / f"{module}.py").read_text()
@@ -113,15 +114,15 @@ def test_runtime_is_lfo_source_with_only_the_named_parts_changed():
             assert text == original
         else:  # every kept line is a line of lfo's file, in order
             lines = iter(original.splitlines())
-            body = text.split("\n\n\n# from lfo/testbed_qp.py\n")[0]
+            body = text.split("\n\n\n# from lfo/testbed/qp.py\n")[0]
             assert all(any(line == o for o in lines) for line in body.splitlines())
-    assert "import yaml" not in src["config.py"] and "quadprog" not in src["robotarium.py"].split("# from lfo")[0]
-    assert "torch" not in src["imitator.py"].split("\n", 2)[2]
-    assert "def barrier_filter_cvxopt" in src["robotarium.py"]
+    assert "import yaml" not in src["config.py"] and "quadprog" not in src["world/robot.py"].split("# from lfo")[0]
+    assert "torch" not in src["learning/imitator.py"].split("\n", 2)[2]
+    assert "def barrier_filter_cvxopt" in src["world/robot.py"]
     # the appended solve is testbed_qp's own definition, as it is there
-    appended = src["robotarium.py"].split("\n\n\n# from lfo/testbed_qp.py\n")[1]
-    assert testbed._definition((lfo_dir / "testbed_qp.py").read_text(), "barrier_filter_cvxopt") in appended
-    assert "def mlp_logits" in src["serving.py"] and "import pandas" not in src["serving.py"]
+    appended = src["world/robot.py"].split("\n\n\n# from lfo/testbed/qp.py\n")[1]
+    assert testbed._definition((lfo_dir / "testbed" / "qp.py").read_text(), "barrier_filter_cvxopt") in appended
+    assert "def mlp_logits" in src["learning/serving.py"] and "import pandas" not in src["learning/serving.py"]
 
 
 def test_exported_runtime_computes_lfos_controls_without_lfo(cfg, tiny_models, tmp_path):
@@ -143,11 +144,11 @@ def test_exported_runtime_computes_lfos_controls_without_lfo(cfg, tiny_models, t
 import json, sys
 import numpy as np
 sys.path.insert(0, {str(folder)!r})
-from lfo_runtime import testbed_experiment as tx
+from lfo_runtime.testbed import runtime as tx
 from lfo_runtime.config import from_dict
-from lfo_runtime.robotarium import barrier_filter
-from lfo_runtime.expert import expert_policy
-from lfo_runtime.imitator import FeatureLayout, features
+from lfo_runtime.world.robot import barrier_filter
+from lfo_runtime.world.expert import expert_policy
+from lfo_runtime.learning.imitator import FeatureLayout, features
 exp = json.load(open({str(folder / 'experiment.json')!r}))
 cfg = from_dict(exp["params"])
 z = np.load({str(tmp_path / 'in.npz')!r})
@@ -206,8 +207,8 @@ print("loaded blocked:", [m for m in {BLOCKED!r} if m in sys.modules])
         np.testing.assert_array_equal(recording["controller"], model["controller"])
         np.testing.assert_allclose(recording["poses"], model["poses"], atol=1e-4, rtol=0)
     # import: an MCAP that extract accepts, saying where it came from
-    from lfo.extract import extract
-    from lfo.simulate import mission_path
+    from lfo.io.extraction import extract
+    from lfo.world.demonstrations import mission_path
     mcap = mission_path(tmp_path / "episodes", 0)
     testbed.import_run(tmp_path / "run", mcap)
     assert testbed.read_origin(mcap)["origin"] == "robotarium"
@@ -222,7 +223,7 @@ print("loaded blocked:", [m for m in {BLOCKED!r} if m in sys.modules])
 
 
 def test_check_command_prints_rps_verdict_and_metrics(short_cfg, tmp_path, capsys):
-    from lfo.cli import main
+    from lfo.pipeline.cli import main
     params = tmp_path / "params.yaml"
     import yaml
     params.write_text(yaml.safe_dump(json.loads(json.dumps(short_cfg.to_dict()))))

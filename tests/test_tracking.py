@@ -1,11 +1,11 @@
-"""lfo.tracking on a scratch sqlite store (no DVC): where artifacts land, what runs are
+"""lfo.pipeline.tracking on a scratch sqlite store (no DVC): where artifacts land, what runs are
 called, how params read; and lfo.io.reports.pick (the headline subset of a report)."""
 import os
 import subprocess
 
 import pytest
 
-from lfo import tracking
+from lfo.pipeline import tracking
 
 
 @pytest.fixture
@@ -98,8 +98,8 @@ def test_every_shipped_sweep_column_logs_as_an_mlflow_metric(store):
     MLflow's own validation in a real store and stay distinct."""
     from pathlib import Path
 
-    from lfo import sweep as sw
-    from lfo.commands.compare import metric_name
+    from lfo.pipeline import sweeps as sw
+    from lfo.pipeline.commands.compare import metric_name
     repo = Path(__file__).resolve().parents[1]
     for path in sorted((repo / "sweeps").glob("*.yaml")):
         s = sw.load(path, repo / "params.yaml")

@@ -5,10 +5,9 @@ import numpy as np
 import pytest
 
 from lfo import config
-from lfo.evaluate import evaluate
-from lfo.imitator import (TEST, TRAIN, VALIDATION, FeatureLayout, MLPPolicy, PolicyFileError, features,
-                          layout_from_config, save_policy, split_episodes, train_policy)
-from lfo.metrics import wilson_interval
+from lfo.evaluation.closed_loop import evaluate
+from lfo.learning.imitator import TEST, TRAIN, VALIDATION, FeatureLayout, MLPPolicy, PolicyFileError, features, layout_from_config, save_policy, split_episodes, train_policy
+from lfo.evaluation.metrics import wilson_interval
 
 
 def _train_cfg(cfg, **kw):
@@ -135,9 +134,9 @@ def test_evaluate_arithmetic_for_a_constant_policy(cfg, tmp_path, monkeypatch):
     """A policy that always picks controller c: its imitation accuracy must equal the
     share of c among F's choices in the states it visited, its per-controller recall 1
     for c and 0 elsewhere; thwart rate = thwarted / decided, recomputed from its MCAP."""
-    from lfo import evaluate as ev
+    from lfo.evaluation import closed_loop as ev
     from lfo.io.episodes import read_mission
-    from lfo.policies import FixedPolicy
+    from lfo.world.policies import FixedPolicy
     small = config.replace(cfg, **{"evaluate.n_missions": 2, "evaluate.episodes_per_mission": 3,
                                    "evaluate.animation_mission": 0})
     path, *_ = _tiny_policy(small, tmp_path)

@@ -1,7 +1,7 @@
 """The paper's fig. 4 experiment: every setting of a sweep sees the same sequences."""
 import numpy as np
 
-from lfo.validation import switching_sequences
+from lfo.inference.validation import switching_sequences
 
 
 def test_a_noise_sweep_sees_the_same_trajectories_with_the_noise_scaled(cfg):
@@ -29,7 +29,7 @@ def test_equal_settings_of_a_sweep_give_equal_scores(cfg):
     """Settings that coincide must score the same: the sweeps draw no new sequences per
     setting (the first version did, so its curves carried sampling noise between points)."""
     from lfo import config
-    from lfo.validation import validate
+    from lfo.inference.validation import validate
     small = config.replace(cfg, **{"validation.n_sequences": 2, "validation.duration_s": 3.0,
                                    "validation.min_sojourn_s": 0.5, "validation.sweep_min_sojourn_s": [0.5, 0.5],
                                    "validation.sweep_sigma_z": [cfg.noise.sigma_z, cfg.noise.sigma_z]})
@@ -41,8 +41,8 @@ def test_equal_settings_of_a_sweep_give_equal_scores(cfg):
     # score is what that model's IMM gives on the sequences (computed here independently)
     both = res["timeline_motion_models"]
     assert set(both) == {"nominal", "safety_filtered"}
-    from lfo import imm
-    from lfo.label import build_model
+    from lfo.inference import imm
+    from lfo.inference.labelling import build_model
     seq = switching_sequences(small, 2, 3.0, 0.5, small.validation.switch_rate)
     for mm, scores in both.items():
         lab = imm.label_sequence(seq.z, seq.e_hat, build_model(config.replace(small, **{"imm.motion_model": mm})))

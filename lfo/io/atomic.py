@@ -1,7 +1,7 @@
 """Atomic outputs: write to a temporary file beside the target, then rename.
 
 A stage stopped by SIGINT or SIGTERM leaves no partial file: :func:`on_signal` (which
-``lfo.cli.main`` installs for both) raises in the main thread, so every temp file is
+``lfo.pipeline.cli.main`` installs for both) raises in the main thread, so every temp file is
 removed as the exception unwinds; a signal that arrives while a temp file is being
 created or a group renamed is held until that is done.
 
@@ -70,7 +70,7 @@ def stoppable() -> Iterator[None]:
     raised where Python can only print it (an unraisable exception) prints nothing,
     :func:`raise_if_stopped` raising it again (and a further signal raising at once).
     The block starts with no stop received; afterwards the handlers, the hook and the
-    stop state are as they were (so that one in-process ``lfo.cli.main`` call that was
+    stop state are as they were (so that one in-process ``lfo.pipeline.cli.main`` call that was
     stopped does not stop the next)."""
     if threading.current_thread() is not threading.main_thread():
         yield

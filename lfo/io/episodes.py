@@ -44,10 +44,10 @@ from mcap_protobuf.schema import register_schema
 
 from .. import __version__
 from ..config import SIMULATION, Config
-from ..controllers import CONTROLLERS
+from ..world.controllers import CONTROLLERS
 from ..errors import LfoError
-from ..intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
-from ..mission import DEMONSTRATION, EVALUATION, VALIDATION, MissionRecord
+from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
+from ..world.mission import DEMONSTRATION, EVALUATION, VALIDATION, MissionRecord
 from . import messages as msg
 from .atomic import write_bytes
 

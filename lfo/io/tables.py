@@ -1,4 +1,4 @@
-"""Parquet I/O for the extracted tables (columns in :mod:`lfo.schema`).
+"""Parquet I/O for the extracted tables (columns in :mod:`lfo.io.schema`).
 
 Float columns are written without dictionary encoding, with BYTE_STREAM_SPLIT and
 zstd (smaller and faster than the defaults here); one row group per mission.
@@ -15,11 +15,10 @@ import pyarrow.parquet as pq
 
 from ..config import Config
 from ..errors import LfoError
-from ..intruders import OUTCOMES
-from ..mission import MissionRecord
-from ..robotarium import projected_points
-from ..schema import (ATTACK_COLUMNS, Column, arrow_schema, label_columns,
-                      observation_columns, truth_columns)
+from ..world.intruders import OUTCOMES
+from ..world.mission import MissionRecord
+from ..world.robot import projected_points
+from .schema import ATTACK_COLUMNS, Column, arrow_schema, label_columns, observation_columns, truth_columns
 
 TABLES = ("observations", "truth", "attacks")
 
@@ -91,8 +90,8 @@ class TableWriter:
 
 
 def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
-    from ..controllers import CONTROLLERS
-    return {"lfo.params": params_json, "lfo.controllers": json.dumps(list(CONTROLLERS)),
+    from ..world.controllers import CONTROLLERS
+    return {"lfo.params": params_json, "lfo.world.controllers": json.dumps(list(CONTROLLERS)),
             "lfo.n_robots": str(cfg.team.n_robots), "lfo.n_intruders": str(cfg.intruders.n_intruders)}
 
 
@@ -115,7 +114,7 @@ def read_schema(path: str | Path) -> pa.Schema:
 
 
 def check_schema(path: str | Path, schema: pa.Schema, cols: list[Column]) -> None:
-    """The table has exactly the columns ``cols`` (of :mod:`lfo.schema`), each of its
+    """The table has exactly the columns ``cols`` (of :mod:`lfo.io.schema`), each of its
     dtype; else a :class:`TableError` naming the first column that differs."""
     names = set(schema.names)
     for c in cols:
@@ -238,11 +237,11 @@ def read_truth_column(path: str | Path, column: str,
 def write_labels(path: str | Path, labels, cfg: Config) -> None:
     """data/labels/labels.parquet: one row group per mission (atomic).  ``labels`` may be
     a generator: each mission is written as it comes."""
-    from ..controllers import CONTROLLERS
+    from ..world.controllers import CONTROLLERS
     from .atomic import atomic_path
     cols = label_columns(cfg.team.n_robots)
     with atomic_path(path) as tmp:
-        w = TableWriter(tmp, cols, {"lfo.controllers": json.dumps(list(CONTROLLERS))})
+        w = TableWriter(tmp, cols, {"lfo.world.controllers": json.dumps(list(CONTROLLERS))})
         try:
             for lab in labels:
                 T = len(lab.episode)

@@ -1,0 +1,147 @@
+"""The evaluate stage's work: the imitator team in closed loop under F (the expert),
+Phi_GT, Phi_IMM (online IMM labels, the paper's method), Phi_IMM-smoothed (smoothed
+labels, ours) and Phi_RAND, on the same evaluation missions (purpose EVALUATION: seeds
+never used for demonstrations; common random numbers across policies).
+
+Mission performance = thwarted / (thwarted + breached) attacks (the paper's
+"thwarted / initiated" with the censored attacks, still open when a mission ends,
+counted apart), with two 95% intervals: Wilson's on the pooled attacks (which
+assumes independent attacks) and a mission-level (cluster) bootstrap (attacks within
+a mission are not independent).  Every policy is compared with F by the paired
+difference over the same missions, with its bootstrap interval.  Imitation accuracy
+= fraction of instants where the policy's choice equals F's choice in the same state
+(recorded at every step), overall, class-balanced and per controller of F's choice.
+"""
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Config, replace
+from ..world.controllers import CONTROLLERS
+from ..world.expert import Expert
+from ..learning.imitator import MLPPolicy, PolicyFileError, layout_from_config
+from ..world.intruders import BREACHED, THWARTED
+from ..io.atomic import write_bytes
+from ..io.episodes import encode_mission
+from .metrics import accuracy_report, mission_performance, versus_expert
+from ..world.mission import EVALUATION, run_mission, summarize
+from ..parallel import imap_ordered
+from ..world.policies import RandomPolicy, fit_switch_rate, switching_intervals
+from ..world.demonstrations import mission_path
+
+POLICIES = ("expert", "phi_gt", "phi_imm", "phi_imm_smoothed", "phi_rand")
+#: the trained variant behind each learned policy
+LEARNED = {"phi_gt": "gt", "phi_imm": "imm", "phi_imm_smoothed": "imm_smoothed"}
+PRETTY = {"expert": "F", "phi_gt": "Phi_GT", "phi_imm": "Phi_IMM", "phi_imm_smoothed": "Phi_IMM-smoothed",
+          "phi_rand": "Phi_RAND"}
+
+
+def evaluation_config(cfg: Config) -> Config:
+    """The mission params of evaluation runs (episodes per mission from ``evaluate``)."""
+    return replace(cfg, **{"mission.episodes_per_mission": cfg.evaluate.episodes_per_mission})
+
+
+def visible_switch_rate(controllers_by_mission: list[np.ndarray], dt: float) -> float:
+    """MLE of the exponential switching rate on the complete sojourns of controller
+    sequences (what Phi_RAND's rate is fitted to on the expert's demonstrations)."""
+    intervals = [switching_intervals(c, dt)[0] for c in controllers_by_mission]
+    return fit_switch_rate(np.concatenate(intervals))
+
+
+def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], rate: float):
+    """``models``: variant -> (policy file name, its bytes)."""
+    if name == "expert":
+        return Expert(cfg)
+    if name == "phi_rand":
+        return RandomPolicy(rate, cfg.robot.dt)
+    path, data = models[LEARNED[name]]
+    return MLPPolicy(path, layout_from_config(cfg), name=name, data=data)
+
+
+def _run(task: tuple[str, int], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float, record: bool):
+    """Pure task: one policy on one evaluation mission -> (record, MCAP bytes or None)."""
+    name, mission = task
+    ecfg = evaluation_config(cfg)
+    policy = make_policy(name, ecfg, models, rate)
+    rec = run_mission(ecfg, mission, policy, EVALUATION)
+    if not record:
+        return rec, None
+    label = lambda k: f"F: {CONTROLLERS[rec.expert_choice[k]]}   {name}: {CONTROLLERS[rec.controller[k]]}"  # noqa
+    return rec, encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
+
+
+def policy_metrics(summaries: list, expert_choice: np.ndarray, used: np.ndarray, interventions: int,
+                   samples: int, seed: int) -> dict[str, Any]:
+    """One policy's mission performance (both intervals) and imitation accuracy."""
+    perf = mission_performance([x.thwarted for x in summaries], [x.breached for x in summaries],
+                               [x.censored for x in summaries], samples, seed)
+    imitation = accuracy_report(expert_choice, used)
+    return {
+        **perf,
+        "episodes": sum(x.episodes for x in summaries), "steps": sum(x.steps for x in summaries),
+        "collisions": sum(x.collisions for x in summaries), "arena_exits": sum(x.arena_exits for x in summaries),
+        "qp_infeasible": sum(x.qp_infeasible for x in summaries),
+        "min_separation": min(x.min_separation for x in summaries),
+        "barrier_interventions": interventions,
+        "imitation_accuracy": imitation["accuracy"], "imitation_balanced_accuracy": imitation["balanced_accuracy"],
+        "imitation": imitation,
+    }
+
+
+def compare_with_expert(policies: dict[str, dict[str, Any]], samples: int, seed: int) -> dict[str, Any]:
+    """Paired difference of each policy's thwart rate minus F's, over the same missions."""
+    return {name: versus_expert(pol, policies["expert"], samples, seed)
+            for name, pol in policies.items() if name != "expert"}
+
+
+def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str | None = None,
+             workers: int | None = None, keep: tuple[str, int] | None = None) -> tuple[dict[str, Any], Any]:
+    """Run every policy on every evaluation mission; return (metrics, kept record).
+    ``model_paths``: variant (gt, imm, imm_smoothed) -> policy file."""
+    models = {}
+    for v, p in model_paths.items():
+        try:
+            models[v] = (str(p), Path(p).read_bytes())
+        except OSError as exc:
+            raise PolicyFileError(f"{p}: cannot read policy: {exc}") from exc
+    for v, (p, data) in models.items():  # fail here, naming the file, not in a worker
+        MLPPolicy(p, layout_from_config(cfg), data=data)
+    missing = sorted(set(LEARNED.values()) - set(models))
+    if missing:
+        raise PolicyFileError(f"evaluate: no policy file given for variant {missing[0]!r}")
+    tasks = [(p, m) for p in POLICIES for m in range(cfg.evaluate.n_missions)]
+    summaries: dict[str, list] = {p: [] for p in POLICIES}
+    choices: dict[str, list] = {p: [] for p in POLICIES}
+    kept = None
+    ecfg = evaluation_config(cfg)
+    run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
+    for (name, mission), (rec, data) in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate")):
+        if data is not None:
+            write_bytes(mission_path(Path(out_dir) / name, mission), data)
+        summaries[name].append(summarize(rec, ecfg))
+        choices[name].append((rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
+                              int(rec.barrier_intervened.sum())))
+        if keep == (name, mission):
+            kept = rec
+    ev = cfg.evaluate
+    out: dict[str, Any] = {"episodes_per_policy": ev.n_missions * ev.episodes_per_mission,
+                           "missions_per_policy": ev.n_missions, "bootstrap_samples": ev.bootstrap_samples,
+                           "policies": {}}
+    for name in POLICIES:
+        c = choices[name]
+        out["policies"][name] = policy_metrics(summaries[name], np.concatenate([x[0] for x in c]),
+                                               np.concatenate([x[1] for x in c]), sum(x[2] for x in c),
+                                               ev.bootstrap_samples, ev.bootstrap_seed)
+        try:
+            visible = visible_switch_rate([x[1] for x in c], cfg.robot.dt)
+        except ValueError:  # a policy that never switched twice
+            visible = 0.0
+        out["policies"][name]["switch_rate"] = visible
+    out["vs_expert"] = compare_with_expert(out["policies"], ev.bootstrap_samples, ev.bootstrap_seed)
+    out["switch_rates"] = {"phi_rand_fitted": rate, "phi_rand_visible": out["policies"]["phi_rand"]["switch_rate"],
+                           "expert_visible": out["policies"]["expert"]["switch_rate"]}
+    return out, kept

@@ -1,0 +1,248 @@
+"""The imitator's policy Phi(x, e_hat) -> controller (paper sections IV, V-B-3).
+
+Features (``train.features``, in this order, concatenated):
+
+* ``team``: the team's SI points, 2N numbers (x0, y0, x1, y1, ...);
+* ``intruders``: the observed intruder positions, 2M numbers (sorted by distance to
+  c_B when ``train.sort_intruders``, since F is symmetric in the intruders);
+* ``intruder_distances``: ||e_hat_m - c_B||, M numbers (same order);
+* ``previous_controller``: one-hot of the previous step's controller, 5 numbers
+  (all zero at the first step).
+
+Features are standardised with the training split's mean and std, saved with the
+model.  The MLP: hidden layers (``train.hidden``, ``train.activation``), a linear
+output of 5 logits; softmax / cross-entropy; Adam; early stopping on the validation
+loss; deterministic on CPU.  A saved model (weights, scaling, layout, controller
+names) is all that :class:`MLPPolicy` needs: no training state.
+"""
+from __future__ import annotations
+
+import copy
+import io
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..world.controllers import CONTROLLERS, N_CONTROLLERS
+from ..errors import LfoError
+from .serving import mlp_logits
+
+FORMAT = "lfo-policy-1"
+
+
+class FeatureLayout(NamedTuple):
+    features: tuple
+    sort_intruders: bool
+    n_robots: int
+    n_intruders: int
+
+    @property
+    def width(self) -> int:
+        w = {"team": 2 * self.n_robots, "intruders": 2 * self.n_intruders,
+             "intruder_distances": self.n_intruders, "previous_controller": N_CONTROLLERS}
+        return sum(w[f] for f in self.features)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"features": list(self.features), "sort_intruders": self.sort_intruders,
+                "n_robots": self.n_robots, "n_intruders": self.n_intruders}
+
+
+def layout_from_config(cfg) -> FeatureLayout:
+    return FeatureLayout(tuple(cfg.train.features), cfg.train.sort_intruders, cfg.team.n_robots,
+                         cfg.intruders.n_intruders)
+
+
+def feature_names(layout: FeatureLayout) -> list[str]:
+    """Column names of :func:`features`, in order: ``robot<i>_x``, ``robot<i>_y``,
+    ``intruder<m>_x``, ``intruder<m>_y`` (m = 0 nearest c_B when sorted),
+    ``intruder<m>_distance``, ``previous_<controller>``."""
+    names = {"team": [f"robot{i}_{a}" for i in range(layout.n_robots) for a in "xy"],
+             "intruders": [f"intruder{m}_{a}" for m in range(layout.n_intruders) for a in "xy"],
+             "intruder_distances": [f"intruder{m}_distance" for m in range(layout.n_intruders)],
+             "previous_controller": [f"previous_{c}" for c in CONTROLLERS]}
+    return [n for f in layout.features for n in names[f]]
+
+
+def features(layout: FeatureLayout, p: np.ndarray, e_hat: np.ndarray, previous: np.ndarray | None = None
+             ) -> np.ndarray:
+    """p [..., robot, 2], e_hat [..., intruder, 2], previous [...] (int, -1 = none) -> [..., F]."""
+    d = np.sqrt((e_hat ** 2).sum(-1))
+    if layout.sort_intruders:
+        order = np.argsort(d, axis=-1, kind="stable")
+        e_hat = np.take_along_axis(e_hat, order[..., None], axis=-2)
+        d = np.take_along_axis(d, order, axis=-1)
+    parts = []
+    for f in layout.features:
+        if f == "team":
+            parts.append(p.reshape(p.shape[:-2] + (-1,)))
+        elif f == "intruders":
+            parts.append(e_hat.reshape(e_hat.shape[:-2] + (-1,)))
+        elif f == "intruder_distances":
+            parts.append(d)
+        elif f == "previous_controller":
+            prev = np.asarray(previous if previous is not None else np.full(p.shape[:-2], -1))
+            parts.append((prev[..., None] == np.arange(N_CONTROLLERS)).astype(float))
+        else:
+            raise ValueError(f"unknown feature {f!r}")
+    return np.concatenate(parts, axis=-1)
+
+
+def make_mlp(width: int, hidden: Sequence[int], activation: str) -> nn.Sequential:
+    act = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(width, int(h)), act()]
+        width = int(h)
+    layers.append(nn.Linear(width, N_CONTROLLERS))
+    return nn.Sequential(*layers)
+
+
+class TrainResult(NamedTuple):
+    model: nn.Sequential
+    mean: np.ndarray
+    std: np.ndarray
+    history: dict  # per epoch: train_loss, val_loss, train_accuracy, val_accuracy
+    best_epoch: int
+
+
+TRAIN, VALIDATION, TEST = 0, 1, 2
+SPLITS = ("train", "validation", "test")
+
+
+def split_episodes(keys: np.ndarray, validation_fraction: float, test_fraction: float, seed: int) -> np.ndarray:
+    """Split rows by episode: int8 [row] of TRAIN (fit), VALIDATION (early stopping)
+    and TEST (reported only, never used for any choice).  ``keys`` name each row's
+    episode (e.g. mission * 10^6 + episode); the distinct keys are permuted with
+    ``seed`` and the first ``round(test_fraction * n)`` go to TEST, the next
+    ``round(validation_fraction * n)`` to VALIDATION (at least one each, and one left to
+    train), so no episode is in two splits, and the same keys and seed give the same
+    split for every variant."""
+    uniq = np.unique(keys)
+    if len(uniq) < 3:
+        raise ValueError(f"cannot split {len(uniq)} episode(s) into train, validation and test: need at least 3")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(uniq)
+    n = len(uniq)
+    n_test = min(max(1, int(round(test_fraction * n))), n - 2)
+    n_val = min(max(1, int(round(validation_fraction * n))), n - 1 - n_test)
+    split = np.full(len(keys), TRAIN, np.int8)
+    split[np.isin(keys, order[:n_test])] = TEST
+    split[np.isin(keys, order[n_test:n_test + n_val])] = VALIDATION
+    return split
+
+
+def _accuracy(model, X, y) -> float:
+    with torch.no_grad():
+        return float((model(X).argmax(1) == y).float().mean())
+
+
+def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, on_epoch=None) -> TrainResult:
+    """Fit the MLP on the TRAIN rows of ``split`` (see :func:`split_episodes`),
+    early-stop on the VALIDATION rows; TEST rows are not looked at."""
+    torch.manual_seed(cfg_train.seed)
+    g = torch.Generator().manual_seed(cfg_train.seed)
+    split = np.asarray(split)
+    val_mask = split == VALIDATION
+    Xtr, ytr = X[split == TRAIN], y[split == TRAIN]
+    mean = Xtr.mean(axis=0)
+    std = Xtr.std(axis=0)
+    std = np.where(std > 1e-12, std, 1.0)
+    to_t = lambda a: torch.as_tensor((a - mean) / std, dtype=torch.float32)  # noqa: E731
+    Xt, Xv = to_t(Xtr), to_t(X[val_mask])
+    yt, yv = torch.as_tensor(ytr, dtype=torch.long), torch.as_tensor(y[val_mask], dtype=torch.long)
+    model = make_mlp(X.shape[1], cfg_train.hidden, cfg_train.activation)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg_train.learning_rate)
+    loss_fn = nn.CrossEntropyLoss()
+    hist: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "train_accuracy": [], "val_accuracy": []}
+    best, best_state, best_epoch, bad = np.inf, None, 0, 0
+    for epoch in range(cfg_train.epochs):
+        model.train()
+        perm = torch.randperm(len(Xt), generator=g)
+        total = 0.0
+        for s in range(0, len(Xt), cfg_train.batch_size):
+            idx = perm[s:s + cfg_train.batch_size]
+            opt.zero_grad()
+            loss = loss_fn(model(Xt[idx]), yt[idx])
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        model.eval()
+        with torch.no_grad():
+            vl = float(loss_fn(model(Xv), yv))
+        hist["train_loss"].append(total / len(Xt))
+        hist["val_loss"].append(vl)
+        hist["train_accuracy"].append(_accuracy(model, Xt, yt))
+        hist["val_accuracy"].append(_accuracy(model, Xv, yv))
+        if on_epoch is not None:
+            on_epoch(epoch, hist)
+        if vl < best - 1e-6:
+            best, best_state, best_epoch, bad = vl, copy.deepcopy(model.state_dict()), epoch, 0
+        else:
+            bad += 1
+            if bad >= cfg_train.patience:
+                break
+    model.load_state_dict(best_state)
+    model.eval()
+    return TrainResult(model, mean, std, hist, best_epoch)
+
+
+def save_policy(path: str | Path, result: TrainResult, layout: FeatureLayout, cfg_train, variant: str) -> None:
+    """One file with everything evaluate needs (torch.save of tensors and plain data;
+    loads with ``weights_only=True``)."""
+    from ..io.atomic import atomic_path
+    blob = {"format": FORMAT, "variant": variant, "layout": layout.as_dict(),
+            "hidden": [int(h) for h in cfg_train.hidden], "activation": cfg_train.activation,
+            "controllers": list(CONTROLLERS), "mean": torch.as_tensor(result.mean),
+            "std": torch.as_tensor(result.std), "state_dict": result.model.state_dict()}
+    buf = io.BytesIO()  # not the temp path: torch names the archive after the file, which would vary
+    torch.save(blob, buf)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.getvalue())
+
+
+class PolicyFileError(LfoError):
+    """A saved policy cannot be used here; the message names the file and the problem."""
+
+
+class MLPPolicy:
+    """A trained Phi as a mission policy: Phi(p, e_hat[, previous]) -> controller index.
+    Inference in numpy (identical argmax to the torch model; tested)."""
+
+    def __init__(self, path: str | Path, expected: FeatureLayout | None = None, name: str | None = None,
+                 data: bytes | None = None):
+        """Load ``path`` (or ``data``, the file's bytes, when given: ``path`` then only names it)."""
+        path = Path(path)
+        try:
+            blob = torch.load(path if data is None else io.BytesIO(data), map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file
+            raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
+        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+            raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
+        layout = FeatureLayout(tuple(blob["layout"]["features"]), bool(blob["layout"]["sort_intruders"]),
+                               int(blob["layout"]["n_robots"]), int(blob["layout"]["n_intruders"]))
+        if expected is not None and layout != expected:
+            raise PolicyFileError(f"{path}: saved for feature layout {layout.as_dict()}, "
+                                  f"but this run needs {expected.as_dict()}; re-train")
+        if list(blob["controllers"]) != list(CONTROLLERS):
+            raise PolicyFileError(f"{path}: saved for controllers {blob['controllers']}, not {list(CONTROLLERS)}")
+        self.path, self.layout, self.variant = path, layout, blob["variant"]
+        self.name = name or f"phi_{blob['variant']}"
+        self.model = make_mlp(layout.width, blob["hidden"], blob["activation"])
+        self.model.load_state_dict(blob["state_dict"])
+        self.model.eval()
+        self.mean, self.std = blob["mean"].numpy(), blob["std"].numpy()
+        self._layers = [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
+                        for m in self.model if isinstance(m, nn.Linear)]
+        self.activation, self.controllers = blob["activation"], tuple(blob["controllers"])
+
+    def logits(self, X: np.ndarray) -> np.ndarray:
+        return mlp_logits(X, self.mean, self.std, self._layers, self.activation)
+
+    def predict(self, p: np.ndarray, e_hat: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+        return self.logits(features(self.layout, p, e_hat, previous)).argmax(-1)
+
+    def __call__(self, inp, rng: np.random.Generator) -> int:
+        return int(self.predict(inp.p, inp.e_hat, np.asarray(inp.previous)))

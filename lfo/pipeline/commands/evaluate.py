@@ -1,0 +1,71 @@
+"""`lfo evaluate` (DVC stage evaluate): the policies in closed loop."""
+from __future__ import annotations
+
+import time
+
+from ... import config
+from . import workers
+
+
+#: the keys of reports/evaluate/metrics.json (DVC metrics); the rest is in detail.json
+HEADLINE = ("episodes_per_policy", "missions_per_policy", "vs_expert", "switch_rates",
+            *(f"policies.*.{k}" for k in ("mission_performance", "thwarted", "breached", "censored", "decided",
+                                         "ci95_wilson", "ci95_bootstrap", "imitation_accuracy",
+                                         "imitation_balanced_accuracy", "switch_rate", "collisions", "arena_exits",
+                                         "qp_infeasible")))
+
+
+def run(args) -> int:
+    from ...evaluation import plots
+    from ...evaluation.closed_loop import LEARNED, POLICIES, PRETTY, evaluate, visible_switch_rate
+    from ...io.reports import detail_path, pick, read_json, write_json, write_timing
+    from ...io.tables import read_truth_column
+    from ..tracking import stage_run
+    cfg = config.load(args.params)
+    sections = config.SIMULATION + ("train", "evaluate")
+    variants = tuple(LEARNED.values())
+    with stage_run("evaluate", cfg.sections(sections), args.params) as tracker:
+        t0 = time.perf_counter()
+        demo = read_truth_column(args.truth, "controller")
+        rate = visible_switch_rate([demo[m] for m in sorted(demo)], cfg.robot.dt)
+        models = {v: f"{args.models}/{v}/policy.pt" for v in variants}
+        keep = ("phi_imm", cfg.evaluate.animation_mission)
+        metrics, kept = evaluate(cfg, models, rate, args.episodes_out, workers(args), keep)
+        seconds = time.perf_counter() - t0
+        train = {v: read_json(detail_path(f"{args.train_reports}/{v}.json")) for v in variants}
+        metrics["learning"] = {f"phi_{v}": {k: train[v][k] for k in (
+            "train_accuracy", "validation_accuracy", "test_accuracy", "test_balanced_accuracy",
+            "test_accuracy_vs_truth")} for v in variants}
+        write_json(f"{args.out}/metrics.json", pick(metrics, HEADLINE))  # DVC's: the README's numbers
+        write_json(detail_path(f"{args.out}/metrics.json"), metrics)  # and all of it
+        write_timing(f"{args.out}/timing.json", {"wall_seconds": seconds})
+        pol = metrics["policies"]
+        ev = cfg.evaluate
+        plots.mission_performance(f"{args.out}/mission_performance.png", pol, metrics["vs_expert"], PRETTY,
+                                  ev.n_missions, metrics["episodes_per_policy"])
+        plots.imitation_panels(f"{args.out}/imitation.png",
+                               {PRETTY[p]: pol[p]["imitation"] for p in ("phi_imm", "phi_imm_smoothed")},
+                               "Closed-loop choice vs F's in the same state, per F's controller (paper fig. 8)")
+        plots.learning_bars(f"{args.out}/learning_accuracy.png",
+                            {PRETTY[f"phi_{v}"]: {"test accuracy (own labels)": train[v]["test_accuracy"],
+                                                  "test accuracy vs the true controller": train[v]["test_accuracy_vs_truth"]}
+                             for v in variants},
+                            f"Learning accuracy on held-out test episodes ({train['gt']['test_episodes']} of "
+                            f"{train['gt']['train_episodes'] + train['gt']['validation_episodes'] + train['gt']['test_episodes']}"
+                            ", never used for a choice; paper fig. 7)")
+        plots.episode_animation(f"{args.out}/episode.gif", kept, cfg, "Phi_IMM", cfg.evaluate.animation_seconds,
+                                cfg.evaluate.animation_every)
+        tracker.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k not in ("imitation", "per_mission")}
+                                          for p in POLICIES}, "vs_expert": metrics["vs_expert"],
+                             "switch_rates": metrics["switch_rates"], "wall_seconds": seconds})
+        for name in ("metrics.json", "detail.json", "mission_performance.png", "imitation.png", "learning_accuracy.png",
+                     "episode.gif"):
+            tracker.log_artifact(f"{args.out}/{name}")
+    vs = metrics["vs_expert"]
+    print("evaluate: mission performance " + ", ".join(
+        f"{PRETTY[p]} {pol[p]['mission_performance']:.3f} [{pol[p]['ci95_bootstrap'][0]:.3f}, "
+        f"{pol[p]['ci95_bootstrap'][1]:.3f}]" + (f" ({PRETTY[p]} - F {vs[p]['difference']:+.3f} "
+                                                 f"[{vs[p]['ci95_bootstrap'][0]:+.3f}, {vs[p]['ci95_bootstrap'][1]:+.3f}])"
+                                                 if p in vs else "") for p in POLICIES)
+        + "; imitation " + ", ".join(f"{PRETTY[p]} {pol[p]['imitation_accuracy']:.3f}" for p in LEARNED))
+    return 0

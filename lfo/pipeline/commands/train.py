@@ -1,0 +1,88 @@
+"""`lfo train --variant gt|imm|imm_smoothed` (DVC stages train_gt, train_imm, train_imm_smoothed)."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ... import config
+from . import workers  # noqa: F401  (uniform command interface)
+
+#: the policy each variant trains, as named in reports and figures
+POLICY_NAMES = {"gt": "Phi_GT", "imm": "Phi_IMM", "imm_smoothed": "Phi_IMM-smoothed"}
+#: the keys of reports/train/<variant>.json (DVC metrics); the rest is in the detail file
+HEADLINE = ("rows", "epochs_run", "label_accuracy_vs_truth", "train_accuracy", "validation_accuracy",
+            "test_accuracy", "test_balanced_accuracy", "test_accuracy_vs_truth")
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from ...evaluation import plots
+    from ...learning import serving
+    from ...learning.datasets import build_dataset
+    from ...learning.imitator import SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, feature_names, layout_from_config, save_policy, split_episodes, train_policy
+    from ...io.reports import detail_path, pick, write_json, write_timing
+    from ...evaluation.metrics import accuracy_report
+    from ...io.atomic import raise_if_stopped
+    from ..tracking import stage_run
+    import torch
+    cfg = config.load(args.params)
+    torch.set_num_threads(1)  # same bytes run to run on one machine (not across CPU types)
+    torch.use_deterministic_algorithms(True)
+    variant = args.variant
+    sections = ("team", "intruders", "train") + (("imm",) if variant != "gt" else ())
+    with stage_run(f"train_{variant}", {"variant": variant, **cfg.sections(sections)}, args.params) as tracker:
+        t0 = time.perf_counter()
+        layout = layout_from_config(cfg)
+        ds = build_dataset(variant, layout, args.observations, args.truth, args.labels)
+        split = split_episodes(ds.keys, cfg.train.validation_fraction, cfg.train.test_fraction, cfg.train.seed)
+        bar = tqdm(total=cfg.train.epochs, desc=f"train {variant}", unit="epoch", leave=False)
+
+        def on_epoch(epoch, history) -> None:
+            raise_if_stopped()  # a stop lost in a callback ends training at the epoch's end
+            bar.update()
+            bar.set_postfix(val_acc=f"{history['val_accuracy'][-1]:.3f}")
+
+        res = train_policy(ds.X, ds.y, split, cfg.train, on_epoch=on_epoch)
+        bar.close()
+        seconds = time.perf_counter() - t0
+        save_policy(f"{args.out}/policy.pt", res, layout, cfg.train, variant)
+        pol = MLPPolicy(f"{args.out}/policy.pt", layout)
+        pred = pol.logits(ds.X).argmax(-1)
+        report = {"variant": variant, "policy": POLICY_NAMES[variant], "rows": int(len(ds.y)),
+                  "epochs_run": len(res.history["val_loss"]), "best_epoch": res.best_epoch,
+                  "history": res.history, "features": list(layout.features),
+                  "label_accuracy_vs_truth": float((ds.y == ds.truth).mean())}
+        for code, name in zip((TRAIN, VALIDATION, TEST), SPLITS):
+            rows = split == code
+            report[f"{name}_rows"] = int(rows.sum())
+            report[f"{name}_episodes"] = int(len(set(ds.keys[rows])))
+            report[f"{name}_accuracy"] = float((pred[rows] == ds.y[rows]).mean())
+        test = split == TEST
+        # the reported learning accuracy: on the held-out test episodes, against the
+        # variant's own labels (the paper's) and against the expert's true controller
+        report["test"] = accuracy_report(ds.y[test], pred[test])
+        report["test_balanced_accuracy"] = report["test"]["balanced_accuracy"]
+        report["test_vs_truth"] = accuracy_report(ds.truth[test], pred[test])
+        report["test_accuracy_vs_truth"] = report["test_vs_truth"]["accuracy"]
+        # DVC's metrics file: the headline accuracies; everything (history, per-controller
+        # reports, split sizes) in <variant>_detail.json beside it
+        write_json(args.report, pick(report, HEADLINE))
+        write_json(detail_path(args.report), report)
+        write_timing(Path(args.report).with_name(f"{variant}_timing.json"), {"wall_seconds": seconds})
+        plots.learning_curve(args.curve, res.history, f"Learning curve, {POLICY_NAMES[variant]}")
+        tracker.log_metrics({k: v for k, v in report.items() if k not in ("history",)})
+        tracker.log_metrics({"wall_seconds": seconds})
+        for epoch, (tl, vl, ta, va) in enumerate(zip(*(res.history[k] for k in
+                                                         ("train_loss", "val_loss", "train_accuracy", "val_accuracy")))):
+            tracker.log_metrics({"epoch_train_loss": tl, "epoch_val_loss": vl, "epoch_train_accuracy": ta,
+                                 "epoch_val_accuracy": va}, step=epoch)
+        tracker.log_artifact(args.report)
+        tracker.log_artifact(detail_path(args.report))
+        tracker.log_artifact(args.curve)
+        serving.log(tracker, pol, feature_names(layout), ds.X[:5], f"phi_{variant}")  # the whole policy
+        tracker.log_artifact(f"{args.out}/policy.pt")
+    print(f"train {variant}: accuracy train {report['train_accuracy']:.3f}, validation {report['validation_accuracy']:.3f}, "
+          f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
+          f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")
+    return 0

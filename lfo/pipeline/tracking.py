@@ -1,0 +1,205 @@
+"""MLflow tracking for every stage execution (experiment ``lfo``).
+
+* Tracking URI: ``MLFLOW_TRACKING_URI`` if set, else ``sqlite:///<root>/mlflow.db``
+  with ``<root>`` the repository root (``DVC_ROOT`` when DVC runs the stage, so that
+  queued experiments in temporary copies land in the same store), artifacts under
+  ``<root>/mlartifacts``.
+* Run names ``<stage>@<experiment>``: the DVC experiment's name, else the commit.
+* Params flattened (``train.hidden``), lists comma-separated (``team,intruders``).
+* ``train_*`` log the whole policy as a pyfunc model named after it (``phi_gt``, ...;
+  :mod:`lfo.learning.serving`), registered in the Model Registry: one version per run, tagged
+  like the run.
+* Tags: ``stage``, ``experiment``, ``git_commit``, ``dvc_exp`` and ``dvc_baseline`` when DVC sets them,
+  and ``pipeline``: one id shared by all stages of one pipeline execution
+  (``LFO_PIPELINE_ID`` if set, else a hash of the git commit, params.yaml and the DVC
+  experiment name), so that the UI finds them together (search ``tags.pipeline = '...'``).
+* ``lfo compare`` adds one run per sweep experiment (tag ``stage = sweep``, ``study``,
+  ``dvc_exp``) with all its params and the study's metrics.
+* ``LFO_TRACKING=0`` turns tracking off (the stage still writes its outputs).
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import subprocess
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+EXPERIMENT = "lfo"
+
+
+def repo_root() -> Path:
+    if os.environ.get("DVC_ROOT"):
+        return Path(os.environ["DVC_ROOT"]).resolve()
+    here = Path.cwd().resolve()
+    for d in (here, *here.parents):
+        if (d / "dvc.yaml").exists() or (d / ".dvc").is_dir():
+            return d
+    return here
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def git_commit(root: Path) -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def pipeline_id(root: Path, params_path: Path) -> str:
+    if os.environ.get("LFO_PIPELINE_ID"):
+        return os.environ["LFO_PIPELINE_ID"]
+    h = hashlib.sha256()
+    h.update(git_commit(root).encode())
+    h.update(params_path.read_bytes() if params_path.exists() else b"")
+    h.update(os.environ.get("DVC_EXP_NAME", "").encode())
+    return h.hexdigest()[:16]
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def param_value(v: Any) -> str:
+    """A param as a user filters on it in the MLflow UI: lists comma-separated
+    (``team,intruders``), booleans and None as YAML writes them, numbers as Python does."""
+    if isinstance(v, (list, tuple)):
+        return ",".join(param_value(x) if not isinstance(x, (list, tuple)) else "[" + param_value(x) + "]"
+                        for x in v)
+    if isinstance(v, bool) or v is None:
+        return {True: "true", False: "false", None: "null"}[v]
+    return str(v)
+
+
+def params_flat(params: Mapping[str, Any]) -> dict[str, str]:
+    return {k: param_value(v) for k, v in flatten(params).items()}
+
+
+def experiment_label(root: Path) -> str:
+    """What tells this execution apart: the DVC experiment's name, else the commit
+    (7 hex digits)."""
+    return os.environ.get("DVC_EXP_NAME") or git_commit(root)[:7]
+
+
+def numeric(d: Mapping[str, Any]) -> dict[str, float]:
+    return {k.replace("[", "_").replace("]", ""): float(v) for k, v in flatten(d).items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and v == v}
+
+
+class _Off:
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None: ...
+    def log_artifact(self, path: str | Path) -> None: ...
+    def log_pyfunc(self, *args, **kwargs) -> None: ...
+
+
+class _Run:
+    def __init__(self, mlflow, tags: Mapping[str, str]):
+        self.mlflow, self.tags = mlflow, dict(tags)
+
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
+        self.mlflow.log_metrics(numeric(metrics), step=step)
+
+    def log_pyfunc(self, name: str, code: str | Path, artifacts: Mapping[str, str], inputs, outputs,
+                   example, pip_requirements) -> None:
+        """A pyfunc model from code (``code``: the script that calls ``set_model``), named
+        ``name`` and registered in the Model Registry under ``name`` (one version per
+        run, tagged like the run); ``inputs`` / ``outputs``: (type, column) pairs."""
+        from mlflow.models import ModelSignature
+        from mlflow.types import ColSpec, Schema
+        signature = ModelSignature(inputs=Schema([ColSpec(t, c) for t, c in inputs]),
+                                   outputs=Schema([ColSpec(t, c) for t, c in outputs]))
+        info = self.mlflow.pyfunc.log_model(name=name, python_model=str(code), artifacts=dict(artifacts),
+                                            signature=signature, input_example=example,
+                                            registered_model_name=name, pip_requirements=list(pip_requirements))
+        version = getattr(info, "registered_model_version", None)
+        if version is not None:
+            client = self.mlflow.MlflowClient()
+            for k, v in self.tags.items():
+                client.set_model_version_tag(name, str(version), k, v)
+
+    def log_artifact(self, path: str | Path) -> None:
+        if Path(path).exists():
+            self.mlflow.log_artifact(str(path))
+
+
+def _open_store(mlflow) -> tuple[Path, str]:
+    """Point ``mlflow`` at the project's store and experiment: (repo root, experiment id)."""
+    root = repo_root()
+    uri = tracking_uri()
+    # the project's own store keeps its artifacts beside it; decided from the URI, not
+    # from whether MLFLOW_TRACKING_URI is set: MLflow 3's set_tracking_uri exports it
+    own_store = uri == f"sqlite:///{root / 'mlflow.db'}"
+    _quiet_store_logs()
+    mlflow.set_tracking_uri(uri)
+    if mlflow.get_experiment_by_name(EXPERIMENT) is None:
+        art = (root / "mlartifacts").as_uri() if own_store else None
+        mlflow.create_experiment(EXPERIMENT, artifact_location=art)
+    return root, mlflow.set_experiment(EXPERIMENT).experiment_id
+
+
+def _quiet_store_logs() -> None:
+    """MLflow's and alembic's INFO lines on creating / migrating the sqlite store, the
+    input-example check and the artifact progress bars of log_model (stage logs show the
+    stage's own progress only)."""
+    import logging
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    for name in ("alembic", "alembic.runtime.migration", "mlflow.store.db.utils", "mlflow.store.db",
+                 "mlflow.pyfunc"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mapping[str, Any],
+                    metrics: Mapping[str, Any]) -> bool:
+    """One MLflow run per finished sweep experiment (tag ``stage = sweep``): all its
+    params flattened and the study's metrics, so that the UI's compare view has every
+    point even when the DVC run-cache restored a stage instead of running it.  Logged
+    once per (experiment, commit); returns whether a run was written."""
+    if os.environ.get("LFO_TRACKING", "1") == "0":
+        return False
+    import mlflow
+    _, exp_id = _open_store(mlflow)
+    key = f"{experiment}@{rev or 'unknown'}"
+    if mlflow.search_runs([exp_id], f"tags.sweep_point = '{key}'", output_format="list"):
+        return False
+    with mlflow.start_run(run_name=f"sweep@{experiment}", tags={"stage": "sweep", "study": study, "dvc_exp": experiment,
+                                                     "dvc_rev": rev or "unknown", "sweep_point": key}):
+        items = list(params_flat(params).items())
+        for i in range(0, len(items), 100):  # mlflow's batch limit
+            mlflow.log_params(dict(items[i:i + 100]))
+        mlflow.log_metrics(numeric(metrics))
+    return True
+
+
+@contextlib.contextmanager
+def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = "params.yaml") -> Iterator[Any]:
+    """An MLflow run for one stage execution, with ``params`` logged flattened."""
+    if os.environ.get("LFO_TRACKING", "1") == "0":
+        yield _Off()
+        return
+    import mlflow
+
+    root, _ = _open_store(mlflow)
+    tags = {"stage": stage, "git_commit": git_commit(root),
+            "pipeline": pipeline_id(root, root / Path(params_path).name)}
+    for env, tag in (("DVC_EXP_NAME", "dvc_exp"), ("DVC_EXP_BASELINE_REV", "dvc_baseline")):
+        if os.environ.get(env):
+            tags[tag] = os.environ[env]
+    tags["experiment"] = experiment_label(root)
+    with mlflow.start_run(run_name=f"{stage}@{tags['experiment']}", tags=tags):
+        items = list(params_flat(params).items())
+        for i in range(0, len(items), 100):  # mlflow's batch limit
+            mlflow.log_params(dict(items[i:i + 100]))
+        yield _Run(mlflow, {k: tags[k] for k in ("stage", "experiment", "git_commit", "pipeline", "dvc_exp")
+                            if k in tags})

@@ -1,0 +1,325 @@
+"""One lfo mission as a Robotarium experiment: the loop an exported ``main.py`` runs.
+
+It is :func:`lfo.world.mission.run_mission` with the robots on the Robotarium (rps's API:
+``get_poses()``, ``set_velocities(ids, dxu)``, ``step()``, and its end-of-script
+check) and the same random streams, drawn in the same order, so a mission has the
+same attack instants, intruder waypoints and observation noise as in lfo.
+
+Eight robots: the N = 5 defenders and one robot per intruder.  An intruder's
+logical position e(k) is lfo's intruder state machine (:mod:`lfo.world.intruders`), as in
+lfo: it decides captures, breaches and what the team observes; the intruder's
+robot steers its SI point to e(k) (gain ``testbed.intruder_gain``, at most
+``controllers.si_speed_max``) and is one of the robots the barrier keeps apart, so
+it lags e(k) where the barrier holds it (recorded: ``poses`` beside
+``intruder_positions``).  It starts at the free point nearest e(0) (e(0) itself
+when that is free: an intruder may start on a defender in lfo, where intruders are
+points).  Every robot's command is lfo's barrier certificate over all eight
+(:func:`lfo.world.robot.barrier_filter`; on the Robotarium the cvxopt solve of
+:mod:`lfo.testbed.qp`) with the wheel rows at ``testbed.base_length`` (0.11 m, the
+current Robotarium; certified for 0.105 too), then the near-identity map to (v, w).
+
+Differences from an lfo mission, by design: no injected process noise (the robots
+have their own), the intruders' robots take part in the barrier, the intruder state
+machine steps on the measured defender centres of the next ``get_poses()``, and the
+mission stops at ``max_steps`` (the testbed's time limit) if its episodes have not
+ended before.
+
+Only numpy and sibling modules (copied into the exported ``lfo_runtime``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import math
+import os
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from ..world import intruders as intr
+from ..world.controllers import N_CONTROLLERS, Library
+from ..world.expert import expert_policy
+from ..world.mission import EVALUATION, initial_poses, mission_streams, observe
+from ..world.robot import barrier_filter, projected_points, si_to_unicycle, unicycle_step
+
+#: the recording: file -> (dtype, shape after the time axis; "n" defenders, "m" intruders, "a" all robots)
+RECORDING = {
+    "poses": ("float64", ("a", 3)),  # get_poses() at step k, before its command: defenders then intruder robots
+    "commands": ("float64", ("a", 2)),  # (v [m/s], w [rad/s]) sent with set_velocities at step k
+    "controller": ("int8", ()),  # controller in use
+    "expert_choice": ("int8", ()),  # F(p(k), e_act(k))
+    "episode": ("int32", ()),
+    "intruder_positions": ("float64", ("m", 2)),  # e(k) of the state machine
+    "intruder_modes": ("int8", ("m",)),  # LOITER, ATTACK, RETREAT
+    "z": ("float64", ("n", 2)),  # observed SI points of the team (sigma_z noise drawn as in lfo)
+    "e_hat": ("float64", ("m", 2)),  # the imitator's view of the intruders
+    "e_act": ("float64", ("m", 2)),  # the acting team's view (its policy and goal rules)
+    "barrier": ("bool", (2,)),  # (barrier intervened, QP infeasible: safe stop)
+}
+#: attack events [attack, 5]: start step, intruder, end step (-1 open), outcome (lfo.world.intruders), episode
+ATTACKS = "attacks"
+RUN_META = "run.json"
+#: rounding guard: certified wheel speeds are clipped to this fraction of the limit, so that rps's own
+#: (differently rounded) wheel map never reads one as above the limit
+WHEEL_GUARD = 1.0 - 1e-9
+
+
+class Spec(NamedTuple):
+    """What an exported experiment runs (its ``experiment.json``, with the params)."""
+
+    policy: str  # "expert" or a learned policy's name
+    purpose: int  # lfo.world.mission.DEMONSTRATION or EVALUATION: which seeds
+    mission: int
+    episodes: int
+    max_steps: int  # the testbed's time limit, in steps
+
+
+class NumpyMLP:
+    """A trained Phi from its exported arrays: standardise, hidden layers, logits
+    (:func:`lfo.learning.serving.mlp_logits`, as :meth:`lfo.learning.imitator.MLPPolicy.logits`)."""
+
+    name = "mlp"
+
+    def __init__(self, arrays: dict, meta: dict, layout):
+        self.mean, self.std = np.asarray(arrays["mean"], float), np.asarray(arrays["std"], float)
+        self.layers = [(np.asarray(arrays[f"W{i}"], float), np.asarray(arrays[f"b{i}"], float))
+                       for i in range(int(meta["layers"]))]
+        self.activation, self.layout = meta["activation"], layout
+
+    def logits(self, X: np.ndarray) -> np.ndarray:
+        from ..learning.serving import mlp_logits
+        return mlp_logits(X, self.mean, self.std, self.layers, self.activation)
+
+    def choose(self, p: np.ndarray, e_hat: np.ndarray, previous: int) -> int:
+        from ..learning.imitator import features
+        return int(self.logits(features(self.layout, p, e_hat, np.asarray(previous))).argmax(-1))
+
+
+def avatar_start(e0: np.ndarray, pose: np.ndarray, cfg, robot) -> np.ndarray:
+    """Start poses [intruder, 3] of the intruder robots: SI point on e(0), heading to c_B,
+    or else the nearest point (rings of 0.05 m, 24 bearings) whose SI point is at least
+    safety_radius + 0.03 m from every robot placed before and whose centre is within the
+    wall limits.  Deterministic (no random draw)."""
+    d, R = robot.projection_distance, cfg.barrier.safety_radius + 0.03
+    a, m = cfg.arena, cfg.barrier.wall_margin + 0.02
+    placed = list(projected_points(pose, d))
+    out = []
+    bearings = 2 * np.pi * np.arange(24) / 24
+    for q in e0:
+        cands = [q] + [q + r * np.array([math.cos(b), math.sin(b)]) for r in np.arange(0.05, 1.5, 0.05)
+                       for b in bearings]
+        for c in cands:
+            th = math.atan2(-c[1], -c[0])
+            centre = c - d * np.array([math.cos(th), math.sin(th)])
+            inside = a.x_min + m <= centre[0] <= a.x_max - m and a.y_min + m <= centre[1] <= a.y_max - m
+            if inside and all(np.hypot(*(c - o)) >= R for o in placed):
+                placed.append(c)
+                out.append((centre[0], centre[1], th))
+                break
+        else:
+            raise ValueError("no free start point for an intruder robot")
+    return np.array(out)
+
+
+def make_robotarium(cls, n: int, initial: np.ndarray, show_figure: bool, real_time: bool):
+    """``cls(...)`` with keyword arguments only (the Robotarium's current simulator takes
+    nothing else); ``sim_in_real_time`` and ``skip_initialization=True`` only where the
+    constructor takes them (the released rps has no ``skip_initialization``)."""
+    params = inspect.signature(cls.__init__).parameters
+    anything = any(p.kind == p.VAR_KEYWORD for p in params.values())
+    kw: dict[str, Any] = {"number_of_robots": int(n), "show_figure": bool(show_figure),
+                          "initial_conditions": np.ascontiguousarray(initial, dtype=float)}
+    if anything or "sim_in_real_time" in params:
+        kw["sim_in_real_time"] = bool(real_time)
+    if anything or "skip_initialization" in params:
+        kw["skip_initialization"] = True
+    try:
+        return cls(**kw)
+    except TypeError as exc:
+        if not show_figure:
+            raise
+        # the released rps (1.0) draws with matplotlib's old positional RegularPolygon
+        # arguments, which matplotlib >= 3.10 refuses: run without its figure instead
+        import sys
+        print(f"main.py: rps cannot draw its figure with this matplotlib ({exc}); running without it "
+              "(--no-figure)", file=sys.stderr)
+        return cls(**{**kw, "show_figure": False})
+
+
+def finish(r) -> None:
+    """The end-of-script check: ``debug()`` (the current simulator) or
+    ``call_at_scripts_end()`` (the released one)."""
+    if callable(getattr(r, "debug", None)):
+        r.debug()
+    else:
+        r.call_at_scripts_end()
+
+
+def guard_wheels(vw: np.ndarray, robot, base_length: float) -> np.ndarray:
+    """(v, w) [robot, 2] with each wheel speed (at ``base_length``) clipped to
+    WHEEL_GUARD * wheel_speed_max: a no-op on certified commands but for rounding
+    (and the QP tolerance)."""
+    r, half = robot.wheel_radius, base_length / 2.0
+    lim = WHEEL_GUARD * robot.wheel_speed_max
+    right = np.clip((vw[:, 0] + half * vw[:, 1]) / r, -lim, lim)
+    left = np.clip((vw[:, 0] - half * vw[:, 1]) / r, -lim, lim)
+    return np.stack([r * (right + left) / 2.0, r * (right - left) / (2.0 * half)], -1)
+
+
+class ModelRobotarium:
+    """lfo's robot model behind rps's API (``get_poses``, ``set_velocities``, ``step``,
+    ``call_at_scripts_end``): the dry run of an export (its length, before the
+    testbed sees it) and the reference the rps runs are compared with."""
+
+    def __init__(self, number_of_robots: int, show_figure: bool, initial_conditions: np.ndarray,
+                 dt: float = 0.033, sim_in_real_time: bool = False):
+        self.poses = np.array(initial_conditions, float)  # 3 x N
+        self.velocities = np.zeros((2, number_of_robots))
+        self.dt, self._iterations = dt, 0
+
+    def get_poses(self) -> np.ndarray:
+        return self.poses.copy()
+
+    def set_velocities(self, ids, velocities) -> None:
+        self.velocities = np.array(velocities, float)
+
+    def step(self) -> None:
+        self.poses = unicycle_step(self.poses.T, self.velocities.T, self.dt).T
+        self._iterations += 1
+
+    def call_at_scripts_end(self) -> None:
+        pass
+
+
+def run_experiment(robotarium_cls, cfg, spec: Spec, policy: NumpyMLP | None = None, show_figure: bool = False,
+                   real_time: bool = False, on_step: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """Run the experiment on ``robotarium_cls`` (rps's Robotarium, or
+    :class:`ModelRobotarium`); returns the recording (``RECORDING`` arrays and
+    ``attacks``).  ``policy``: None for the expert F."""
+    tb = cfg.testbed
+    rs = mission_streams(cfg, spec.purpose, spec.mission)
+    n, m_int = cfg.team.n_robots, cfg.intruders.n_intruders
+    nz, dt, d = cfg.noise, cfg.robot.dt, cfg.robot.projection_distance
+    rt_robot = dataclasses.replace(cfg.robot, base_length=tb.base_length)  # the wheel rows' robot
+    library = Library.from_config(cfg)
+    pose = initial_poses(rs["init"], cfg)
+    state = intr.init_intruders(rs["init"], cfg)
+    start = np.concatenate([pose, avatar_start(state.pos, pose, cfg, rt_robot)])
+    r = make_robotarium(robotarium_cls, n + m_int, start.T, show_figure, real_time)
+    T = min(cfg.mission.max_steps, spec.max_steps)
+    rec = {name: np.zeros((T,) + tuple({"a": n + m_int, "n": n, "m": m_int}.get(s, s) for s in shape), dtype)
+           for name, (dtype, shape) in RECORDING.items()}
+    attacks: list[list[int]] = []  # start, intruder, end, outcome, episode
+    open_attack: dict[int, int] = {}
+
+    def intruder_step(centres: np.ndarray, k: int):
+        nonlocal state
+        state, events = intr.step_intruders(state, centres, cfg, rs["waypoints"])
+        for w, outcome in events:
+            idx = open_attack.pop(w)
+            attacks[idx][2], attacks[idx][3] = k, outcome
+
+    own_view = spec.purpose != EVALUATION and nz.imitator_view == "independent"
+    ids = np.arange(n + m_int)
+    cap = cfg.controllers.si_speed_max
+    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg)
+    initiations, previous, k = 0, -1, 0
+    while k < T:
+        x = np.asarray(r.get_poses(), float).T.copy()  # [robot, 3]
+        if k > 0:  # the intruders' step of k - 1, on the defender centres it ended with
+            intruder_step(x[:n, :2], k)
+        if k >= event_step:  # attack initiation (thinned if nobody is loitering)
+            event_step = intr.next_initiation(rs["attack_times"], k * dt, cfg)
+            if np.any(state.mode == intr.LOITER):
+                if initiations == spec.episodes:
+                    break
+                state, which = intr.initiate_attack(state, rs["attack_choice"])
+                initiations += 1
+                for w in which:
+                    open_attack[int(w)] = len(attacks)
+                    attacks.append([k, int(w), -1, intr.CENSORED, initiations - 1])
+        pose = x[:n]
+        p = projected_points(pose, d)
+        e_act, e_hat, z = observe(state, p, rs, cfg, own_view)
+        choice = int(expert_policy(p, e_act, cfg))
+        j = choice if policy is None else policy.choose(p, e_act, previous)
+        if not 0 <= j < N_CONTROLLERS:
+            raise ValueError(f"policy {spec.policy!r} returned controller {j} at step {k}")
+        u_team = library.saturated(j, p, e_act)
+        gap = state.pos - projected_points(x[n:], d)  # intruder robots: SI point to e(k)
+        u_int = tb.intruder_gain * gap
+        norm = np.hypot(u_int[:, 0], u_int[:, 1])
+        u_int *= np.minimum(1.0, cap / np.maximum(norm, 1e-300))[:, None]
+        res = barrier_filter(np.concatenate([u_team, u_int]), x, cfg.barrier, cfg.arena, rt_robot)
+        vw = guard_wheels(si_to_unicycle(res.u, x, d), rt_robot, tb.base_length)
+        rec["poses"][k], rec["commands"][k] = x, vw
+        rec["controller"][k], rec["expert_choice"][k], rec["episode"][k] = j, choice, max(initiations - 1, 0)
+        rec["intruder_positions"][k], rec["intruder_modes"][k] = state.pos, state.mode
+        rec["z"][k], rec["e_hat"][k], rec["e_act"][k] = z, e_hat, e_act
+        rec["barrier"][k] = res.intervened, res.status != 0
+        r.set_velocities(ids, vw.T.copy())  # a copy: the released rps clips the array it is given in place
+        r.step()
+        previous = j
+        k += 1
+        if on_step is not None:
+            on_step(k)
+    if k == T:  # ended by the step cap: the intruders' last step, on the centres it ended with
+        intruder_step(np.asarray(r.get_poses(), float).T[:n, :2], k)
+    finish(r)
+    out = {name: a[:k].copy() for name, a in rec.items()}
+    out[ATTACKS] = np.array(attacks, np.int64).reshape(-1, 5)
+    return out
+
+
+def save_recording(run_dir: str, recording: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """One ``<name>.npy`` per array and ``run.json``, each written to a temp file and renamed."""
+    os.makedirs(run_dir, exist_ok=True)
+    for name, arr in recording.items():
+        tmp = os.path.join(run_dir, f".{name}.npy.tmp")
+        with open(tmp, "wb") as fh:
+            np.save(fh, arr, allow_pickle=False)
+        os.replace(tmp, os.path.join(run_dir, f"{name}.npy"))
+    tmp = os.path.join(run_dir, f".{RUN_META}.tmp")
+    with open(tmp, "w") as fh:
+        json.dump(meta, fh, indent=1, sort_keys=True)
+    os.replace(tmp, os.path.join(run_dir, RUN_META))
+
+
+def main(robotarium_cls, here: str, argv: list[str]) -> int:
+    """An exported main.py's body: ``python main.py [--no-figure] [--fast] [--out DIR]``.
+    Reads ``experiment.json`` (and ``policy.npz``) beside main.py, runs, saves the
+    recording into DIR (default: the working directory, where the Robotarium keeps the
+    files an experiment saves)."""
+    from ..config import from_dict
+    show, real_time, out = True, True, "."
+    args = list(argv)
+    while args:
+        a = args.pop(0)
+        if a == "--no-figure":
+            show = False
+        elif a == "--fast":
+            real_time = False
+        elif a == "--out" and args:
+            out = args.pop(0)
+        else:
+            raise SystemExit(f"usage: python main.py [--no-figure] [--fast] [--out DIR] (got {a!r})")
+    with open(os.path.join(here, "experiment.json")) as fh:
+        exp = json.load(fh)
+    cfg = from_dict(exp["params"], "experiment.json")
+    spec = Spec(**exp["spec"])
+    policy = None
+    if spec.policy != "expert":
+        from ..learning.imitator import FeatureLayout
+        with np.load(os.path.join(here, "policy.npz")) as z:
+            arrays = {key: z[key] for key in z.files}
+        lay = exp["policy"]["layout"]
+        layout = FeatureLayout(tuple(lay["features"]), bool(lay["sort_intruders"]), int(lay["n_robots"]),
+                               int(lay["n_intruders"]))
+        policy = NumpyMLP(arrays, exp["policy"], layout)
+    recording = run_experiment(robotarium_cls, cfg, spec, policy, show, real_time)
+    meta = {"format": exp["format"], "spec": spec._asdict(), "steps": int(len(recording["controller"])),
+            "lfo_version": exp["lfo_version"], "origin": "robotarium", "simulator": robotarium_cls.__module__,
+            "params": exp["params"]}
+    save_recording(out, recording, meta)
+    return 0

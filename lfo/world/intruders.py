@@ -1,0 +1,143 @@
+"""Intruders: the environment e(k) (paper section V-A-1, docs/design.md section 2).
+
+Each intruder is a point agent in one of three modes:
+
+* LOITER: wanders in S (points of the arena, ``s_margin`` from the walls, farther
+  than r_S from c_B) towards waypoints drawn within ``loiter_step`` of itself;
+* ATTACK: heads straight for c_B at ``speed_attack``; a defender centre closer than
+  ``capture_radius`` (eps_d) *thwarts* it, reaching r_B is a *breach*; either way it
+  switches to RETREAT;
+* RETREAT: heads to a uniform point of S at ``speed_retreat``, then LOITERs.
+
+Attack initiations are Poisson instants (:func:`next_initiation`) at which a uniformly
+random number of the loitering intruders attack (:func:`initiate_attack`); the mission
+loops (:func:`lfo.world.mission.run_mission`, the Robotarium export's) call both.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ..config import Config
+from ..errors import LfoError
+
+LOITER, ATTACK, RETREAT = 0, 1, 2
+MODES = ("loiter", "attack", "retreat")
+THWARTED, BREACHED, CENSORED = 0, 1, 2
+OUTCOMES = ("thwarted", "breached", "censored")
+
+
+class IntruderState(NamedTuple):
+    pos: np.ndarray  # [intruder, 2] m
+    mode: np.ndarray  # [intruder] int8
+    target: np.ndarray  # [intruder, 2] m, loiter or retreat waypoint
+
+
+def in_S(q: np.ndarray, cfg: Config) -> np.ndarray:
+    a, r = cfg.arena, cfg.regions
+    m = r.s_margin
+    inside = ((q[..., 0] >= a.x_min + m) & (q[..., 0] <= a.x_max - m)
+              & (q[..., 1] >= a.y_min + m) & (q[..., 1] <= a.y_max - m))
+    return inside & (np.linalg.norm(q, axis=-1) > r.r_S)
+
+
+def sample_S(rng: np.random.Generator, cfg: Config, near: np.ndarray | None = None) -> np.ndarray:
+    """A uniform point of S; with ``near``, uniform in S within loiter_step of it
+    (rejection sampling, falling back to all of S)."""
+    a, m = cfg.arena, cfg.regions.s_margin
+    if near is not None:
+        step = cfg.intruders.loiter_step
+        for _ in range(64):
+            q = near + rng.uniform(-step, step, size=2)
+            if np.hypot(*(q - near)) <= step and in_S(q, cfg):
+                return q
+    for _ in range(100000):
+        q = np.array([rng.uniform(a.x_min + m, a.x_max - m), rng.uniform(a.y_min + m, a.y_max - m)])
+        if in_S(q, cfg):
+            return q
+    raise LfoError(f"regions.r_S = {cfg.regions.r_S}: region S is empty (with regions.s_margin = "
+                   f"{cfg.regions.s_margin} in this arena)")
+
+
+def init_intruders(rng: np.random.Generator, cfg: Config) -> IntruderState:
+    n = cfg.intruders.n_intruders
+    pos = np.stack([sample_S(rng, cfg) for _ in range(n)])
+    target = np.stack([sample_S(rng, cfg, near=q) for q in pos])
+    return IntruderState(pos, np.full(n, LOITER, dtype=np.int8), target)
+
+
+def _toward(x: float, y: float, gx: float, gy: float, dist: float) -> tuple[float, float, bool]:
+    """Move (x, y) at most ``dist`` towards (gx, gy); True when it arrives."""
+    dx, dy = gx - x, gy - y
+    n = math.hypot(dx, dy)
+    if n <= dist:
+        return gx, gy, True
+    f = dist / n
+    return x + dx * f, y + dy * f, False
+
+
+def launch(state: IntruderState, which: np.ndarray) -> IntruderState:
+    """Switch the intruders ``which`` to ATTACK."""
+    mode = state.mode.copy()
+    mode[which] = ATTACK
+    return IntruderState(state.pos, mode, state.target)
+
+
+def next_initiation(rng: np.random.Generator, after_s: float, cfg: Config) -> int:
+    """The step of the next attack-initiation instant after ``after_s`` seconds: a
+    Poisson process of rate ``intruders.attack_rate`` (one exponential draw)."""
+    return int(np.ceil((after_s + rng.exponential(1.0 / cfg.intruders.attack_rate)) / cfg.robot.dt))
+
+
+def initiate_attack(state: IntruderState, rng: np.random.Generator) -> tuple[IntruderState, np.ndarray]:
+    """An attack initiation: 1 to L of the L loitering intruders, the number and the
+    intruders uniformly random ("a uniformly distributed random number of intruders"),
+    switch to ATTACK.  Returns the new state and the attackers, sorted; there must be
+    at least one loitering intruder (the caller thins the instant otherwise)."""
+    loitering = np.flatnonzero(state.mode == LOITER)
+    if not len(loitering):
+        raise ValueError("an attack initiation needs a loitering intruder")
+    count = 1 + int(rng.integers(len(loitering)))
+    which = np.sort(rng.permutation(loitering)[:count])
+    return launch(state, which), which
+
+
+def step_intruders(state: IntruderState, centres: np.ndarray, cfg: Config,
+                   rng: np.random.Generator) -> tuple[IntruderState, list[tuple[int, int]]]:
+    """Advance every intruder one time step; ``centres`` are the defenders' robot
+    centres [robot, 2] after their own step.  Returns the new state and the attack
+    outcomes that happened, as (intruder, THWARTED | BREACHED)."""
+    # plain floats: three intruders, and numpy's per-call cost would dominate
+    ic, dt = cfg.intruders, cfg.robot.dt
+    pos, mode, target = state.pos.copy(), state.mode.copy(), state.target.copy()
+    cx, cy = centres[:, 0].tolist(), centres[:, 1].tolist()
+    cap2, rB = ic.capture_radius ** 2, cfg.regions.r_B
+    events: list[tuple[int, int]] = []
+    for m, (x, y, md, (gx, gy)) in enumerate(zip(pos[:, 0].tolist(), pos[:, 1].tolist(),
+                                                   mode.tolist(), target.tolist())):
+        if md == LOITER:
+            x, y, reached = _toward(x, y, gx, gy, ic.speed_loiter * dt)
+            pos[m] = x, y
+            if reached:
+                target[m] = sample_S(rng, cfg, near=pos[m])
+        elif md == RETREAT:
+            x, y, reached = _toward(x, y, gx, gy, ic.speed_retreat * dt)
+            pos[m] = x, y
+            if reached:
+                mode[m] = LOITER
+                target[m] = sample_S(rng, cfg, near=pos[m])
+        else:
+            x, y, _ = _toward(x, y, 0.0, 0.0, ic.speed_attack * dt)
+            pos[m] = x, y
+            if any((a - x) ** 2 + (b - y) ** 2 < cap2 for a, b in zip(cx, cy)):
+                outcome = THWARTED
+            elif math.hypot(x, y) <= rB:
+                outcome = BREACHED
+            else:
+                continue
+            events.append((m, outcome))
+            mode[m] = RETREAT
+            target[m] = sample_S(rng, cfg)
+    return IntruderState(pos, mode, target), events

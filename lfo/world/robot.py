@@ -1,0 +1,314 @@
+"""Robotarium-faithful robot model: unicycle kinematics, wheel limits, SI->unicycle
+map and barrier certificates (docs/design.md section 2).
+
+Conventions (axis glossary in :mod:`lfo`): ``pose`` is ``[..., robot, 3]`` with
+``(x, y, theta)``; SI points and velocities are ``[..., robot, 2]``.  Every function
+returns new arrays and never mutates its inputs.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import numpy as np
+import quadprog
+
+from ..config import Arena, Barrier, Robot
+
+#: Barrier QP status codes.
+QP_OK, QP_INFEASIBLE = 0, 1
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Wrap angles to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - theta, 2.0 * np.pi)
+
+
+def projected_points(pose: np.ndarray, d: float) -> np.ndarray:
+    """SI points steered by the controllers: centre + d * (cos theta, sin theta)."""
+    th = pose[..., 2]
+    out = pose[..., :2].copy()
+    out[..., 0] += d * np.cos(th)
+    out[..., 1] += d * np.sin(th)
+    return out
+
+
+def si_to_unicycle(u: np.ndarray, pose: np.ndarray, d: float) -> np.ndarray:
+    """Near-identity diffeomorphism: SI velocity of the projected point -> (v, w).
+
+    v = cos(th) ux + sin(th) uy,  w = (-sin(th) ux + cos(th) uy) / d.
+    Returns ``[..., robot, 2]`` with (v [m/s], w [rad/s]).
+    """
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    out = np.empty(u.shape)
+    out[..., 0] = c * u[..., 0] + s * u[..., 1]
+    out[..., 1] = (c * u[..., 1] - s * u[..., 0]) / d
+    return out
+
+
+def saturate_wheels(vw: np.ndarray, robot: Robot) -> np.ndarray:
+    """Clip each wheel's angular speed to +-wheel_speed_max (as the Robotarium does),
+    then map back to (v, w).  (v, w) are never clipped separately."""
+    r, half = robot.wheel_radius, robot.base_length / 2.0
+    right = (vw[..., 0] + half * vw[..., 1]) / r
+    left = (vw[..., 0] - half * vw[..., 1]) / r
+    lim = robot.wheel_speed_max
+    right, left = np.minimum(np.maximum(right, -lim), lim), np.minimum(np.maximum(left, -lim), lim)
+    out = np.empty(vw.shape)
+    out[..., 0] = r * (right + left) / 2.0
+    out[..., 1] = r * (right - left) / (2.0 * half)
+    return out
+
+
+def unicycle_step(pose: np.ndarray, vw: np.ndarray, dt: float) -> np.ndarray:
+    """Forward Euler with the heading from before the step; heading wrapped to (-pi, pi]."""
+    th = pose[..., 2]
+    out = np.empty_like(pose)
+    out[..., 0] = pose[..., 0] + dt * vw[..., 0] * np.cos(th)
+    out[..., 1] = pose[..., 1] + dt * vw[..., 0] * np.sin(th)
+    out[..., 2] = wrap_angle(th + dt * vw[..., 1])
+    return out
+
+
+def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
+    """One step of the robots under SI command ``u``:
+    ``unicycle_step(pose, saturate_wheels(si_to_unicycle(u, pose, d), robot), dt)``
+    fused (the heading's cosine and sine computed once).  The simulator's step.
+    One team ([robot, 3]) is stepped on plain floats, where numpy's per-call cost
+    would dominate; both paths are tested equal to the composed maps."""
+    r, half, lim = robot.wheel_radius, robot.base_length / 2.0, robot.wheel_speed_max
+    kw = half / (robot.projection_distance * r)
+    step = robot.dt * r / 2.0
+    turn = step / half
+    if pose.ndim == 2:
+        out = []
+        for (x, y, th), (ux, uy) in zip(pose.tolist(), u.tolist()):
+            c, s = math.cos(th), math.sin(th)
+            v, w = (c * ux + s * uy) / r, (c * uy - s * ux) * kw  # wheel-speed units
+            right, left = min(max(v + w, -lim), lim), min(max(v - w, -lim), lim)
+            v = step * (right + left)  # dt * linear speed
+            th = th + turn * (right - left)
+            out.append((x + v * c, y + v * s, math.pi - (math.pi - th) % (2.0 * math.pi)))
+        return np.array(out)
+    th = pose[..., 2]
+    c, s = np.cos(th), np.sin(th)
+    ux, uy = u[..., 0], u[..., 1]
+    v = (c * ux + s * uy) / r  # wheel-speed units
+    w = (c * uy - s * ux) * kw
+    right = np.minimum(np.maximum(v + w, -lim), lim)
+    left = np.minimum(np.maximum(v - w, -lim), lim)
+    v = step * (right + left)  # dt * linear speed
+    out = np.empty_like(pose)
+    out[..., 0] = pose[..., 0] + v * c
+    out[..., 1] = pose[..., 1] + v * s
+    out[..., 2] = wrap_angle(th + turn * (right - left))
+    return out
+
+
+def project_to_wheels(u: np.ndarray, theta: np.ndarray, robot: Robot) -> np.ndarray:
+    """The SI command closest to ``u`` (Euclidean, per robot) that both wheels realise
+    within +-wheel_speed_max at headings ``theta``; commands already within the limits
+    are returned as they are.
+
+    In the robot's frame, (v, l) = (h.u, h_perp.u) with h the heading, the wheels'
+    limits are the rhombus |v| + k |l| <= r * wheel_speed_max with k = base_length / 2d
+    (max(|v + k l|, |v - k l|) = |v| + k |l|); the frame is orthonormal, so the
+    projection onto the rhombus, done there in closed form, is the projection of u.
+    It is what the barrier QP's wheel rows alone give (tested against a QP solver),
+    and what :func:`barrier_filter` certifies whenever it satisfies the barrier rows."""
+    c, s = np.cos(theta), np.sin(theta)
+    k = robot.base_length / (2.0 * robot.projection_distance)
+    cap = robot.wheel_radius * robot.wheel_speed_max
+    v, lat = c * u[..., 0] + s * u[..., 1], c * u[..., 1] - s * u[..., 0]
+    x, y = np.abs(v), np.abs(lat)
+    outside = x + k * y > cap
+    t = np.maximum(x + k * y - cap, 0.0) / (1.0 + k * k)
+    a, b = x - t, y - k * t  # onto the edge a + k b = cap ...
+    a, b = np.where(b < 0.0, cap, np.where(a < 0.0, 0.0, a)), np.where(b < 0.0, 0.0, np.where(a < 0.0, cap / k, b))
+    a, b = np.copysign(a, v), np.copysign(b, lat)  # ... or its nearer vertex
+    return np.where(outside[..., None], np.stack([c * a - s * b, s * a + c * b], -1), u)
+
+
+def pair_alpha(h: np.ndarray, barrier: Barrier) -> np.ndarray:
+    """The pair rows' extended class-K function: gamma h^3 for h >= 0, recovery_rate h below."""
+    return np.where(h >= 0.0, barrier.gamma * h ** 3, barrier.recovery_rate * h)
+
+
+class BarrierQP(NamedTuple):
+    """The barrier QP  min ||u - u_nom||^2  s.t.  A u <= b  (u flattened robot-major)."""
+
+    A: np.ndarray  # [constraint, 2N]
+    b: np.ndarray  # [constraint]
+
+
+class _Layout(NamedTuple):
+    ii: np.ndarray  # [pair] first robot of each pair (i < j)
+    jj: np.ndarray  # [pair] second robot
+    rows: np.ndarray  # [pair] 0..pair-1
+    unit_rows: np.ndarray  # [8N] row of each wall (wall-major) then wheel (robot-major) entry
+    unit_robots: np.ndarray  # [8N] the robot whose u that entry multiplies
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+_WALL_AXIS = np.array([0, 0, 1, 1])  # +x, -x, +y, -y
+_WALL_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+_WHEEL_H = np.array([1.0, -1.0, 1.0, -1.0])  # wheel rows: +right, -right, +left, -left
+_WHEEL_P = np.array([1.0, -1.0, -1.0, 1.0])  # (right = h + k h_perp, left = h - k h_perp)
+
+
+def _layout(n: int) -> _Layout:
+    lay = _LAYOUTS.get(n)
+    if lay is None:
+        ii, jj = np.triu_indices(n, k=1)
+        n_pair, r = len(ii), np.arange(n)
+        rows = np.concatenate([n_pair + np.arange(4 * n),  # wall w, robot i: n_pair + w n + i
+                               n_pair + 4 * n + np.arange(4 * n)])  # robot i, wheel row q: ... + 4 i + q
+        robots = np.concatenate([np.tile(r, 4), np.repeat(r, 4)])
+        lay = _LAYOUTS.setdefault(n, _Layout(ii, jj, np.arange(n_pair), rows, robots))
+    return lay
+
+
+@functools.lru_cache(maxsize=16)
+def _wall_limits(barrier: Barrier, arena: Arena) -> np.ndarray:
+    """Limits of the robot centres, the walls less wall_margin, in the wall order
+    (+x, -x, +y, -y): [x_max - m, x_min + m, y_max - m, y_min + m]."""
+    m = barrier.wall_margin
+    return np.array([arena.x_max - m, arena.x_min + m, arena.y_max - m, arena.y_min + m])
+
+
+def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot) -> BarrierQP:
+    """The rows of the barrier QP at ``pose`` [robot, 3], in this order:
+
+    - pairs, on the projected points p: -2 (p_i - p_j).(u_i - u_j) <= alpha(h_ij) with
+      h_ij = ||p_i - p_j||^2 - R^2 and the class-K function alpha(h) = gamma h^3 for
+      h >= 0, recovery_rate * h for h < 0.  The cubic alone pushes back almost nothing
+      once h < 0 (at h = -0.016, about 1e-3 m/s), so a pair pressed against the barrier
+      random-walked inside it under process noise (added after the barrier); the linear
+      branch makes h return to 0 at ``recovery_rate`` (dh/dt >= -recovery_rate h);
+    - walls, on the robot centres c_i (one per robot per wall, in the order +x, -x, +y,
+      -y; 4N rows, wall-major): n.(dc_i/dt) <= wall_gamma * max(h, 0)^3 with h the
+      distance of c_i to the wall less wall_margin.  The centre moves at
+      dc_i/dt = v_i h_i = h_i h_i^T u_i, which is linear in u_i and is exactly the
+      robot's forward-Euler step, so the row holds in discrete time too;
+    - wheels (4N rows, robot-major): +-right_i and +-left_i <= wheel_speed_max (times
+      wheel_radius, in m/s), linear in u_i at heading theta_i.  They make the certified
+      command one the robot realises unclipped.
+
+    The safe stop u = 0 satisfies the wall and wheel rows in every state (hence the
+    max(h, 0): a centre pushed past its limit by process noise is held, not made
+    infeasible), and the pair rows whenever the pairs are apart."""
+    n = pose.shape[0]
+    lay = _layout(n)
+    d = robot.projection_distance
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    heading, perp = np.empty((n, 2)), np.empty((n, 2))
+    heading[:, 0], heading[:, 1], perp[:, 0], perp[:, 1] = c, s, -s, c
+    centre = pose[:, :2]
+    p = centre + d * heading
+    diff = p[lay.ii] - p[lay.jj]  # [pair, 2]
+    n_pair = len(diff)
+    A = np.zeros((n_pair + 8 * n, n, 2))
+    A[lay.rows, lay.ii] = -2.0 * diff
+    A[lay.rows, lay.jj] = 2.0 * diff
+    unit = np.empty((8 * n, 2))
+    # walls [wall, robot, 2]: sign * h_axis * h;  wheels [robot, row, 2]: +-(h +- k h_perp)
+    unit[:4 * n] = ((_WALL_SIGN[:, None] * heading.T[_WALL_AXIS])[:, :, None] * heading).reshape(-1, 2)
+    k = robot.base_length / (2.0 * d)
+    unit[4 * n:] = (_WHEEL_H[:, None] * heading[:, None, :] + (k * _WHEEL_P)[:, None] * perp[:, None, :]).reshape(-1, 2)
+    A[lay.unit_rows, lay.unit_robots] = unit
+    b = np.empty(n_pair + 8 * n)
+    b[:n_pair] = pair_alpha((diff * diff).sum(axis=1) - barrier.safety_radius ** 2, barrier)
+    gaps = _WALL_SIGN[:, None] * (_wall_limits(barrier, arena)[:, None] - centre.T[_WALL_AXIS])  # [wall, robot]
+    b[n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(-1), 0.0) ** 3
+    b[n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
+    return BarrierQP(A.reshape(n_pair + 8 * n, 2 * n), b)
+
+
+class BarrierResult(NamedTuple):
+    u: np.ndarray  # [robot, 2] safe SI velocities, within the wheel limits
+    status: int  # QP_OK or QP_INFEASIBLE (then u is the safe stop, all zeros)
+    intervened: bool  # a pair or wall row changed the (wheel-projected) nominal command
+
+
+_EYE_CACHE: dict[int, np.ndarray] = {}
+
+
+def _projected_nominal(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
+                       robot: Robot) -> tuple[list, bool]:
+    """:func:`project_to_wheels` of ``u`` (as nested lists) and whether it satisfies the
+    pair and wall rows of :func:`barrier_constraints` (the wheel rows it satisfies by
+    construction), without building A.
+
+    Plain floats: for one team's state this is several times faster than the same
+    steps in numpy (whose per-call cost dominates at these sizes); tested equal to
+    ``project_to_wheels`` and to those rows of ``A u <= b`` on random states."""
+    X, d = pose.tolist(), robot.projection_distance
+    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+    kk, wg = 1.0 + k * k, barrier.wall_gamma
+    x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
+    P, U, safe = [], [], True
+    for (x, y, th), (ux, uy) in zip(X, u.tolist()):
+        c, s = math.cos(th), math.sin(th)
+        v, lat = c * ux + s * uy, c * uy - s * ux
+        ax, ay = abs(v), abs(lat)
+        if ax + k * ay > cap:  # outside the wheels' rhombus: onto its edge or a vertex
+            t = (ax + k * ay - cap) / kk
+            ax, ay = ax - t, ay - k * t
+            if ay < 0.0:
+                ax, ay = cap, 0.0
+            elif ax < 0.0:
+                ax, ay = 0.0, cap / k
+            v, lat = math.copysign(ax, v), math.copysign(ay, lat)
+            ux, uy = c * v - s * lat, s * v + c * lat
+        P.append((x + d * c, y + d * s))
+        U.append([ux, uy])
+        if safe:  # the centre's velocity v h against the wall it heads for: <= wg max(gap, 0)^3
+            vx, vy = v * c, v * s
+            gx = x1 - x if vx > 0.0 else x - x0
+            gy = y1 - y if vy > 0.0 else y - y0
+            safe = ((vx == 0.0 or (gx > 0.0 and abs(vx) <= wg * gx * gx * gx))
+                    and (vy == 0.0 or (gy > 0.0 and abs(vy) <= wg * gy * gy * gy)))
+    if not safe:
+        return U, False
+    n, g, kr, r2 = len(P), barrier.gamma, barrier.recovery_rate, barrier.safety_radius ** 2
+    for i in range(n):
+        (xi, yi), (ui, vi) = P[i], U[i]
+        for j in range(i + 1, n):
+            dx, dy = xi - P[j][0], yi - P[j][1]
+            h = dx * dx + dy * dy - r2
+            if -2.0 * (dx * (ui - U[j][0]) + dy * (vi - U[j][1])) > (g * h * h * h if h >= 0.0 else kr * h):
+                return U, False
+    return U, True
+
+
+def barrier_filter(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
+                   robot: Robot, tol: float = 1e-7) -> BarrierResult:
+    """Minimally modify ``u_nom`` (SI velocities of the projected points) so that the
+    barrier constraints hold at ``pose`` and the robot can realise the command (exact
+    QP, quadprog).
+
+    ``u_nom`` is first projected onto the wheel limits (:func:`project_to_wheels`); if
+    that satisfies the pair and wall rows it is the QP's solution, otherwise the QP of
+    :func:`barrier_constraints` is solved (objective still ||u - u_nom||^2).  The solver status is checked and
+    the solution verified against every row; an infeasible QP (or a solution that
+    violates a row beyond ``tol``) yields the safe command: stop.  The inputs are not
+    modified.
+    """
+    n = pose.shape[0]
+    projected, safe = _projected_nominal(u_nom, pose, barrier, arena, robot)
+    if safe:  # then it is the QP's solution
+        return BarrierResult(np.array(projected), QP_OK, False)
+    qp = barrier_constraints(pose, barrier, arena, robot)
+    a = np.ascontiguousarray(u_nom, dtype=float).reshape(-1)
+    G = _EYE_CACHE.get(n)
+    if G is None:
+        G = _EYE_CACHE.setdefault(n, np.eye(2 * n))
+    try:
+        sol = quadprog.solve_qp(G, a, -qp.A.T, -qp.b, 0)[0]
+    except ValueError:  # quadprog: "constraints are inconsistent, no solution"
+        return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
+    scale = 1.0 + np.abs(qp.b)
+    if not np.all(qp.A @ sol - qp.b <= tol * scale):
+        return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
+    return BarrierResult(sol.reshape(n, 2), QP_OK, True)
