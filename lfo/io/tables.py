@@ -91,7 +91,7 @@ class TableWriter:
 
 def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
     from ..world.controllers import CONTROLLERS
-    return {"lfo.params": params_json, "lfo.world.controllers": json.dumps(list(CONTROLLERS)),
+    return {"lfo.params": params_json, "lfo.controllers": json.dumps(list(CONTROLLERS)),
             "lfo.n_robots": str(cfg.team.n_robots), "lfo.n_intruders": str(cfg.intruders.n_intruders)}
 
 
@@ -241,7 +241,7 @@ def write_labels(path: str | Path, labels, cfg: Config) -> None:
     from .atomic import atomic_path
     cols = label_columns(cfg.team.n_robots)
     with atomic_path(path) as tmp:
-        w = TableWriter(tmp, cols, {"lfo.world.controllers": json.dumps(list(CONTROLLERS))})
+        w = TableWriter(tmp, cols, {"lfo.controllers": json.dumps(list(CONTROLLERS))})
         try:
             for lab in labels:
                 T = len(lab.episode)
