@@ -24,11 +24,19 @@ stages:
       - lfo/pipeline/commands/simulate.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
+      - lfo/world/policies.py
       - lfo/world/robot.py
     params:
       - seed
@@ -72,11 +80,19 @@ stages:
       - lfo/pipeline/commands/extract.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
+      - lfo/world/policies.py
       - lfo/world/robot.py
     params:
       - seed
@@ -125,10 +141,18 @@ stages:
       - lfo/pipeline/commands/label.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
+      - lfo/world/policies.py
       - lfo/world/robot.py
     params:
       - robot
@@ -181,7 +205,14 @@ stages:
       - lfo/pipeline/commands/validate.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
@@ -242,10 +273,18 @@ stages:
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
+      - lfo/world/policies.py
       - lfo/world/robot.py
     params:
       - team
@@ -295,10 +334,18 @@ stages:
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
+      - lfo/world/policies.py
       - lfo/world/robot.py
     params:
       - team
@@ -349,10 +396,18 @@ stages:
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
+      - lfo/world/policies.py
       - lfo/world/robot.py
     params:
       - team
@@ -412,7 +467,14 @@ stages:
       - lfo/pipeline/commands/evaluate.py
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
-      - lfo/world/controllers.py
+      - lfo/world/controllers/__init__.py
+      - lfo/world/controllers/base.py
+      - lfo/world/controllers/blocking.py
+      - lfo/world/controllers/circle.py
+      - lfo/world/controllers/cyclic_pursuit.py
+      - lfo/world/controllers/leader_follower.py
+      - lfo/world/controllers/star.py
+      - lfo/world/controllers/wedge.py
       - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py

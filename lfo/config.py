@@ -166,6 +166,10 @@ class Intruders:
             chk.positive(name, getattr(self, name))
 
 
+#: the paper's five controllers, in index order (lfo/world/controllers/)
+DEFAULT_LIBRARY = ("cyclic_pursuit", "leader_follower", "circle", "wedge", "star")
+
+
 @dataclass(frozen=True)
 class Controllers:
     si_speed_max: float  #: m/s
@@ -181,13 +185,47 @@ class Controllers:
     wedge_half_angle: float  #: degrees
     r_star: float
     r_block: float
+    #: the library in index order: built-in names or modules' dotted names (docs/controllers.md);
+    #: optional, default the paper's five
+    library: tuple = DEFAULT_LIBRARY
+    #: the own params sections ``controllers.<name>`` of the library's controllers that have
+    #: a ``Params`` dataclass, as (name, params) pairs; written as nested mappings
+    sections: tuple = ()
 
     def _check(self, chk: "_Checker") -> None:
         for f in dataclasses.fields(self):
-            if f.name != "wedge_half_angle":
+            if f.name not in ("wedge_half_angle", "library", "sections"):
                 chk.positive(f.name, getattr(self, f.name))
         chk.require(0 < self.wedge_half_angle < 90, "wedge_half_angle", self.wedge_half_angle,
                     "must lie in (0, 90) degrees")
+        if self.library == DEFAULT_LIBRARY and not self.sections:
+            return
+        chk.require(all(isinstance(x, str) for x in self.library), "library", list(self.library),
+                    "expected a list of controller names")
+        chk.require(len(set(self.library)) == len(self.library), "library", list(self.library),
+                    "names a controller twice")
+        from .world.controllers import LibraryError, resolve  # only for a library other than the default
+        raw, built = dict(self.sections), []
+        for entry in self.library:
+            try:
+                cls = resolve(entry)
+            except LibraryError as exc:
+                chk.fail("library", list(self.library), str(exc))
+            if cls.Params is not None:
+                if cls.name not in raw:
+                    raise ConfigError(f"{chk.source}: missing key {chk.prefix}{cls.name} "
+                                      f"(the params section of controller {entry!r})")
+                value = raw.pop(cls.name)
+                built.append((cls.name, value if dataclasses.is_dataclass(value)
+                              else _build(cls.Params, value, chk.source, f"{chk.prefix}{cls.name}.")))
+        if raw:
+            name = sorted(raw)[0]
+            chk.fail(name, raw[name], "unknown key (no controller of controllers.library has this params section)")
+        object.__setattr__(self, "sections", tuple(built))
+
+    def section(self, name: str) -> Any:
+        """The params section of the library's controller ``name``."""
+        return dict(self.sections)[name]
 
 
 @dataclass(frozen=True)
@@ -403,7 +441,19 @@ class Config:
                         f"barrier.safety_radius {R}: the barrier certificates forbid this formation")
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The params as params.yaml holds them (the optional controllers.library only when
+        not the default; the controllers' own sections as nested mappings)."""
+        d = dataclasses.asdict(self)
+        c = d["controllers"]
+        sections = c.pop("sections")
+        if tuple(c["library"]) == DEFAULT_LIBRARY:
+            del c["library"]
+        else:
+            c["library"] = list(c["library"])
+        for name, params in self.controllers.sections:
+            c[name] = dataclasses.asdict(params)
+        assert len(sections) == len(self.controllers.sections)
+        return d
 
     def sections(self, names: tuple[str, ...]) -> dict[str, Any]:
         d = self.to_dict()
@@ -443,14 +493,20 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
         chk.fail(prefix.rstrip(".") or "<root>", data, f"expected a mapping for {cls.__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name for f in dataclasses.fields(cls)}
+    optional = {f.name for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
     unknown = sorted(set(data) - fields)
+    kwargs = {}
+    if "sections" in optional:  # nested mappings are the controllers' own sections (checked by cls)
+        kwargs["sections"] = tuple((k, data[k]) for k in unknown if isinstance(data[k], Mapping))
+        unknown = [k for k in unknown if not isinstance(data[k], Mapping)]
+        fields = fields - {"sections"}
     if unknown:
-        chk.fail(unknown[0], data[unknown[0]], f"unknown key (known: {', '.join(sorted(fields))})")
-    missing = [f for f in fields if f not in data]
+        known = sorted(fields)
+        chk.fail(unknown[0], data[unknown[0]], f"unknown key (known: {', '.join(known)})")
+    missing = [f for f in fields if f not in data and f not in optional]
     if missing:
         raise ConfigError(f"{source}: missing key {prefix}{sorted(missing)[0]}")
-    kwargs = {}
-    for name in sorted(fields):
+    for name in sorted(f for f in fields if f in data):
         hint, value = hints[name], data[name]
         if dataclasses.is_dataclass(hint):
             kwargs[name] = _build(hint, value, source, f"{prefix}{name}.")

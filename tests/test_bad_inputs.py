@@ -9,6 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
+from lfo.world.controllers import CONTROLLERS
 from lfo.io import schema
 from lfo.pipeline.cli import main as cli
 from lfo.io.episodes import params_json
@@ -46,7 +47,7 @@ def tables(cfg, tmp_path):
     paths["params"].write_text(yaml.safe_dump(cfg.to_dict()))
     pq.write_table(_table(schema.observation_columns(n, m), [0, 1], meta), paths["observations"])
     pq.write_table(_table(schema.truth_columns(n, m), [0, 1], meta), paths["truth"])
-    pq.write_table(_table(schema.label_columns(n), [0, 1], {}), paths["labels"])
+    pq.write_table(_table(schema.label_columns(n, CONTROLLERS), [0, 1], {}), paths["labels"])
     return paths
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from lfo.world.controllers import CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, Library, formation_error, template
+from lfo.world.controllers import N_CONTROLLERS, Library
 from lfo.world.mission import World, initial_poses
 from lfo.world.robot import projected_points
 
@@ -17,10 +17,13 @@ def _fd_jacobian(fn, p, eps=1e-6):
     return J
 
 
-@pytest.mark.parametrize("j", range(N_CONTROLLERS))
-def test_jacobian_matches_central_differences(team_cfg, j):
-    cfg = team_cfg
+@pytest.mark.parametrize("j", range(N_CONTROLLERS + 1))
+def test_jacobian_matches_central_differences(library_cfg, j):
+    """Every controller of the library (the sixth one too): analytic Jacobian == central differences."""
+    cfg = library_cfg
     lib = Library.from_config(cfg)
+    if j >= len(lib):
+        pytest.skip("the default library has five controllers")
     rng = np.random.default_rng(j)
     for _ in range(5):
         p = rng.uniform(-0.8, 0.8, (cfg.team.n_robots, 2))
@@ -29,14 +32,14 @@ def test_jacobian_matches_central_differences(team_cfg, j):
             J = jac(j, p, e)
             Jfd = _fd_jacobian(lambda q: f(j, q, e), p)
             scale = max(np.abs(Jfd).max(), 1e-12)
-            assert np.abs(J - Jfd).max() <= 1e-6 * scale, (CONTROLLERS[j], f.__name__)
+            assert np.abs(J - Jfd).max() <= 1e-6 * scale, (lib.names[j], f.__name__)
 
 
-def test_jacobian_broadcasts_over_batch(cfg):
-    lib = Library.from_config(cfg)
+def test_jacobian_broadcasts_over_batch(six_cfg):
+    lib = Library.from_config(six_cfg)
     rng = np.random.default_rng(0)
     p, e = rng.uniform(-1, 1, (4, 5, 2)), rng.uniform(-1, 1, (4, 3, 2))
-    for j in range(N_CONTROLLERS):
+    for j in range(len(lib)):
         Jb = lib.saturated_jacobian(j, p, e)
         ub = lib.saturated(j, p, e)
         for b in range(4):
@@ -70,31 +73,22 @@ TOL = 0.02  # m, max pairwise-distance (and radius) error at the end
 # meets a wall head-on the follower's gradient pins it there.  TRAPS is how many of
 # the 4 starts below may miss for that reason (and the test names each miss).
 NEAR = 0.1
-GLOBAL = {"cyclic_pursuit", "leader_follower", "wedge"}
 TRAPS = {(8, "leader_follower"): 1}
 
 
-def _shape(cfg, j):
-    n, c = cfg.team.n_robots, cfg.controllers
-    if CONTROLLERS[j] == "cyclic_pursuit":  # the N-gon of radius r_cp, in index order
-        ang = 2 * np.pi * np.arange(n) / n
-        return c.r_cp * np.stack([np.cos(ang), np.sin(ang)], -1)
-    if CONTROLLERS[j] == "leader_follower":  # a straight chain, delta_f apart
-        order = [cfg.team.leader] + [i for i in range(n) if i != cfg.team.leader]
-        t = np.zeros((n, 2))
-        t[order, 0] = c.delta_f * (np.arange(n) - (n - 1) / 2)
-        return t
-    return template(CONTROLLERS[j], n, cfg.team.leader, cfg)
+def _global(cfg, c) -> bool:  # uniform random starts (N = 5 and a controller that converges from any)
+    return c.converges_globally and cfg.team.n_robots == 5
 
 
 def _start(cfg, lib, j, rng):
-    if CONTROLLERS[j] in GLOBAL and cfg.team.n_robots == 5:
+    c = lib.controllers[j]
+    if _global(cfg, c):
         return initial_poses(rng, cfg)
     ang = rng.uniform(-np.pi, np.pi)
-    if CONTROLLERS[j] == "wedge":  # 8 robots: the wedge only fits along the arena's long side
+    if c.aligned_start:  # a wide formation: laid along the arena's long side
         ang = rng.choice([0.0, np.pi]) + rng.uniform(-0.3, 0.3)
     rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    t = _shape(cfg, j) @ rot.T
+    t = c.shape() @ rot.T
     a, m = cfg.arena, cfg.barrier.wall_margin
     while True:  # a safe start: SI points the safety radius apart, centres inside the walls' limits
         xy = t - t.mean(0) + rng.uniform(-0.5, 0.5, 2) + rng.uniform(-NEAR, NEAR, t.shape)
@@ -107,12 +101,18 @@ def _start(cfg, lib, j, rng):
             return pose
 
 
-@pytest.mark.parametrize("j", range(N_CONTROLLERS))
-def test_each_controller_converges_from_random_starts(team_cfg, j):
-    """Full simulator (unicycles, wheel limits, barriers), no intruders; 5 and 8 robots."""
-    cfg = team_cfg
+@pytest.mark.parametrize("j", range(N_CONTROLLERS + 1))
+def test_each_controller_converges_from_random_starts(library_cfg, j):
+    """Full simulator (unicycles, wheel limits, barriers), no intruders; 5 and 8 robots; every
+    controller of the library (the sixth one too) reaches its formation and its goal."""
+    cfg = library_cfg
     world = World(cfg)
     lib = world.library
+    if j >= len(lib):
+        pytest.skip("the default library has five controllers")
+    if len(lib) > N_CONTROLLERS and j < N_CONTROLLERS:
+        pytest.skip("the five built-ins are tested with the default library")
+    c = lib.controllers[j]
     no_intruders = np.zeros((0, 2))
     steps = int(CONVERGE_S / cfg.robot.dt)
     d = cfg.robot.projection_distance
@@ -122,37 +122,33 @@ def test_each_controller_converges_from_random_starts(team_cfg, j):
         angles = []
         for k in range(steps):
             pose, _ = world.team_step(pose, j, no_intruders)
-            if j == CYCLIC_PURSUIT and k >= steps - 31:
+            if k >= steps - 31:
                 p = projected_points(pose, d)
                 angles.append(np.unwrap(np.arctan2(p[:, 1], p[:, 0])))
         p = projected_points(pose, d)
-        err = formation_error(j, p, lib)
+        err = c.formation_error(p)
         if err >= TOL:
             failures.append(f"start {start}: formation error {err:.4f} m after {CONVERGE_S} s")
             continue
-        goal = lib.goal(j, p, no_intruders)
-        if j != CYCLIC_PURSUIT:
-            miss = np.linalg.norm(p[lib.leader] - goal)
-            if miss >= TOL:
-                failures.append(f"start {start}: leader {miss:.4f} m from its goal after {CONVERGE_S} s")
-        else:
-            # rotating at Omega = 2 k sin(pi/N) counter-clockwise, centred on c_B
+        miss = c.leader_error(p, no_intruders)
+        if miss >= TOL:
+            failures.append(f"start {start}: {miss:.4f} m from its goal after {CONVERGE_S} s")
+        if c.name == "cyclic_pursuit":  # rotating at Omega = 2 k sin(pi/N) counter-clockwise
             a = np.array(angles)
             rate = np.mean(np.unwrap(a, axis=0)[-1] - np.unwrap(a, axis=0)[0]) / (30 * cfg.robot.dt)
             omega = 2 * cfg.controllers.pursuit_gain * np.sin(np.pi / cfg.team.n_robots)
             assert rate == pytest.approx(omega, rel=0.05)
-            assert np.linalg.norm(p.mean(axis=0)) < TOL
-    allowed = TRAPS.get((cfg.team.n_robots, CONTROLLERS[j]), 0)
-    assert len(failures) <= allowed, f"{CONTROLLERS[j]}, {cfg.team.n_robots} robots: " + "; ".join(failures)
+    allowed = TRAPS.get((cfg.team.n_robots, c.name), 0)
+    assert len(failures) <= allowed, f"{c.name}, {cfg.team.n_robots} robots: " + "; ".join(failures)
 
 
-def test_bank_equals_each_controller(team_cfg):
-    lib = Library.from_config(team_cfg)
+def test_bank_equals_each_controller(library_cfg):
+    lib = Library.from_config(library_cfg)
     rng = np.random.default_rng(3)
-    p = rng.uniform(-1, 1, (7, N_CONTROLLERS, team_cfg.team.n_robots, 2))
+    p = rng.uniform(-1, 1, (7, len(lib), library_cfg.team.n_robots, 2))
     e = rng.uniform(-1.2, 1.2, (7, 3, 2))
     u, J = lib.bank(p, e)
-    for j in range(N_CONTROLLERS):
+    for j in range(len(lib)):
         uj, Jj = lib.saturated_with_jacobian(j, p[:, j], e)
         np.testing.assert_allclose(u[:, j], uj, rtol=0, atol=1e-14)
         np.testing.assert_allclose(J[:, j], Jj, rtol=0, atol=1e-12)

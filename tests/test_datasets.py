@@ -4,6 +4,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from lfo.world.controllers import CONTROLLERS
 from lfo.learning.datasets import build_dataset, previous_controller
 from lfo.learning.imitator import FeatureLayout
 from lfo.io.schema import label_columns, observation_columns, truth_columns
@@ -33,7 +34,7 @@ def _tables(tmp_path, shuffle_labels=False, drop_label_row=False):
     if drop_label_row:
         labels = {k: v[:-1] for k, v in labels.items()}
     paths = {}
-    schemas = {"observations": observation_columns(3, 1), "truth": truth_columns(3, 1), "labels": label_columns(3)}
+    schemas = {"observations": observation_columns(3, 1), "truth": truth_columns(3, 1), "labels": label_columns(3, CONTROLLERS)}
     for name, cols in (("observations", obs), ("truth", truth), ("labels", labels)):
         paths[name] = tmp_path / f"{name}.parquet"
         n = len(cols["mission"])  # every column of the real schema; the unset ones zero

@@ -20,7 +20,7 @@ def test_star_ignores_an_intruder_inside_r_r(cfg, lib):
     r_r, r_R = cfg.regions.r_r, cfg.regions.r_R
     e = np.array([_at(0.5 * r_r, 0), _at((r_r + r_R) / 2, 90), _at(1.4, 180)])
     p = np.zeros((cfg.team.n_robots, 2))
-    np.testing.assert_allclose(lib.goal(STAR, p, e), e[1] * min(1, lib.r_block / np.linalg.norm(e[1])))
+    np.testing.assert_allclose(lib.goal(STAR, p, e), e[1] * min(1, cfg.controllers.r_block / np.linalg.norm(e[1])))
     np.testing.assert_allclose(lib.goal(LEADER_FOLLOWER, p, e), e[0])  # leader-follower: nearest of all
 
 
@@ -35,9 +35,9 @@ def test_wedge_centroid_of_the_band_or_the_nearest_seen(cfg, lib):
     mid = (r_r + r_R) / 2
     e = np.array([_at(0.5 * r_r, 0), _at(mid, 80), _at(mid, 100)])
     want = (e[1] + e[2]) / 2
-    np.testing.assert_allclose(lib.goal(WEDGE, np.zeros((5, 2)), e), want * min(1, lib.r_block / np.linalg.norm(want)))
+    np.testing.assert_allclose(lib.goal(WEDGE, np.zeros((5, 2)), e), want * min(1, cfg.controllers.r_block / np.linalg.norm(want)))
     e = np.array([_at(0.5 * r_r, 0), _at(r_R + 0.3, 80), _at(r_R + 0.1, 100)])  # nobody seen within r_R
-    want = e[2] * min(1, lib.r_block / np.linalg.norm(e[2]))
+    want = e[2] * min(1, cfg.controllers.r_block / np.linalg.norm(e[2]))
     np.testing.assert_allclose(lib.goal(WEDGE, np.zeros((5, 2)), e), want)
 
 

@@ -24,7 +24,7 @@ def test_random_policy_switches_visibly_at_the_given_rate(cfg):
     """The MLE of the *visible* sojourns (what fit_switch_rate measures on the expert)
     equals the given rate within sampling error (4 standard errors of the MLE)."""
     rate, dt = 2.0, cfg.robot.dt
-    seq = _roll(RandomPolicy(rate, dt), 60000)
+    seq = _roll(RandomPolicy(rate, dt, N_CONTROLLERS), 60000)
     iv, _ = switching_intervals(seq, dt)
     se = rate / np.sqrt(len(iv))
     assert len(iv) > 3000
@@ -33,7 +33,7 @@ def test_random_policy_switches_visibly_at_the_given_rate(cfg):
 
 def test_no_random_switch_keeps_the_controller(cfg):
     """At one switch per step every step must change the controller."""
-    seq = _roll(RandomPolicy(1.0 / cfg.robot.dt, cfg.robot.dt), 5000, seed=3)
+    seq = _roll(RandomPolicy(1.0 / cfg.robot.dt, cfg.robot.dt, N_CONTROLLERS), 5000, seed=3)
     assert (np.diff(seq) != 0).all()
     # ... to each of the other controllers equally often, and every controller equally used
     T = np.zeros((N_CONTROLLERS, N_CONTROLLERS))
@@ -47,7 +47,7 @@ def test_no_random_switch_keeps_the_controller(cfg):
 def test_redraw_other_is_uniform_over_the_others():
     rng = np.random.default_rng(5)
     for current in range(N_CONTROLLERS):
-        draws = np.array([redraw_other(current, rng) for _ in range(4000)])
+        draws = np.array([redraw_other(current, rng, N_CONTROLLERS) for _ in range(4000)])
         assert not (draws == current).any()
         freq = np.bincount(draws, minlength=N_CONTROLLERS) / len(draws)
         np.testing.assert_allclose(np.delete(freq, current), 0.25, atol=0.03)
@@ -55,16 +55,16 @@ def test_redraw_other_is_uniform_over_the_others():
 
 def test_random_policy_refuses_rates_it_cannot_realise(cfg):
     with pytest.raises(ValueError, match="positive"):
-        RandomPolicy(0.0, cfg.robot.dt)
+        RandomPolicy(0.0, cfg.robot.dt, N_CONTROLLERS)
     with pytest.raises(ValueError, match="one switch per step"):
-        RandomPolicy(2.0 / cfg.robot.dt, cfg.robot.dt)
+        RandomPolicy(2.0 / cfg.robot.dt, cfg.robot.dt, N_CONTROLLERS)
 
 
 def test_fixed_policy_holds_its_controller():
-    seq = _roll(FixedPolicy(3), 50)
+    seq = _roll(FixedPolicy(3, "held_wedge", N_CONTROLLERS), 50)
     assert (seq == 3).all()
     with pytest.raises(ValueError, match="controller 7"):
-        FixedPolicy(7)
+        FixedPolicy(7, "held_7", N_CONTROLLERS)
 
 
 def test_switching_intervals_drop_the_censored_ends():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lfo import config
-from lfo.world.controllers import CONTROLLERS
+from lfo.world.controllers import CONTROLLERS, N_CONTROLLERS
 from lfo.world.mission import DEMONSTRATION, run_mission, summarize
 from lfo.world.policies import FixedPolicy
 from lfo.world.robot import QP_OK, barrier_filter, drive, projected_points
@@ -42,7 +42,7 @@ def test_a_pair_inside_the_barrier_is_pushed_back_out(cfg, gap):
 # the ring ...), with the process noise every mission has.
 @pytest.mark.parametrize("j", range(len(CONTROLLERS)), ids=CONTROLLERS)
 def test_each_controller_held_for_a_whole_mission_is_safe(cfg, j):
-    rec = run_mission(cfg, 1, FixedPolicy(j), DEMONSTRATION)
+    rec = run_mission(cfg, 1, FixedPolicy(j, f"held_{j}", N_CONTROLLERS), DEMONSTRATION)
     s = summarize(rec, cfg)
     assert s.steps >= 10000
     assert (s.collisions, s.arena_exits, s.qp_infeasible) == (0, 0, 0), s

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lfo.world.controllers import N_CONTROLLERS
 from lfo import config
 from lfo.testbed import export as testbed
 from lfo.testbed import runtime as tx
@@ -52,7 +53,7 @@ def tiny_models(cfg, tmp_path_factory):
     X = features(layout, projected_points(rec.pose, 0.05), rec.e_hat)
     split = np.where(np.arange(len(X)) % 5 == 0, VALIDATION, TRAIN)
     import dataclasses
-    res = train_policy(X, rec.controller.astype(np.int64), split, dataclasses.replace(cfg.train, epochs=3))
+    res = train_policy(X, rec.controller.astype(np.int64), split, dataclasses.replace(cfg.train, epochs=3), N_CONTROLLERS)
     root = tmp_path_factory.mktemp("models")
     for variant in ("gt", "imm"):
         (root / variant).mkdir()

@@ -4,6 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from lfo.world.controllers import N_CONTROLLERS
 from lfo import config
 from lfo.evaluation.closed_loop import evaluate
 from lfo.learning.imitator import TEST, TRAIN, VALIDATION, FeatureLayout, MLPPolicy, PolicyFileError, features, layout_from_config, save_policy, split_episodes, train_policy
@@ -25,7 +26,7 @@ def test_mlp_learns_a_known_rule(cfg):
     y = np.argmax(X @ W, axis=1)
     keys = np.arange(len(y)) // 100
     split = split_episodes(keys, 0.15, 0.15, 1)
-    res = train_policy(X, y, split, _train_cfg(cfg, epochs=60, patience=8, hidden=(32, 32), learning_rate=0.003))
+    res = train_policy(X, y, split, _train_cfg(cfg, epochs=60, patience=8, hidden=(32, 32), learning_rate=0.003), N_CONTROLLERS)
     test = split == TEST
     with np.errstate(all="ignore"):
         import torch
@@ -53,8 +54,8 @@ def test_training_never_looks_at_the_test_rows(cfg):
     Xg, yg = X.copy(), y.copy()
     Xg[split == TEST] = 1e6
     yg[split == TEST] = 0
-    a = train_policy(X, y, split, _train_cfg(cfg, epochs=3))
-    b = train_policy(Xg, yg, split, _train_cfg(cfg, epochs=3))
+    a = train_policy(X, y, split, _train_cfg(cfg, epochs=3), N_CONTROLLERS)
+    b = train_policy(Xg, yg, split, _train_cfg(cfg, epochs=3), N_CONTROLLERS)
     assert a.history == b.history
     np.testing.assert_array_equal(a.mean, b.mean)
 
@@ -65,7 +66,7 @@ def _tiny_policy(cfg, tmp_path, layout=None):
     p, e = rng.uniform(-1, 1, (600, 5, 2)), rng.uniform(-1, 1, (600, 3, 2))
     X = features(layout, p, e, rng.integers(-1, 5, 600))
     y = rng.integers(0, 5, 600)
-    res = train_policy(X, y, np.where(np.arange(600) % 5 == 0, VALIDATION, TRAIN), _train_cfg(cfg, epochs=2))
+    res = train_policy(X, y, np.where(np.arange(600) % 5 == 0, VALIDATION, TRAIN), _train_cfg(cfg, epochs=2), N_CONTROLLERS)
     path = tmp_path / "policy.pt"
     save_policy(path, res, layout, cfg.train, "gt")
     return path, res, X, p, e
@@ -141,7 +142,7 @@ def test_evaluate_arithmetic_for_a_constant_policy(cfg, tmp_path, monkeypatch):
                                    "evaluate.animation_mission": 0})
     path, *_ = _tiny_policy(small, tmp_path)
     real = ev.make_policy
-    monkeypatch.setattr(ev, "make_policy", lambda name, c, models, rate: FixedPolicy(2, name) if name == "phi_gt"
+    monkeypatch.setattr(ev, "make_policy", lambda name, c, models, rate: FixedPolicy(2, name, N_CONTROLLERS) if name == "phi_gt"
                         else real(name, c, models, rate))
     out, _ = ev.evaluate(small, {"gt": str(path), "imm": str(path), "imm_smoothed": str(path)}, 0.4,
                          str(tmp_path / "runs"), workers=1)

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, replace
-from ..world.controllers import CONTROLLERS
-from ..world.expert import Expert
+from ..world import policies
+from ..world.controllers import names
 from ..learning.imitator import MLPPolicy, PolicyFileError, layout_from_config
 from ..world.intruders import BREACHED, THWARTED
 from ..io.atomic import write_bytes
@@ -30,14 +30,16 @@ from ..io.episodes import encode_mission
 from .metrics import accuracy_report, mission_performance, versus_expert
 from ..world.mission import EVALUATION, run_mission, summarize
 from ..parallel import imap_ordered
-from ..world.policies import RandomPolicy, fit_switch_rate, switching_intervals
+from ..world.policies import fit_switch_rate, switching_intervals
 from ..world.demonstrations import mission_path
 
-POLICIES = ("expert", "phi_gt", "phi_imm", "phi_imm_smoothed", "phi_rand")
-#: the trained variant behind each learned policy
-LEARNED = {"phi_gt": "gt", "phi_imm": "imm", "phi_imm_smoothed": "imm_smoothed"}
-PRETTY = {"expert": "F", "phi_gt": "Phi_GT", "phi_imm": "Phi_IMM", "phi_imm_smoothed": "Phi_IMM-smoothed",
-          "phi_rand": "Phi_RAND"}
+#: what evaluate runs: F, every learned policy and Phi_RAND (the registry's, in its order)
+EVALUATED = ("expert", "learned", "random")
+
+
+def evaluated() -> tuple[str, ...]:
+    """The names of the policies evaluate runs, in report order."""
+    return tuple(e.name for e in policies.of_kind(*EVALUATED))
 
 
 def evaluation_config(cfg: Config) -> Config:
@@ -54,12 +56,12 @@ def visible_switch_rate(controllers_by_mission: list[np.ndarray], dt: float) -> 
 
 def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], rate: float):
     """``models``: variant -> (policy file name, its bytes)."""
-    if name == "expert":
-        return Expert(cfg)
-    if name == "phi_rand":
-        return RandomPolicy(rate, cfg.robot.dt)
-    path, data = models[LEARNED[name]]
-    return MLPPolicy(path, layout_from_config(cfg), name=name, data=data)
+    e = policies.entry(name, cfg)
+    model = None
+    if e.kind == "learned":
+        path, data = models[e.variant]
+        model = MLPPolicy(path, layout_from_config(cfg), name=name, data=data)
+    return policies.build(name, cfg, rate=rate, model=model)
 
 
 def _run(task: tuple[str, int], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float, record: bool):
@@ -70,16 +72,17 @@ def _run(task: tuple[str, int], cfg: Config, models: dict[str, tuple[str, bytes]
     rec = run_mission(ecfg, mission, policy, EVALUATION)
     if not record:
         return rec, None
-    label = lambda k: f"F: {CONTROLLERS[rec.expert_choice[k]]}   {name}: {CONTROLLERS[rec.controller[k]]}"  # noqa
+    lib = names(ecfg)
+    label = lambda k: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
     return rec, encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
 
 
 def policy_metrics(summaries: list, expert_choice: np.ndarray, used: np.ndarray, interventions: int,
-                   samples: int, seed: int) -> dict[str, Any]:
+                   samples: int, seed: int, controllers: tuple) -> dict[str, Any]:
     """One policy's mission performance (both intervals) and imitation accuracy."""
     perf = mission_performance([x.thwarted for x in summaries], [x.breached for x in summaries],
                                [x.censored for x in summaries], samples, seed)
-    imitation = accuracy_report(expert_choice, used)
+    imitation = accuracy_report(expert_choice, used, controllers)
     return {
         **perf,
         "episodes": sum(x.episodes for x in summaries), "steps": sum(x.steps for x in summaries),
@@ -110,12 +113,13 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
             raise PolicyFileError(f"{p}: cannot read policy: {exc}") from exc
     for v, (p, data) in models.items():  # fail here, naming the file, not in a worker
         MLPPolicy(p, layout_from_config(cfg), data=data)
-    missing = sorted(set(LEARNED.values()) - set(models))
+    missing = sorted({e.variant for e in policies.learned()} - set(models))
     if missing:
         raise PolicyFileError(f"evaluate: no policy file given for variant {missing[0]!r}")
-    tasks = [(p, m) for p in POLICIES for m in range(cfg.evaluate.n_missions)]
-    summaries: dict[str, list] = {p: [] for p in POLICIES}
-    choices: dict[str, list] = {p: [] for p in POLICIES}
+    run_names = evaluated()
+    tasks = [(p, m) for p in run_names for m in range(cfg.evaluate.n_missions)]
+    summaries: dict[str, list] = {p: [] for p in run_names}
+    choices: dict[str, list] = {p: [] for p in run_names}
     kept = None
     ecfg = evaluation_config(cfg)
     run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
@@ -131,11 +135,11 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
     out: dict[str, Any] = {"episodes_per_policy": ev.n_missions * ev.episodes_per_mission,
                            "missions_per_policy": ev.n_missions, "bootstrap_samples": ev.bootstrap_samples,
                            "policies": {}}
-    for name in POLICIES:
+    for name in run_names:
         c = choices[name]
         out["policies"][name] = policy_metrics(summaries[name], np.concatenate([x[0] for x in c]),
                                                np.concatenate([x[1] for x in c]), sum(x[2] for x in c),
-                                               ev.bootstrap_samples, ev.bootstrap_seed)
+                                               ev.bootstrap_samples, ev.bootstrap_seed, names(cfg))
         try:
             visible = visible_switch_rate([x[1] for x in c], cfg.robot.dt)
         except ValueError:  # a policy that never switched twice

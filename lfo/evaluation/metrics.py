@@ -5,20 +5,17 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..world.controllers import CONTROLLERS
-
-
-def confusion(true: np.ndarray, pred: np.ndarray, n: int = len(CONTROLLERS)) -> np.ndarray:
+def confusion(true: np.ndarray, pred: np.ndarray, n: int) -> np.ndarray:
     """C[i, j] = number of instants with true class i predicted as j."""
     true, pred = np.asarray(true).ravel(), np.asarray(pred).ravel()
     return np.bincount(true * n + pred, minlength=n * n).reshape(n, n)
 
 
-def accuracy_report(true: np.ndarray, pred: np.ndarray, names=CONTROLLERS) -> dict[str, Any]:
+def accuracy_report(true: np.ndarray, pred: np.ndarray, names: tuple) -> dict[str, Any]:
     """Pooled accuracy (the paper's: correct instants / instants), class-balanced
     accuracy (the mean per-controller recall over the controllers that occur, so that a
     frequent controller cannot carry it), per-controller recall (correct / occurrences)
-    and the confusion matrix."""
+    and the confusion matrix; ``names``: the library's controllers in index order."""
     C = confusion(true, pred, len(names))
     occ = C.sum(axis=1)
     present = occ > 0

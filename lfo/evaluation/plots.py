@@ -11,11 +11,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..world.controllers import CONTROLLERS  # noqa: E402
 from ..io.atomic import atomic_path  # noqa: E402
+from ..world.controllers import labels as controller_labels  # noqa: E402
+from ..world.policies import registry  # noqa: E402
 
-PRETTY = {"cyclic_pursuit": "cyclic pursuit", "leader_follower": "leader-follower", "circle": "circle",
-          "wedge": "wedge", "star": "star"}
+
+
+def short_label(label: str) -> str:
+    """A controller's label for a matrix tick: initials of a label of several words
+    ("cyclic pursuit" -> "CP", "leader-follower" -> "LF"), else the label."""
+    words = [w for w in label.replace("-", " ").split() if w]
+    return "".join(w[0].upper() for w in words) if len(words) > 1 else label
 
 
 def _save(fig, path: str | Path) -> None:
@@ -24,13 +30,15 @@ def _save(fig, path: str | Path) -> None:
     plt.close(fig)
 
 
-def inference_recall(path: str | Path, reports: Mapping[str, Mapping], confusions: Sequence[str], title: str) -> None:
+def inference_recall(path: str | Path, reports: Mapping[str, Mapping], confusions: Sequence[str], title: str,
+                     labels: Mapping[str, str]) -> None:
     """Paper fig. 6, normalised: per-controller recall (correct / occurrences) of every
     labelling method, each controller's share of the steps under its name (a frequent
     controller cannot hide the others), and the row-normalised confusion matrices of
     the methods named in ``confusions`` (rows: true controller; columns: label).
-    ``reports``: method name -> :func:`lfo.evaluation.metrics.accuracy_report`."""
-    names = list(CONTROLLERS)
+    ``reports``: method name -> :func:`lfo.evaluation.metrics.accuracy_report`;
+    ``labels``: the library's controller name -> label, in index order."""
+    names = list(labels)
     occ = next(iter(reports.values()))["occurrences"]
     total = max(sum(occ.values()), 1)
     fig = plt.figure(figsize=(7 + 3.2 * len(confusions), 3.9))
@@ -41,12 +49,12 @@ def inference_recall(path: str | Path, reports: Mapping[str, Mapping], confusion
     for i, (method, rep) in enumerate(reports.items()):
         vals = [rep["per_controller"][n] if rep["per_controller"][n] is not None else np.nan for n in names]
         ax.bar(x - 0.4 + width * (i + 0.5), vals, width=width * 0.9, label=method)
-    ax.set_xticks(x, [f"{PRETTY[n]}\n{100 * occ[n] / total:.1f}% of steps" for n in names], fontsize=8)
+    ax.set_xticks(x, [f"{labels[n]}\n{100 * occ[n] / total:.1f}% of steps" for n in names], fontsize=8)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("recall (correct / occurrences)")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)  # below: no bar hidden
-    short = [PRETTY[n].replace("leader-follower", "LF").replace("cyclic pursuit", "CP") for n in names]
+    short = [short_label(labels[n]) for n in names]
     for c, method in enumerate(confusions):
         C = np.asarray(reports[method]["confusion"], float)
         R = C / np.maximum(C.sum(axis=1, keepdims=True), 1.0)
@@ -65,14 +73,14 @@ def inference_recall(path: str | Path, reports: Mapping[str, Mapping], confusion
 
 
 def mode_timeline(path: str | Path, t: np.ndarray, truth: np.ndarray, estimates: Mapping[str, np.ndarray],
-                  title: str) -> None:
+                  title: str, labels: Mapping[str, str]) -> None:
     """Paper fig. 4: the controller executed (solid) and the IMM's estimates (dashed)."""
     fig, ax = plt.subplots(figsize=(9, 3.2))
     ax.step(t, truth + 1, where="post", color="k", lw=2, label="expert (true)")
     styles = ["--", ":", "-.", (0, (1, 3))]
     for (name, est), ls in zip(estimates.items(), styles):
         ax.step(t, est + 1, where="post", ls=ls, lw=1.3, label=name)
-    ax.set_yticks(range(1, len(CONTROLLERS) + 1), [f"{i + 1} {PRETTY[n]}" for i, n in enumerate(CONTROLLERS)])
+    ax.set_yticks(range(1, len(labels) + 1), [f"{i + 1} {lab}" for i, lab in enumerate(labels.values())])
     ax.set_xlabel("time [s]")
     ax.set_title(title)
     ax.legend(fontsize=8, loc="upper right")
@@ -144,6 +152,7 @@ def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: flo
 
     a, r = cfg.arena, cfg.regions
     dt = cfg.robot.dt
+    shown = list(controller_labels(cfg).values())
     start = int(rec.attack_start[0]) if len(rec.attack_start) else 0
     frames = range(start, min(len(rec.t), start + int(seconds / dt)), every)
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
@@ -174,8 +183,8 @@ def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: flo
             d.center = tuple(e)
         dots.set_offsets(rec.intruder_pos[k])
         dots.set_color(mode_col[rec.intruder_mode[k]])
-        text.set_text(f"t={k * dt:5.1f}s  F: {PRETTY[CONTROLLERS[rec.expert_choice[k]]]:15s} "
-                      f"{policy_name}: {PRETTY[CONTROLLERS[rec.controller[k]]]}")
+        text.set_text(f"t={k * dt:5.1f}s  F: {shown[rec.expert_choice[k]]:15s} "
+                      f"{policy_name}: {shown[rec.controller[k]]}")
         return robots, heads, dots, text
 
     anim = FuncAnimation(fig, draw, frames=list(frames), blit=False)
@@ -220,8 +229,6 @@ def ablation(path: str | Path, sweep, rows) -> None:
     _save(fig, path)
 
 
-POLICY_COLOURS = {"expert": "tab:gray", "phi_gt": "tab:green", "phi_imm": "tab:blue",
-                  "phi_imm_smoothed": "tab:cyan", "phi_rand": "tab:red"}
 
 
 def mission_performance(path: str | Path, policies: Mapping[str, Mapping], vs_expert: Mapping[str, Mapping],
@@ -234,7 +241,8 @@ def mission_performance(path: str | Path, policies: Mapping[str, Mapping], vs_ex
     vals = [policies[n]["mission_performance"] for n in names]
     ci = [policies[n]["ci95_bootstrap"] for n in names]
     yerr = np.array([[v - c[0], c[1] - v] for v, c in zip(vals, ci)]).T
-    ax.bar(range(len(names)), vals, yerr=yerr, capsize=6, color=[POLICY_COLOURS.get(n, "tab:purple") for n in names])
+    colours = {e.name: e.colour for e in registry().values()}
+    ax.bar(range(len(names)), vals, yerr=yerr, capsize=6, color=[colours.get(n, "tab:purple") for n in names])
     for i, n in enumerate(names):
         p = policies[n]
         ax.text(i, 0.03, f"{p['thwarted']}/{p['decided']}\n{p['censored']} censored", ha="center", va="bottom",
@@ -275,18 +283,18 @@ def learning_bars(path: str | Path, rows: Mapping[str, Mapping[str, float]], tit
     _save(fig, path)
 
 
-def imitation_panels(path: str | Path, reports: Mapping[str, Mapping], title: str) -> None:
+def imitation_panels(path: str | Path, reports: Mapping[str, Mapping], title: str, labels: Mapping[str, str]) -> None:
     """Paper fig. 8, one panel per policy (each ran its own trajectories, so its
     occurrences are its own): occurrences of F's choice per controller (translucent)
     and the instants where the policy chose the same (solid)."""
-    names = list(CONTROLLERS)
+    names = list(labels)
     fig, axes = plt.subplots(1, len(reports), figsize=(5.2 * len(reports), 3.6), squeeze=False)
     x = np.arange(len(names))
     for ax, (policy, rep) in zip(axes[0], reports.items()):
         ax.bar(x, [rep["occurrences"][n] for n in names], width=0.8, color="tab:blue", alpha=0.25,
                label="F's choice (occurrences)")
         ax.bar(x, [rep["correct"][n] for n in names], width=0.5, color="tab:blue", label="policy chose the same")
-        ax.set_xticks(x, [PRETTY[n] for n in names], rotation=15, fontsize=8)
+        ax.set_xticks(x, [labels[n] for n in names], rotation=15, fontsize=8)
         ax.set_title(f"{policy}: {rep['accuracy']:.3f} pooled, {rep['balanced_accuracy']:.3f} balanced", fontsize=9)
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("instants")

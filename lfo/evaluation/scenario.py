@@ -32,16 +32,24 @@ import numpy as np
 
 from .. import config
 from ..config import Config
-from ..world.controllers import CONTROLLERS
-from ..world.expert import Expert
+from ..world import policies as registry
 from .metrics import mission_performance, versus_expert
 from ..world.mission import DEMONSTRATION, aggregate, run_mission, summarize
 from ..parallel import imap_ordered
-from ..world.policies import FixedPolicy, RandomPolicy, fit_switch_rate, switching_intervals
+from ..world.policies import fit_switch_rate, switching_intervals
 
-EXPERT, RANDOM = "expert", "phi_rand"
-HELD = tuple(f"held_{name}" for name in CONTROLLERS)
-POLICIES = (EXPERT, RANDOM) + HELD
+EXPERT, RANDOM = registry.EXPERT, registry.of_kind("random")[0].name
+
+
+def checked(cfg: Config | None = None) -> tuple[str, ...]:
+    """The policies the check runs: F, Phi_RAND and one held controller per controller of
+    the library (cfg's; the default library without cfg)."""
+    return tuple(e.name for e in registry.of_kind("expert", "random", "held", cfg=cfg))
+
+
+#: the held controllers and every policy of the default library
+HELD = tuple(e.name for e in registry.of_kind("held"))
+POLICIES = checked()
 
 
 class Criteria(NamedTuple):
@@ -59,16 +67,8 @@ class Criteria(NamedTuple):
 CRITERIA = Criteria()
 
 
-def _policy(kind: str, cfg: Config, rate: float):
-    if kind == EXPERT:
-        return Expert(cfg)
-    if kind == RANDOM:
-        return RandomPolicy(rate, cfg.robot.dt)
-    return FixedPolicy(HELD.index(kind))
-
-
 def _run(mission: int, cfg: Config, kind: str, rate: float):
-    rec = run_mission(cfg, mission, _policy(kind, cfg, rate), DEMONSTRATION)
+    rec = run_mission(cfg, mission, registry.build(kind, cfg, rate=rate), DEMONSTRATION)
     return summarize(rec, cfg), switching_intervals(rec.controller, cfg.robot.dt)[0]
 
 
@@ -85,12 +85,13 @@ def _policy_report(summaries, expert_summaries, boot_seed: int, samples: int) ->
 
 
 def scenario_check(cfg: Config, min_episodes: int = 200, workers: int | None = None, seed: int | None = None,
-                   policies: tuple[str, ...] = POLICIES, bootstrap_samples: int = 10000) -> dict[str, Any]:
-    """Run every policy of ``policies`` (F always first: Phi_RAND's rate is fitted to
-    it) on the same ``ceil(min_episodes / episodes_per_mission)`` missions; ``seed``
+                   policies: tuple[str, ...] | None = None, bootstrap_samples: int = 10000) -> dict[str, Any]:
+    """Run every policy of ``policies`` (default :func:`checked`; F always first:
+    Phi_RAND's rate is fitted to it) on the same ``ceil(min_episodes / episodes_per_mission)`` missions; ``seed``
     replaces the root seed (missions never used for tuning)."""
     if seed is not None:
         cfg = config.replace(cfg, seed=int(seed))
+    policies = checked(cfg) if policies is None else policies
     n_missions = -(-min_episodes // cfg.mission.episodes_per_mission)
     missions = range(n_missions)
     runs = {EXPERT: list(imap_ordered(partial(_run, cfg=cfg, kind=EXPERT, rate=0.0), missions, workers,
@@ -125,7 +126,8 @@ def verdict(rep: dict[str, Any], crit: Criteria = CRITERIA) -> dict[str, Any]:
         return enough and -d["difference"] >= gap and d["ci95_bootstrap"][1] < 0
 
     checks[f"F thwart rate >= {crit.expert_min:.2f}"] = f["mission_performance"] >= crit.expert_min
-    for kind in HELD:
+    held = [f"held_{c}" for c in f["controller_share"]]  # the library the check ran
+    for kind in held:
         if kind in pol:
             checks[f"F - {kind} >= {crit.held_gap:.2f}, interval > 0"] = below_f(kind, crit.held_gap)
     if RANDOM in pol:
@@ -140,8 +142,9 @@ def verdict(rep: dict[str, Any], crit: Criteria = CRITERIA) -> dict[str, Any]:
         p["collisions"] == 0 and p["arena_exits"] == 0 and p["qp_infeasible"] == 0 for p in pol.values())
     checks[f">= {crit.min_episodes} episodes per policy"] = all(p["episodes"] >= crit.min_episodes
                                                                 for p in pol.values())
-    all_policies = set(POLICIES) <= set(pol)
-    checks["every policy run (F, Phi_RAND, the five held controllers)"] = all_policies
+    all_policies = {EXPERT, RANDOM, *held} <= set(pol)
+    count = {5: "five"}.get(len(held), str(len(held)))
+    checks[f"every policy run (F, Phi_RAND, the {count} held controllers)"] = all_policies
     meaningful = all(ok for name, ok in checks.items() if name not in targets)
     return {"checks": checks, "targets": sorted(targets), "meaningful": meaningful,
             "targets_met": meaningful and all(checks[name] for name in targets)}
@@ -175,7 +178,7 @@ def format_report(rep: dict[str, Any]) -> str:
                      f"{_iv(p['ci95_bootstrap']):18s}{diff:>26s}{p['collisions']:6d}{p['arena_exits']:6d}"
                      f"{p['qp_infeasible']:6d}{p['min_separation']:10.3f}")
     lines.append("F's share of time per controller: " + ", ".join(
-        f"{name} {f['controller_share'][name]:.3f}" for name in CONTROLLERS))
+        f"{name} {share:.3f}" for name, share in f["controller_share"].items()))
     lines.append(f"Phi_RAND switch rate (MLE on F's intervals): {rep['random_switch_rate']:.4f} 1/s")
     if rep["missions"] < CRITERIA.min_missions:
         lines.append(f"note: {rep['missions']} missions: the mission-bootstrap and paired intervals need at "
@@ -245,7 +248,9 @@ def rejudge(path: str) -> dict[str, Any]:
             if not _kind_ok(value, kind):
                 raise bad(f"policies.{name}.vs_expert.{field}", kind, value, missing=value is None)
     share = rep["policies"][EXPERT]["controller_share"]
-    for ctrl in CONTROLLERS:
+    # the library the check ran: its held controllers (the default library's if none was run)
+    ran = [name[len("held_"):] for name in rep["policies"] if name.startswith("held_")]
+    for ctrl in ran or [name[len("held_"):] for name in HELD]:
         if not _kind_ok(share.get(ctrl), "number"):
             raise bad(f"policies.{EXPERT}.controller_share.{ctrl}", "number", share.get(ctrl),
                       missing=ctrl not in share)

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import imm
 from ..config import Config
-from ..world.controllers import N_CONTROLLERS, Library
+from ..world.controllers import Library
 from ..io.tables import MissionObservations, ObservationReader
 from ..parallel import imap_ordered
 
@@ -36,7 +36,7 @@ class MissionLabels(NamedTuple):
 
 def build_model(cfg: Config, sigma_z: float | None = None, pi: np.ndarray | None = None) -> imm.IMMModel:
     lib = Library.from_config(cfg)
-    pi = imm.transition_matrix(N_CONTROLLERS, cfg.imm.stay_probability) if pi is None else pi
+    pi = imm.transition_matrix(len(lib), cfg.imm.stay_probability) if pi is None else pi
     return imm.make_model(lib, cfg.robot.dt, pi, cfg.imm.process_std,
                           cfg.noise.sigma_z if sigma_z is None else sigma_z,
                           cfg.barrier if cfg.imm.motion_model == "safety_filtered" else None)

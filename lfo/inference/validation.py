@@ -22,16 +22,14 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import imm
-from ..world import intruders as intr
 from .. import config
 from ..config import MOTION_MODELS, Config
-from ..world.controllers import N_CONTROLLERS
 from .labelling import METHODS, build_model
 from ..evaluation.metrics import accuracy_report
-from ..world.mission import VALIDATION, World, initial_poses
+from ..world.mission import VALIDATION, ModelBackend, World, run
 from ..parallel import imap_ordered
+from ..world.controllers import names as controller_names
 from ..world.policies import redraw_other
-from ..world.robot import projected_points
 
 
 class Sequences(NamedTuple):
@@ -40,36 +38,45 @@ class Sequences(NamedTuple):
     controller: np.ndarray  # [episode, time]
 
 
+class ScheduledSwitching:
+    """The fig. 4 expert as a mission policy: sojourns of ``min_sojourn_s + Exp(rate)``,
+    each switch to one of the other controllers uniformly (:func:`redraw_other`); the
+    first controller uniform.  Draws from the policy stream it is given."""
+
+    name = "scheduled_switching"
+
+    def __init__(self, n_controllers: int, dt: float, min_sojourn_s: float, rate: float):
+        self.n, self.dt, self.min_sojourn_s, self.rate = n_controllers, dt, min_sojourn_s, rate
+        self.j, self.next_switch = -1, 0.0
+
+    def __call__(self, inp, rng: np.random.Generator) -> int:
+        if inp.previous < 0:
+            self.j = int(rng.integers(self.n))
+            self.next_switch = self.min_sojourn_s + rng.exponential(1.0 / self.rate)
+        if inp.step * self.dt >= self.next_switch:
+            self.j = redraw_other(self.j, rng, self.n)
+            self.next_switch = inp.step * self.dt + self.min_sojourn_s + rng.exponential(1.0 / self.rate)
+        return self.j
+
+
+#: sequence i's streams: child c of SeedSequence(seed, spawn_key=(VALIDATION, i)) in this order
+_STREAMS = ("init", "policy", "waypoints", "process", "z", "e", "e_imitator")
+
+
 def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: float,
          sigma_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sequence i through the mission engine on lfo's robot model: no attacks (the
+    intruders only loiter), no dropped frames, z observed with ``sigma_z``."""
     ss = np.random.SeedSequence(cfg.seed, spawn_key=(VALIDATION, i))
-    r_init, r_switch, r_way, r_proc, r_z, r_e, r_e_imitator = (np.random.default_rng(s) for s in ss.spawn(7))
-    own_view = cfg.noise.imitator_view == "independent"
-    world = World(cfg)
-    dt, d, n = cfg.robot.dt, cfg.robot.projection_distance, cfg.team.n_robots
-    T = int(round(duration_s / dt))
-    pose = initial_poses(r_init, cfg)
-    state = intr.init_intruders(r_init, cfg)
-    z = np.empty((T, 2 * n))
-    e_hat = np.empty((T, cfg.intruders.n_intruders, 2))
-    ctrl = np.empty(T, np.int64)
-    j = int(r_switch.integers(N_CONTROLLERS))
-    next_switch = min_sojourn_s + r_switch.exponential(1.0 / rate)
-    far = np.full((n, 2), 1e9)  # no captures: nobody attacks
-    for k in range(T):
-        if k * dt >= next_switch:
-            j = redraw_other(j, r_switch)
-            next_switch = k * dt + min_sojourn_s + r_switch.exponential(1.0 / rate)
-        p = projected_points(pose, d)
-        e_act = state.pos + r_e.normal(0.0, cfg.noise.sigma_e, state.pos.shape)
-        e_hat[k] = state.pos + r_e_imitator.normal(0.0, cfg.noise.sigma_e, state.pos.shape) if own_view else e_act
-        z[k] = (p + r_z.normal(0.0, sigma_z, p.shape)).reshape(-1)
-        ctrl[k] = j
-        pose, _ = world.team_step(pose, j, e_act, p)
-        if cfg.noise.process_std > 0:
-            pose[:, :2] += r_proc.normal(0.0, cfg.noise.process_std, (n, 2))
-        state, _ = intr.step_intruders(state, far, cfg, r_way)
-    return z, e_hat, ctrl
+    rs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, ss.spawn(len(_STREAMS)))}
+    vcfg = config.replace(cfg, **{"noise.sigma_z": sigma_z, "noise.dropout_rate": 0.0})
+    world = World(vcfg)
+    T = int(round(duration_s / cfg.robot.dt))
+    policy = ScheduledSwitching(len(world.library), cfg.robot.dt, min_sojourn_s, rate)
+    rec = run(vcfg, rs, policy, ModelBackend(world, rs["process"]),
+              own_view=cfg.noise.imitator_view == "independent", max_steps=T, episodes=None,
+              seed=(cfg.seed, VALIDATION, i), mission=i, library=world.library)
+    return rec.z.reshape(T, -1), rec.e_hat, rec.controller.astype(np.int64)
 
 
 def switching_sequences(cfg: Config, n: int, duration_s: float, min_sojourn_s: float, rate: float,
@@ -87,7 +94,7 @@ def _score(cfg: Config, seq: Sequences, sigma_z: float | None = None) -> tuple[d
     scores: dict[str, Any] = {}
     for m in METHODS:
         per_seq = (getattr(lab, m) == seq.controller).mean(axis=1)
-        rep = accuracy_report(seq.controller, getattr(lab, m))
+        rep = accuracy_report(seq.controller, getattr(lab, m), controller_names(cfg))
         scores[m], scores[f"{m}_balanced"] = rep["accuracy"], rep["balanced_accuracy"]
         scores[f"{m}_sem"] = float(per_seq.std(ddof=1) / np.sqrt(len(per_seq))) if len(per_seq) > 1 else None
     return scores, lab
@@ -105,7 +112,7 @@ def validate(cfg: Config, workers: int | None = None) -> dict[str, Any]:
         scores, labels[mm] = _score(config.replace(cfg, **{"imm.motion_model": mm}), seq)
         out["timeline_motion_models"][mm] = {
             "min_sojourn_s": v.min_sojourn_s, **scores,
-            **{f"per_controller_{m}": accuracy_report(seq.controller, getattr(labels[mm], m))["per_controller"]
+            **{f"per_controller_{m}": accuracy_report(seq.controller, getattr(labels[mm], m), controller_names(cfg))["per_controller"]
                for m in ("online", "smoothed")}}
     mine = cfg.imm.motion_model
     other = next(m for m in MOTION_MODELS if m != mine)

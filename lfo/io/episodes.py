@@ -44,7 +44,7 @@ from mcap_protobuf.schema import register_schema
 
 from .. import __version__
 from ..config import SIMULATION, Config
-from ..world.controllers import CONTROLLERS
+from ..world.controllers import names
 from ..errors import LfoError
 from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
 from ..world.mission import DEMONSTRATION, EVALUATION, VALIDATION, MissionRecord
@@ -159,12 +159,13 @@ def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scen
     (:data:`ORIGIN`) saying where the mission was recorded (none for lfo's own runs)."""
     dt = cfg.robot.dt
     n_steps = len(rec.t)
+    library = names(cfg)
     fh = io.BytesIO()
     w = _Writer(fh)
     w.add_metadata(METADATA, {
         "params": params_json(cfg), "mission": str(rec.mission), "seed": json.dumps(list(rec.seed)),
         "policy": policy, "n_steps": str(n_steps), "lfo_version": __version__,
-        "schema_version": msg.SCHEMA_VERSION, "controllers": json.dumps(list(CONTROLLERS))})
+        "schema_version": msg.SCHEMA_VERSION, "controllers": json.dumps(list(library))})
     if origin is not None:
         w.add_metadata(ORIGIN, {str(k): str(v) for k, v in origin.items()})
     w.write_message("/arena", _arena_scene(cfg), 0, 0)
@@ -190,7 +191,7 @@ def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scen
                 kind="initiated"), ns, ns)
         j = int(rec.controller[k])
         w.write_message("/lfo/controller", msg.Controller(
-            step=k, index=j, name=CONTROLLERS[j], expert_choice=int(rec.expert_choice[k]), policy=policy,
+            step=k, index=j, name=library[j], expert_choice=int(rec.expert_choice[k]), policy=policy,
             e_act=rec.e_act[k].reshape(-1)), ns, ns)
         w.write_message("/lfo/team", msg.Team(
             step=k, pose=rec.pose[k].reshape(-1), barrier_intervened=bool(rec.barrier_intervened[k]),
@@ -203,7 +204,7 @@ def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scen
             timestamp=_stamp(ns), frame_id=FRAME,
             poses=[Pose(position=Vector3(x=x, y=y), orientation=_yaw(th)) for x, y, th in rec.pose[k]]), ns, ns)
         if k % scene_every == 0:
-            text = label(k) if label is not None else f"{policy}: {CONTROLLERS[j]}"
+            text = label(k) if label is not None else f"{policy}: {library[j]}"
             w.write_message("/scene", _scene(cfg, rec, k, ns, text), ns, ns)
     w.finish()
     return fh.getvalue()

@@ -82,17 +82,17 @@ def markdown_table(cols: list[Column]) -> str:
     return "\n".join(rows)
 
 
-def label_columns(n_robots: int) -> list[Column]:
-    from ..world.controllers import CONTROLLERS
+def label_columns(n_robots: int, controllers: tuple) -> list[Column]:
+    """The label table's columns; ``controllers``: the library's names in index order."""
     cols = [Column("mission", pa.int32(), "", "mission index"),
             Column("episode", pa.int32(), "", "episode index"),
             Column("step", pa.int32(), "", "simulation step k")]
     cols += [Column(f"mu_{name}", pa.float64(), "", f"IMM online probability (after z(k)) that controller(k) = {name}")
-             for name in CONTROLLERS]
+             for name in controllers]
     cols += [Column(f"mu_lagged_{name}", pa.float64(), "", f"one-step-lag probability (after z(k+1)) that "
-                    f"controller(k) = {name}") for name in CONTROLLERS]
+                    f"controller(k) = {name}") for name in controllers]
     cols += [Column(f"mu_smoothed_{name}", pa.float64(), "", f"smoothed probability that controller(k) = {name}")
-             for name in CONTROLLERS]
+             for name in controllers]
     cols += [Column(f"label_{m}", pa.int8(), "", f"inferred controller, {m} method")
              for m in ("online", "lagged", "smoothed", "viterbi")]
     for axis in "xy":

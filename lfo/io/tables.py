@@ -90,8 +90,8 @@ class TableWriter:
 
 
 def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
-    from ..world.controllers import CONTROLLERS
-    return {"lfo.params": params_json, "lfo.controllers": json.dumps(list(CONTROLLERS)),
+    from ..world.controllers import names
+    return {"lfo.params": params_json, "lfo.controllers": json.dumps(list(names(cfg))),
             "lfo.n_robots": str(cfg.team.n_robots), "lfo.n_intruders": str(cfg.intruders.n_intruders)}
 
 
@@ -237,17 +237,18 @@ def read_truth_column(path: str | Path, column: str,
 def write_labels(path: str | Path, labels, cfg: Config) -> None:
     """data/labels/labels.parquet: one row group per mission (atomic).  ``labels`` may be
     a generator: each mission is written as it comes."""
-    from ..world.controllers import CONTROLLERS
+    from ..world.controllers import names
     from .atomic import atomic_path
-    cols = label_columns(cfg.team.n_robots)
+    library = names(cfg)
+    cols = label_columns(cfg.team.n_robots, library)
     with atomic_path(path) as tmp:
-        w = TableWriter(tmp, cols, {"lfo.controllers": json.dumps(list(CONTROLLERS))})
+        w = TableWriter(tmp, cols, {"lfo.controllers": json.dumps(list(library))})
         try:
             for lab in labels:
                 T = len(lab.episode)
                 c = {"mission": np.full(T, lab.mission, np.int32), "episode": lab.episode.astype(np.int32),
                      "step": np.arange(T, dtype=np.int32)}
-                for j, name in enumerate(CONTROLLERS):
+                for j, name in enumerate(library):
                     c[f"mu_{name}"] = lab.mu[:, j]
                     c[f"mu_lagged_{name}"] = lab.mu_lagged[:, j]
                     c[f"mu_smoothed_{name}"] = lab.mu_smoothed[:, j]

@@ -69,7 +69,7 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     else:
         if labels is None:
             raise ValueError(f"the {variant} variant needs the labels table")
-        lab = read_checked(labels, label_columns(n))
+        lab = read_checked(labels, label_columns(n, layout.controllers))
         _aligned("label", labels, keys, lab, observations)
         p, y = xy_columns(lab, "x_hat", n), lab.column(f"label_{VARIANT_LABELS[variant]}").to_numpy().astype(np.int64)
     X = features(layout, p, e_hat, previous_controller(y, mission))

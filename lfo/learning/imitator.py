@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..world.controllers import CONTROLLERS, N_CONTROLLERS
+from ..config import DEFAULT_LIBRARY
 from ..errors import LfoError
 from .serving import mlp_logits
 
@@ -38,11 +38,12 @@ class FeatureLayout(NamedTuple):
     sort_intruders: bool
     n_robots: int
     n_intruders: int
+    controllers: tuple = DEFAULT_LIBRARY  # the library's names: the previous-controller one-hot, the outputs
 
     @property
     def width(self) -> int:
         w = {"team": 2 * self.n_robots, "intruders": 2 * self.n_intruders,
-             "intruder_distances": self.n_intruders, "previous_controller": N_CONTROLLERS}
+             "intruder_distances": self.n_intruders, "previous_controller": len(self.controllers)}
         return sum(w[f] for f in self.features)
 
     def as_dict(self) -> dict[str, Any]:
@@ -51,8 +52,9 @@ class FeatureLayout(NamedTuple):
 
 
 def layout_from_config(cfg) -> FeatureLayout:
+    from ..world.controllers import names
     return FeatureLayout(tuple(cfg.train.features), cfg.train.sort_intruders, cfg.team.n_robots,
-                         cfg.intruders.n_intruders)
+                         cfg.intruders.n_intruders, names(cfg))
 
 
 def feature_names(layout: FeatureLayout) -> list[str]:
@@ -62,7 +64,7 @@ def feature_names(layout: FeatureLayout) -> list[str]:
     names = {"team": [f"robot{i}_{a}" for i in range(layout.n_robots) for a in "xy"],
              "intruders": [f"intruder{m}_{a}" for m in range(layout.n_intruders) for a in "xy"],
              "intruder_distances": [f"intruder{m}_distance" for m in range(layout.n_intruders)],
-             "previous_controller": [f"previous_{c}" for c in CONTROLLERS]}
+             "previous_controller": [f"previous_{c}" for c in layout.controllers]}
     return [n for f in layout.features for n in names[f]]
 
 
@@ -84,19 +86,19 @@ def features(layout: FeatureLayout, p: np.ndarray, e_hat: np.ndarray, previous: 
             parts.append(d)
         elif f == "previous_controller":
             prev = np.asarray(previous if previous is not None else np.full(p.shape[:-2], -1))
-            parts.append((prev[..., None] == np.arange(N_CONTROLLERS)).astype(float))
+            parts.append((prev[..., None] == np.arange(len(layout.controllers))).astype(float))
         else:
             raise ValueError(f"unknown feature {f!r}")
     return np.concatenate(parts, axis=-1)
 
 
-def make_mlp(width: int, hidden: Sequence[int], activation: str) -> nn.Sequential:
+def make_mlp(width: int, hidden: Sequence[int], activation: str, outputs: int) -> nn.Sequential:
     act = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
     layers: list[nn.Module] = []
     for h in hidden:
         layers += [nn.Linear(width, int(h)), act()]
         width = int(h)
-    layers.append(nn.Linear(width, N_CONTROLLERS))
+    layers.append(nn.Linear(width, outputs))
     return nn.Sequential(*layers)
 
 
@@ -139,7 +141,8 @@ def _accuracy(model, X, y) -> float:
         return float((model(X).argmax(1) == y).float().mean())
 
 
-def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, on_epoch=None) -> TrainResult:
+def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, n_controllers: int,
+                 on_epoch=None) -> TrainResult:
     """Fit the MLP on the TRAIN rows of ``split`` (see :func:`split_episodes`),
     early-stop on the VALIDATION rows; TEST rows are not looked at."""
     torch.manual_seed(cfg_train.seed)
@@ -153,7 +156,7 @@ def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, on_
     to_t = lambda a: torch.as_tensor((a - mean) / std, dtype=torch.float32)  # noqa: E731
     Xt, Xv = to_t(Xtr), to_t(X[val_mask])
     yt, yv = torch.as_tensor(ytr, dtype=torch.long), torch.as_tensor(y[val_mask], dtype=torch.long)
-    model = make_mlp(X.shape[1], cfg_train.hidden, cfg_train.activation)
+    model = make_mlp(X.shape[1], cfg_train.hidden, cfg_train.activation, n_controllers)
     opt = torch.optim.Adam(model.parameters(), lr=cfg_train.learning_rate)
     loss_fn = nn.CrossEntropyLoss()
     hist: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "train_accuracy": [], "val_accuracy": []}
@@ -195,7 +198,7 @@ def save_policy(path: str | Path, result: TrainResult, layout: FeatureLayout, cf
     from ..io.atomic import atomic_path
     blob = {"format": FORMAT, "variant": variant, "layout": layout.as_dict(),
             "hidden": [int(h) for h in cfg_train.hidden], "activation": cfg_train.activation,
-            "controllers": list(CONTROLLERS), "mean": torch.as_tensor(result.mean),
+            "controllers": list(layout.controllers), "mean": torch.as_tensor(result.mean),
             "std": torch.as_tensor(result.std), "state_dict": result.model.state_dict()}
     buf = io.BytesIO()  # not the temp path: torch names the archive after the file, which would vary
     torch.save(blob, buf)
@@ -222,15 +225,17 @@ class MLPPolicy:
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:
             raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
         layout = FeatureLayout(tuple(blob["layout"]["features"]), bool(blob["layout"]["sort_intruders"]),
-                               int(blob["layout"]["n_robots"]), int(blob["layout"]["n_intruders"]))
+                               int(blob["layout"]["n_robots"]), int(blob["layout"]["n_intruders"]),
+                               tuple(blob["controllers"]))
+        want = list(expected.controllers if expected is not None else DEFAULT_LIBRARY)
+        if list(blob["controllers"]) != want:
+            raise PolicyFileError(f"{path}: saved for controllers {blob['controllers']}, not {want}")
         if expected is not None and layout != expected:
             raise PolicyFileError(f"{path}: saved for feature layout {layout.as_dict()}, "
                                   f"but this run needs {expected.as_dict()}; re-train")
-        if list(blob["controllers"]) != list(CONTROLLERS):
-            raise PolicyFileError(f"{path}: saved for controllers {blob['controllers']}, not {list(CONTROLLERS)}")
         self.path, self.layout, self.variant = path, layout, blob["variant"]
         self.name = name or f"phi_{blob['variant']}"
-        self.model = make_mlp(layout.width, blob["hidden"], blob["activation"])
+        self.model = make_mlp(layout.width, blob["hidden"], blob["activation"], len(layout.controllers))
         self.model.load_state_dict(blob["state_dict"])
         self.model.eval()
         self.mean, self.std = blob["mean"].numpy(), blob["std"].numpy()

@@ -43,12 +43,24 @@ FORMAT = "lfo-robotarium-1"
 RUNTIME = "lfo_runtime"
 PACKAGE = Path(__file__).resolve().parents[1]
 #: policies an export can run: the expert F and the learned ones (their variant under --models)
-LEARNED = {"phi_gt": "gt", "phi_imm": "imm", "phi_imm_smoothed": "imm_smoothed"}
-POLICIES = ("expert", *LEARNED)
+EXPORTED = ("expert", "learned")
+
+
+def exportable() -> tuple[str, ...]:
+    """The names of the policies an export can run (the registry's F and learned ones)."""
+    from ..world.policies import of_kind
+    return tuple(e.name for e in of_kind(*EXPORTED))
+
+
+def _variant(policy: str) -> str:
+    from ..world.policies import entry
+    return entry(policy).variant
 #: the runtime's modules, by path in the package (the exported tree mirrors it, so their relative
 #: imports hold): top-level names left out (None: copied as it is), or ("keep", names)
 RUNTIME_MODULES: dict[str, Any] = {
-    "__init__": None, "errors": None, "world/__init__": None, "world/controllers": None, "world/expert": None,
+    "__init__": None, "errors": None, "world/__init__": None, "world/expert": None, "world/policies": None,
+    **{f"world/controllers/{m}": None for m in ("__init__", "base", "blocking", "cyclic_pursuit", "leader_follower",
+                                                  "circle", "wedge", "star")},
     "world/intruders": None, "world/mission": None, "testbed/__init__": None, "testbed/runtime": None,
     "learning/__init__": None,
     "config": {"yaml", "_Loader", "_refuse_duplicates", "read_yaml", "load"},
@@ -173,7 +185,7 @@ def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 # ------------------------------------------------------------------------ export
 def _policy_arrays(policy: str, models: str | Path, cfg: Config) -> tuple[dict, dict]:
     from ..learning.imitator import MLPPolicy, layout_from_config
-    path = Path(models) / LEARNED[policy] / "policy.pt"
+    path = Path(models) / _variant(policy) / "policy.pt"
     if not path.is_file():
         raise TestbedError(f"{path}: missing (the trained {policy}; run the pipeline, or give --models)")
     mlp = MLPPolicy(path, layout_from_config(cfg), name=policy)
@@ -181,7 +193,7 @@ def _policy_arrays(policy: str, models: str | Path, cfg: Config) -> tuple[dict, 
     for i, (W, b) in enumerate(mlp._layers):
         arrays[f"W{i}"], arrays[f"b{i}"] = W, b
     meta = {"layers": len(mlp._layers), "activation": mlp.activation, "layout": mlp.layout.as_dict(),
-            "controllers": list(mlp.controllers), "source": f"{LEARNED[policy]}/policy.pt",
+            "controllers": list(mlp.controllers), "source": f"{_variant(policy)}/policy.pt",
             "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
     return arrays, meta
 
@@ -200,8 +212,8 @@ def default_episodes(cfg: Config) -> int:
 
 def plan(cfg: Config, policy: str, episodes: int | None, mission: int, purpose: int | None
          ) -> tuple[Config, tx.Spec]:
-    if policy not in POLICIES:
-        raise TestbedError(f"--policy = {policy!r}: unknown policy (one of {', '.join(POLICIES)})")
+    if policy not in exportable():
+        raise TestbedError(f"--policy = {policy!r}: unknown policy (one of {', '.join(exportable())})")
     purpose = (DEMONSTRATION if policy == "expert" else EVALUATION) if purpose is None else purpose
     if purpose not in (DEMONSTRATION, EVALUATION):
         raise TestbedError(f"purpose = {purpose!r}: must be {DEMONSTRATION} (demonstration) or {EVALUATION} "
@@ -500,6 +512,7 @@ def compare(cfg: Config, missions: int, episodes: int, models: str | Path, work:
     from ..io.tables import ObservationReader, read_truth_column
     from ..inference.labelling import label_missions
     from ..evaluation.metrics import accuracy_report, thwart_rate
+    from ..world.controllers import names
     from ..world.mission import run_mission
     from ..world.demonstrations import mission_path
     if missions < 1 or episodes < 1:
@@ -540,7 +553,7 @@ def compare(cfg: Config, missions: int, episodes: int, models: str | Path, work:
                 pred[method].append(lab.labels[method])
         t = np.concatenate(true).astype(np.int64)
         out["inference"][side] = {"steps": int(len(t)), **{
-            method: {k: v for k, v in accuracy_report(t, np.concatenate(p).astype(np.int64)).items()
+            method: {k: v for k, v in accuracy_report(t, np.concatenate(p).astype(np.int64), names(kcfg)).items()
                      if k in ("accuracy", "balanced_accuracy", "per_controller")} for method, p in pred.items()}}
     policy_file = Path(models) / "imm" / "policy.pt"
     counts = {"rps": {"thwarted": [], "breached": [], "censored": []},

@@ -1,9 +1,10 @@
 """One lfo mission as a Robotarium experiment: the loop an exported ``main.py`` runs.
 
-It is :func:`lfo.world.mission.run_mission` with the robots on the Robotarium (rps's API:
-``get_poses()``, ``set_velocities(ids, dxu)``, ``step()``, and its end-of-script
-check) and the same random streams, drawn in the same order, so a mission has the
-same attack instants, intruder waypoints and observation noise as in lfo.
+It is lfo's mission engine (:func:`lfo.world.mission.run`) with the Robotarium as its
+backend (:class:`RobotariumBackend`: rps's API ``get_poses()``,
+``set_velocities(ids, dxu)``, ``step()``, and its end-of-script check) and the same
+random streams, so a mission has the same attack instants, intruder waypoints and
+observation noise as in lfo.
 
 Eight robots: the N = 5 defenders and one robot per intruder.  An intruder's
 logical position e(k) is lfo's intruder state machine (:mod:`lfo.world.intruders`), as in
@@ -37,10 +38,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from ..world import intruders as intr
-from ..world.controllers import N_CONTROLLERS, Library
-from ..world.expert import expert_policy
-from ..world.mission import EVALUATION, initial_poses, mission_streams, observe
+from ..world.expert import Expert
+from ..world.mission import EVALUATION, StepOutcome, mission_streams, run
 from ..world.robot import barrier_filter, projected_points, si_to_unicycle, unicycle_step
 
 #: the recording: file -> (dtype, shape after the time axis; "n" defenders, "m" intruders, "a" all robots)
@@ -91,9 +90,10 @@ class NumpyMLP:
         from ..learning.serving import mlp_logits
         return mlp_logits(X, self.mean, self.std, self.layers, self.activation)
 
-    def choose(self, p: np.ndarray, e_hat: np.ndarray, previous: int) -> int:
+    def __call__(self, inp, rng: np.random.Generator) -> int:
+        """A mission policy (lfo/world/policies.py): Phi(p, e_hat, previous)."""
         from ..learning.imitator import features
-        return int(self.logits(features(self.layout, p, e_hat, np.asarray(previous))).argmax(-1))
+        return int(self.logits(features(self.layout, inp.p, inp.e_hat, np.asarray(inp.previous))).argmax(-1))
 
 
 def avatar_start(e0: np.ndarray, pose: np.ndarray, cfg, robot) -> np.ndarray:
@@ -192,83 +192,70 @@ class ModelRobotarium:
         pass
 
 
-def run_experiment(robotarium_cls, cfg, spec: Spec, policy: NumpyMLP | None = None, show_figure: bool = False,
+class RobotariumBackend:
+    """The mission engine's backend (lfo/world/mission.py) on rps's API: the team and one
+    robot per intruder, every robot's command through lfo's barrier certificate over all
+    of them, then the near-identity map to (v, w); records what it sent."""
+
+    def __init__(self, robotarium_cls, cfg, show_figure: bool, real_time: bool, max_steps: int):
+        self.cls, self.cfg, self.show, self.real_time = robotarium_cls, cfg, show_figure, real_time
+        self.n, self.m = cfg.team.n_robots, cfg.intruders.n_intruders
+        self.robot = dataclasses.replace(cfg.robot, base_length=cfg.testbed.base_length)  # the wheel rows' robot
+        self.poses = np.zeros((max_steps, self.n + self.m, 3))
+        self.commands = np.zeros((max_steps, self.n + self.m, 2))
+        self._x = None  # get_poses() of this step, fetched once
+
+    def start(self, pose: np.ndarray, intruders) -> None:
+        start = np.concatenate([pose, avatar_start(intruders.pos, pose, self.cfg, self.robot)])
+        self.r = make_robotarium(self.cls, self.n + self.m, start.T, self.show, self.real_time)
+
+    def _now(self) -> np.ndarray:
+        if self._x is None:
+            self._x = np.asarray(self.r.get_poses(), float).T.copy()  # [robot, 3]
+        return self._x
+
+    def team_pose(self) -> np.ndarray:
+        return self._now()[:self.n]
+
+    def step(self, u_nom: np.ndarray, intruders, k: int):
+        cfg, x, n, d = self.cfg, self._now(), self.n, self.cfg.robot.projection_distance
+        gap = intruders.pos - projected_points(x[n:], d)  # intruder robots: SI point to e(k)
+        u_int = cfg.testbed.intruder_gain * gap
+        norm = np.hypot(u_int[:, 0], u_int[:, 1])
+        u_int *= np.minimum(1.0, cfg.controllers.si_speed_max / np.maximum(norm, 1e-300))[:, None]
+        res = barrier_filter(np.concatenate([u_nom, u_int]), x, cfg.barrier, cfg.arena, self.robot)
+        vw = guard_wheels(si_to_unicycle(res.u, x, d), self.robot, cfg.testbed.base_length)
+        self.poses[k], self.commands[k] = x, vw
+        self.r.set_velocities(np.arange(n + self.m), vw.T.copy())  # a copy: the released rps clips it in place
+        self.r.step()
+        self._x = None
+        return StepOutcome(res.intervened, res.status != 0)
+
+    def finish(self) -> None:
+        finish(self.r)
+
+
+def run_experiment(robotarium_cls, cfg, spec: Spec, policy=None, show_figure: bool = False,
                    real_time: bool = False, on_step: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
     """Run the experiment on ``robotarium_cls`` (rps's Robotarium, or
-    :class:`ModelRobotarium`); returns the recording (``RECORDING`` arrays and
-    ``attacks``).  ``policy``: None for the expert F."""
-    tb = cfg.testbed
-    rs = mission_streams(cfg, spec.purpose, spec.mission)
-    n, m_int = cfg.team.n_robots, cfg.intruders.n_intruders
-    nz, dt, d = cfg.noise, cfg.robot.dt, cfg.robot.projection_distance
-    rt_robot = dataclasses.replace(cfg.robot, base_length=tb.base_length)  # the wheel rows' robot
-    library = Library.from_config(cfg)
-    pose = initial_poses(rs["init"], cfg)
-    state = intr.init_intruders(rs["init"], cfg)
-    start = np.concatenate([pose, avatar_start(state.pos, pose, cfg, rt_robot)])
-    r = make_robotarium(robotarium_cls, n + m_int, start.T, show_figure, real_time)
+    :class:`ModelRobotarium`) through the mission engine; returns the recording
+    (``RECORDING`` arrays and ``attacks``).  ``policy``: a mission policy (None: the expert F)."""
     T = min(cfg.mission.max_steps, spec.max_steps)
-    rec = {name: np.zeros((T,) + tuple({"a": n + m_int, "n": n, "m": m_int}.get(s, s) for s in shape), dtype)
-           for name, (dtype, shape) in RECORDING.items()}
-    attacks: list[list[int]] = []  # start, intruder, end, outcome, episode
-    open_attack: dict[int, int] = {}
-
-    def intruder_step(centres: np.ndarray, k: int):
-        nonlocal state
-        state, events = intr.step_intruders(state, centres, cfg, rs["waypoints"])
-        for w, outcome in events:
-            idx = open_attack.pop(w)
-            attacks[idx][2], attacks[idx][3] = k, outcome
-
-    own_view = spec.purpose != EVALUATION and nz.imitator_view == "independent"
-    ids = np.arange(n + m_int)
-    cap = cfg.controllers.si_speed_max
-    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg)
-    initiations, previous, k = 0, -1, 0
-    while k < T:
-        x = np.asarray(r.get_poses(), float).T.copy()  # [robot, 3]
-        if k > 0:  # the intruders' step of k - 1, on the defender centres it ended with
-            intruder_step(x[:n, :2], k)
-        if k >= event_step:  # attack initiation (thinned if nobody is loitering)
-            event_step = intr.next_initiation(rs["attack_times"], k * dt, cfg)
-            if np.any(state.mode == intr.LOITER):
-                if initiations == spec.episodes:
-                    break
-                state, which = intr.initiate_attack(state, rs["attack_choice"])
-                initiations += 1
-                for w in which:
-                    open_attack[int(w)] = len(attacks)
-                    attacks.append([k, int(w), -1, intr.CENSORED, initiations - 1])
-        pose = x[:n]
-        p = projected_points(pose, d)
-        e_act, e_hat, z = observe(state, p, rs, cfg, own_view)
-        choice = int(expert_policy(p, e_act, cfg))
-        j = choice if policy is None else policy.choose(p, e_act, previous)
-        if not 0 <= j < N_CONTROLLERS:
-            raise ValueError(f"policy {spec.policy!r} returned controller {j} at step {k}")
-        u_team = library.saturated(j, p, e_act)
-        gap = state.pos - projected_points(x[n:], d)  # intruder robots: SI point to e(k)
-        u_int = tb.intruder_gain * gap
-        norm = np.hypot(u_int[:, 0], u_int[:, 1])
-        u_int *= np.minimum(1.0, cap / np.maximum(norm, 1e-300))[:, None]
-        res = barrier_filter(np.concatenate([u_team, u_int]), x, cfg.barrier, cfg.arena, rt_robot)
-        vw = guard_wheels(si_to_unicycle(res.u, x, d), rt_robot, tb.base_length)
-        rec["poses"][k], rec["commands"][k] = x, vw
-        rec["controller"][k], rec["expert_choice"][k], rec["episode"][k] = j, choice, max(initiations - 1, 0)
-        rec["intruder_positions"][k], rec["intruder_modes"][k] = state.pos, state.mode
-        rec["z"][k], rec["e_hat"][k], rec["e_act"][k] = z, e_hat, e_act
-        rec["barrier"][k] = res.intervened, res.status != 0
-        r.set_velocities(ids, vw.T.copy())  # a copy: the released rps clips the array it is given in place
-        r.step()
-        previous = j
-        k += 1
-        if on_step is not None:
-            on_step(k)
-    if k == T:  # ended by the step cap: the intruders' last step, on the centres it ended with
-        intruder_step(np.asarray(r.get_poses(), float).T[:n, :2], k)
-    finish(r)
-    out = {name: a[:k].copy() for name, a in rec.items()}
-    out[ATTACKS] = np.array(attacks, np.int64).reshape(-1, 5)
+    rs = mission_streams(cfg, spec.purpose, spec.mission)
+    own_view = spec.purpose != EVALUATION and cfg.noise.imitator_view == "independent"
+    backend = RobotariumBackend(robotarium_cls, cfg, show_figure, real_time, T)
+    rec = run(cfg, rs, policy if policy is not None else Expert(cfg), backend, own_view=own_view, max_steps=T,
+              episodes=spec.episodes, seed=(cfg.seed, spec.purpose, spec.mission), mission=spec.mission,
+              on_step=on_step)
+    k = len(rec.t)
+    out = {"poses": backend.poses[:k].copy(), "commands": backend.commands[:k].copy(),
+           "controller": rec.controller, "expert_choice": rec.expert_choice, "episode": rec.episode,
+           "intruder_positions": rec.intruder_pos, "intruder_modes": rec.intruder_mode, "z": rec.z,
+           "e_hat": rec.e_hat, "e_act": rec.e_act,
+           "barrier": np.stack([rec.barrier_intervened, rec.qp_infeasible], -1)}
+    out = {name: out[name].astype(dtype, copy=False) for name, (dtype, _) in RECORDING.items()}
+    out[ATTACKS] = np.stack([rec.attack_start, rec.attack_intruder, rec.attack_end,
+                             rec.attack_outcome.astype(np.int64), rec.attack_episode], -1).reshape(-1, 5)
     return out
 
 
@@ -317,6 +304,7 @@ def main(robotarium_cls, here: str, argv: list[str]) -> int:
         layout = FeatureLayout(tuple(lay["features"]), bool(lay["sort_intruders"]), int(lay["n_robots"]),
                                int(lay["n_intruders"]))
         policy = NumpyMLP(arrays, exp["policy"], layout)
+        policy.name = spec.policy
     recording = run_experiment(robotarium_cls, cfg, spec, policy, show, real_time)
     meta = {"format": exp["format"], "spec": spec._asdict(), "steps": int(len(recording["controller"])),
             "lfo_version": exp["lfo_version"], "origin": "robotarium", "simulator": robotarium_cls.__module__,

@@ -1,6 +1,6 @@
 """The expert policy F(x, e_hat) -> controller index (paper section V-A-2, docs/design.md section 4).
 
-With d_m = ||e_hat_m - c_B|` (c_B = origin):
+With d_m = ||e_hat_m - c_B|` (c_B = origin), the rule table (:data:`RULES`, the one copy):
 
 =============================================  ==================================
 intruders within r_R / within r_r               controller
@@ -14,14 +14,27 @@ none within r_r, two or more in (r_r, r_R]      wedge
 =============================================  ==================================
 
 "Gathered" is a test on the team's positions (every SI point within r_gather of
-c_B), so F stays a function of the state.  Vectorised over leading batch axes.
+c_B), so F stays a function of the state.  F names its controllers; their indices
+come from the library (``controllers.library``), which must hold all five.
+Vectorised over leading batch axes.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..config import Config
-from .controllers import CIRCLE, CYCLIC_PURSUIT, LEADER_FOLLOWER, STAR, WEDGE
+from .controllers import LibraryError, names
+
+#: (intruders within r_r, intruders in (r_r, r_R], team gathered) -> controller: the first
+#: matching row wins; None matches anything
+RULES = (
+    ("1", None, None, "leader_follower"),
+    ("2+", None, False, "circle"),
+    ("2+", None, True, "cyclic_pursuit"),
+    ("0", "1", None, "star"),
+    ("0", "2+", None, "wedge"),
+    ("0", "0", None, "circle"),
+)
 
 
 def gathered(p: np.ndarray, r_gather: float) -> np.ndarray:
@@ -29,34 +42,51 @@ def gathered(p: np.ndarray, r_gather: float) -> np.ndarray:
     return ((p ** 2).sum(axis=-1) <= r_gather ** 2).all(axis=-1)
 
 
-def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config) -> np.ndarray:
-    """F(p, e_hat): p [..., robot, 2], e_hat [..., intruder, 2] -> int [...]."""
+def _count_matches(count, rule: str | None):
+    if rule is None:
+        return True
+    return count == 1 if rule == "1" else (count >= 2 if rule == "2+" else count == 0)
+
+
+def expert_indices(cfg: Config) -> dict[str, int]:
+    lib = names(cfg)
+    missing = [r[3] for r in RULES if r[3] not in lib]
+    if missing:
+        raise LibraryError(f"controllers.library {list(lib)} lacks {missing[0]!r}, which the expert F runs")
+    return {name: lib.index(name) for name in lib}
+
+
+def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str, int] | None = None) -> np.ndarray:
+    """F(p, e_hat): p [..., robot, 2], e_hat [..., intruder, 2] -> int [...].  ``index``:
+    the library's name -> index map (looked up from cfg when not given)."""
+    index = expert_indices(cfg) if index is None else index
     r = cfg.regions
-    if p.ndim == 2:  # one state: the per-step path of the simulator
-        return np.int64(_expert_one(p, e_hat, cfg))
+    if p.ndim == 2:  # one state (the simulator's per-step path): the first matching row, in plain Python
+        d2 = (e_hat[:, 0] ** 2 + e_hat[:, 1] ** 2).tolist()
+        n_in_r = sum(x <= r.r_r ** 2 for x in d2)
+        n_band = sum(r.r_r ** 2 < x <= r.r_R ** 2 for x in d2)
+        together = None
+        for inner, band, gather, name in RULES:
+            if not (_count_matches(n_in_r, inner) and _count_matches(n_band, band)):
+                continue
+            if gather is not None:
+                if together is None:
+                    together = bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= cfg.expert.r_gather ** 2).all())
+                if together != gather:
+                    continue
+            return np.int64(index[name])
+        raise AssertionError("the rule table covers every state")
     d = np.sqrt((e_hat ** 2).sum(axis=-1))
     n_in_r = (d <= r.r_r).sum(axis=-1)
     n_band = ((d > r.r_r) & (d <= r.r_R)).sum(axis=-1)
-    close = np.where(gathered(p, cfg.expert.r_gather), CYCLIC_PURSUIT, CIRCLE)
-    band = np.where(n_band == 1, STAR, WEDGE)
-    inner = np.where(n_in_r == 1, LEADER_FOLLOWER, close)
-    out = np.where(n_in_r >= 1, inner, np.where(n_band >= 1, band, CIRCLE))
-    return out.astype(np.int64)
-
-
-def _expert_one(p: np.ndarray, e_hat: np.ndarray, cfg: Config) -> int:
-    r = cfg.regions
-    d2 = (e_hat[:, 0] ** 2 + e_hat[:, 1] ** 2).tolist()
-    n_in_r = sum(x <= r.r_r ** 2 for x in d2)
-    n_band = sum(r.r_r ** 2 < x <= r.r_R ** 2 for x in d2)
-    if n_in_r == 1:
-        return LEADER_FOLLOWER
-    if n_in_r >= 2:
-        g = cfg.expert.r_gather ** 2
-        return CYCLIC_PURSUIT if bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= g).all()) else CIRCLE
-    if n_band == 1:
-        return STAR
-    return WEDGE if n_band >= 2 else CIRCLE
+    together = gathered(p, cfg.expert.r_gather)
+    out = np.full(np.shape(n_in_r), -1, np.int64)
+    for inner, band, gather, name in reversed(RULES):  # the first matching row wins: paint it last
+        hit = _count_matches(n_in_r, inner) & _count_matches(n_band, band)
+        if gather is not None:
+            hit = hit & (together == gather)
+        out = np.where(hit, index[name], out)
+    return out
 
 
 class Expert:
@@ -66,6 +96,7 @@ class Expert:
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
+        self.index = expert_indices(cfg)
 
     def __call__(self, inp, rng: np.random.Generator) -> int:
-        return int(expert_policy(inp.p, inp.e_hat, self.cfg))
+        return int(expert_policy(inp.p, inp.e_hat, self.cfg, self.index))

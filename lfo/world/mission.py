@@ -36,9 +36,10 @@ import numpy as np
 
 from . import intruders as intr
 from ..config import Config
-from .controllers import N_CONTROLLERS, Library
+from .controllers import Library, names
 from ..errors import LfoError
-from .expert import Expert, expert_policy
+from .expert import expert_indices, expert_policy
+from .policies import Policy, PolicyInput
 from .robot import QP_INFEASIBLE, barrier_filter, drive, projected_points
 
 #: spawn_key purposes: demonstration data, closed-loop evaluation, IMM validation.
@@ -46,19 +47,6 @@ DEMONSTRATION, EVALUATION, VALIDATION = 0, 1, 2
 #: appended, never reordered: stream i is child i of the mission's SeedSequence
 _STREAMS = ("init", "attack_times", "attack_choice", "waypoints", "process", "z", "e", "dropout",
             "policy", "e_imitator")
-
-
-class PolicyInput(NamedTuple):
-    step: int
-    p: np.ndarray  # [robot, 2] the team's SI points (the policy's own team)
-    e_hat: np.ndarray  # [intruder, 2] the acting team's own view of the intruders
-    previous: int  # controller of the previous step, -1 at the first step
-
-
-class Policy(Protocol):
-    name: str
-
-    def __call__(self, inp: PolicyInput, rng: np.random.Generator) -> int: ...
 
 
 class MissionRecord(NamedTuple):
@@ -148,19 +136,72 @@ class World:
         return drive(pose, res.u, cfg.robot), res
 
 
-def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONSTRATION,
-                world: World | None = None, on_step: Callable[[int], None] | None = None
-                ) -> MissionRecord:
-    """Simulate one mission of ``cfg.mission.episodes_per_mission`` episodes under ``policy``."""
-    world = world or World(cfg)
-    rs = mission_streams(cfg, purpose, mission)
+class StepOutcome(NamedTuple):
+    intervened: bool  # the barrier changed the nominal command
+    infeasible: bool  # the barrier QP had no solution (the team stopped safely)
+
+
+class Backend(Protocol):
+    """Where the robots are: lfo's own robot model (:class:`ModelBackend`) or a testbed
+    (the Robotarium runtime's backend, lfo/testbed/runtime.py)."""
+
+    def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
+        """Place the team at ``pose`` [robot, 3] (and whatever else the backend moves)."""
+
+    def team_pose(self) -> np.ndarray:
+        """The team's poses [robot, 3] now, before this step's command."""
+
+    def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int) -> StepOutcome:
+        """Filter the team's nominal SI command ``u_nom`` [robot, 2] and move one step."""
+
+    def finish(self) -> None:
+        """After the last step."""
+
+
+class ModelBackend:
+    """lfo's robot model: the barrier QP over the team, unicycles with wheel limits, the
+    injected process noise v(k) (``noise.process_std``, the ``process`` stream)."""
+
+    def __init__(self, world: World, process: np.random.Generator):
+        self.world, self.process, self.pose = world, process, None
+
+    def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
+        self.pose = pose
+
+    def team_pose(self) -> np.ndarray:
+        return self.pose
+
+    def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int) -> StepOutcome:
+        cfg = self.world.cfg
+        res = self.world.barrier(u_nom, self.pose, cfg.barrier, cfg.arena, cfg.robot)
+        self.pose = drive(self.pose, res.u, cfg.robot)
+        if cfg.noise.process_std > 0:
+            self.pose[:, :2] += self.process.normal(0.0, cfg.noise.process_std, (cfg.team.n_robots, 2))
+        return StepOutcome(res.intervened, res.status == QP_INFEASIBLE)
+
+    def finish(self) -> None:
+        pass
+
+
+def run(cfg: Config, rs: dict[str, np.random.Generator], policy: Policy, backend: Backend, *,
+        own_view: bool, max_steps: int, episodes: int | None, seed: tuple = (), mission: int = 0,
+        library: Library | None = None, on_step: Callable[[int], None] | None = None) -> MissionRecord:
+    """The mission engine: one loop for every mission lfo runs (demonstration, evaluation,
+    the fig. 4 validation, a Robotarium experiment).
+
+    Step k, in order: the intruders' step k - 1 on the team's centres now; an attack
+    initiation if one is due (the mission ends at the (episodes + 1)-th; ``episodes``
+    None: no attacks); observe; F's choice and the policy's controller; the nominal
+    command sat(f_j(p; e_act)); the backend filters and moves the team.  After the last
+    step the intruders take their step on the final centres."""
+    library = library or Library.from_config(cfg)
     n, m_int = cfg.team.n_robots, cfg.intruders.n_intruders
-    dt, d = cfg.robot.dt, cfg.robot.projection_distance
-    T = cfg.mission.max_steps
-    nz = cfg.noise
+    dt, d, T = cfg.robot.dt, cfg.robot.projection_distance, max_steps
+    expert_index = expert_indices(cfg)
 
     pose = initial_poses(rs["init"], cfg)
     state = intr.init_intruders(rs["init"], cfg)
+    backend.start(pose, state)
 
     rec_pose = np.empty((T, n, 3))
     rec_ctrl = np.empty(T, np.int8)
@@ -169,24 +210,31 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
     rec_mode = np.empty((T, m_int), np.int8)
     rec_z = np.empty((T, n, 2))
     rec_eh = np.empty((T, m_int, 2))
+    rec_ea = np.empty((T, m_int, 2))
     rec_ep = np.empty(T, np.int32)
     rec_int = np.zeros(T, bool)
     rec_inf = np.zeros(T, bool)
     open_attack: dict[int, int] = {}  # intruder -> attack index
     a_start, a_int, a_end, a_out, a_ep = [], [], [], [], []
 
-    is_expert = isinstance(policy, Expert)
-    own_view = purpose != EVALUATION and nz.imitator_view == "independent"
-    rec_ea = np.empty((T, m_int, 2))
-    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg)
+    def intruder_step(k: int) -> None:  # the intruders' step k - 1, on the team's centres now
+        nonlocal state
+        state, events = intr.step_intruders(state, backend.team_pose()[:, :2], cfg, rs["waypoints"])
+        for w, outcome in events:
+            idx = open_attack.pop(w)
+            a_end[idx], a_out[idx] = k, outcome
+
+    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg) if episodes is not None else T
     initiations = 0
     previous = -1
     k = 0
     while k < T:
+        if k > 0:
+            intruder_step(k)
         if k >= event_step:  # attack initiation (thinned if nobody is loitering)
             event_step = intr.next_initiation(rs["attack_times"], k * dt, cfg)
             if np.any(state.mode == intr.LOITER):
-                if initiations == cfg.mission.episodes_per_mission:
+                if initiations == episodes:
                     break
                 state, which = intr.initiate_attack(state, rs["attack_choice"])
                 initiations += 1
@@ -197,34 +245,28 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
                     a_end.append(-1)
                     a_out.append(intr.CENSORED)
                     a_ep.append(initiations - 1)
+        pose = backend.team_pose()
         p = projected_points(pose, d)
         e_act, e_hat, z = observe(state, p, rs, cfg, own_view)
-        choice = int(expert_policy(p, e_act, cfg))
-        if is_expert:  # the same function: no need to evaluate it twice
-            j = choice
-        else:
-            j = int(policy(PolicyInput(k, p, e_act, previous), rs["policy"]))
-            if not 0 <= j < N_CONTROLLERS:
-                raise ValueError(f"policy {policy.name!r} returned controller {j} at step {k}")
+        choice = int(expert_policy(p, e_act, cfg, expert_index))
+        j = int(policy(PolicyInput(k, p, e_act, previous), rs["policy"]))
+        if not 0 <= j < len(library):
+            raise ValueError(f"policy {policy.name!r} returned controller {j} at step {k}")
         rec_pose[k], rec_ctrl[k], rec_e[k], rec_mode[k] = pose, j, state.pos, state.mode
         rec_exp[k] = choice
         rec_z[k], rec_eh[k], rec_ea[k], rec_ep[k] = z, e_hat, e_act, max(initiations - 1, 0)
-
-        pose, res = world.team_step(pose, j, e_act, p)
-        rec_int[k], rec_inf[k] = res.intervened, res.status == QP_INFEASIBLE
-        if nz.process_std > 0:
-            pose[:, :2] += rs["process"].normal(0.0, nz.process_std, (n, 2))
-        state, events = intr.step_intruders(state, pose[:, :2], cfg, rs["waypoints"])
-        for w, outcome in events:
-            idx = open_attack.pop(w)
-            a_end[idx], a_out[idx] = k + 1, outcome
+        out = backend.step(library.saturated(j, p, e_act), state, k)
+        rec_int[k], rec_inf[k] = out.intervened, out.infeasible
         previous = j
         k += 1
         if on_step is not None:
             on_step(k)
+    if k == T and T > 0:  # ended by the step cap: the intruders' last step
+        intruder_step(k)
+    backend.finish()
 
     return MissionRecord(
-        mission=mission, seed=(cfg.seed, purpose, mission), t=np.arange(k) * dt,
+        mission=mission, seed=seed, t=np.arange(k) * dt,
         episode=rec_ep[:k].copy(), pose=rec_pose[:k].copy(), controller=rec_ctrl[:k].copy(),
         expert_choice=rec_exp[:k].copy(), intruder_pos=rec_e[:k].copy(),
         intruder_mode=rec_mode[:k].copy(), z=rec_z[:k].copy(), e_hat=rec_eh[:k].copy(),
@@ -233,6 +275,19 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
         attack_start=np.array(a_start, np.int64), attack_intruder=np.array(a_int, np.int64),
         attack_end=np.array(a_end, np.int64), attack_outcome=np.array(a_out, np.int8),
         attack_episode=np.array(a_ep, np.int64))
+
+
+def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONSTRATION,
+                world: World | None = None, on_step: Callable[[int], None] | None = None
+                ) -> MissionRecord:
+    """Simulate one mission of ``cfg.mission.episodes_per_mission`` episodes under
+    ``policy`` on lfo's robot model."""
+    world = world or World(cfg)
+    rs = mission_streams(cfg, purpose, mission)
+    own_view = purpose != EVALUATION and cfg.noise.imitator_view == "independent"
+    return run(cfg, rs, policy, ModelBackend(world, rs["process"]), own_view=own_view,
+               max_steps=cfg.mission.max_steps, episodes=cfg.mission.episodes_per_mission,
+               seed=(cfg.seed, purpose, mission), mission=mission, library=world.library, on_step=on_step)
 
 
 class MissionSummary(NamedTuple):
@@ -247,9 +302,11 @@ class MissionSummary(NamedTuple):
     min_separation: float  # m, smallest centre distance seen
     qp_infeasible: int
     controller_steps: np.ndarray  # [controller] steps spent in each controller
+    controllers: tuple  # the library's names, in index order
 
 
 def summarize(rec: MissionRecord, cfg: Config) -> MissionSummary:
+    lib = names(cfg)
     xy = rec.pose[..., :2]
     n = xy.shape[1]
     ii, jj = np.triu_indices(n, 1)
@@ -265,13 +322,12 @@ def summarize(rec: MissionRecord, cfg: Config) -> MissionSummary:
         collisions=int((sep < cfg.robot.diameter).any(axis=-1).sum()),
         arena_exits=int(out.sum()), min_separation=float(sep.min()) if sep.size else np.inf,
         qp_infeasible=int(rec.qp_infeasible.sum()),
-        controller_steps=np.bincount(rec.controller, minlength=N_CONTROLLERS))
+        controller_steps=np.bincount(rec.controller, minlength=len(lib)), controllers=lib)
 
 
 def aggregate(summaries: list[MissionSummary]) -> dict[str, Any]:
     """Totals over missions: episodes, steps, attack outcomes, thwart rate (thwarted /
     decided attacks, censored apart), share of time per controller, safety counts."""
-    from .controllers import CONTROLLERS
     decided = sum(x.attacks - x.censored for x in summaries)
     thwarted = sum(x.thwarted for x in summaries)
     steps = np.sum([x.controller_steps for x in summaries], axis=0)
@@ -280,7 +336,7 @@ def aggregate(summaries: list[MissionSummary]) -> dict[str, Any]:
         "attacks": sum(x.attacks for x in summaries), "thwarted": thwarted,
         "breached": sum(x.breached for x in summaries), "censored": sum(x.censored for x in summaries),
         "thwart_rate": thwarted / decided if decided else float("nan"),
-        "controller_share": {name: float(steps[j] / steps.sum()) for j, name in enumerate(CONTROLLERS)},
+        "controller_share": {name: float(steps[j] / steps.sum()) for j, name in enumerate(summaries[0].controllers)},
         "collisions": sum(x.collisions for x in summaries), "arena_exits": sum(x.arena_exits for x in summaries),
         "qp_infeasible": sum(x.qp_infeasible for x in summaries),
         "min_separation": min(x.min_separation for x in summaries),

@@ -1,12 +1,120 @@
-"""Baseline policies for the mission runner (the expert lives in :mod:`lfo.world.expert`)."""
+"""The policies a mission runs, behind one interface, and their one registry (docs/policies.md).
+
+A policy maps :class:`PolicyInput` (the team's SI points, the acting team's view of the
+intruders, the previous controller) and its own random stream to a controller index:
+``policy(inp, rng) -> int``.  The registry (:func:`registry`) names every policy lfo
+runs -- the expert F, the learned Phi (one per training variant), Phi_RAND and each
+held controller of the library -- with its display label, figure colour and how to
+build it (:func:`build`); nothing else in lfo lists policy names.
+"""
 from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from .controllers import N_CONTROLLERS
+from .controllers import names as controller_names
 
 
-def redraw_other(current: int, rng: np.random.Generator, n: int = N_CONTROLLERS) -> int:
+class PolicyInput(NamedTuple):
+    step: int
+    p: np.ndarray  # [robot, 2] the team's SI points (the policy's own team)
+    e_hat: np.ndarray  # [intruder, 2] the acting team's own view of the intruders
+    previous: int  # controller of the previous step, -1 at the first step
+
+
+class Policy(Protocol):
+    name: str
+
+    def __call__(self, inp: PolicyInput, rng: np.random.Generator) -> int: ...
+
+
+class PolicyEntry(NamedTuple):
+    """One policy of the registry."""
+
+    name: str  # as in metrics, MCAP files, MLflow and the command line
+    label: str  # as figures and reports show it
+    kind: str  # "expert", "learned", "random" or "held"
+    colour: str = "tab:olive"  # in the figures
+    variant: str | None = None  # learned: the training variant (data/models/<variant>)
+    labels: str | None = None  # learned: what it was trained on ("truth" or "imm")
+    controller: str | None = None  # held: the controller's name
+    note: str = ""  # said after the label where a report describes the policy
+
+
+#: the policies that do not depend on the library, in report order
+_POLICIES = (
+    PolicyEntry("expert", "F", "expert", "tab:gray"),
+    PolicyEntry("phi_gt", "Phi_GT", "learned", "tab:green", variant="gt", labels="truth"),
+    PolicyEntry("phi_imm", "Phi_IMM", "learned", "tab:blue", variant="imm", labels="imm",
+                note=" (online labels, the paper's)"),
+    PolicyEntry("phi_imm_smoothed", "Phi_IMM-smoothed", "learned", "tab:cyan", variant="imm_smoothed", labels="imm"),
+    PolicyEntry("phi_rand", "Phi_RAND", "random", "tab:red"),
+)
+EXPERT = _POLICIES[0].name
+
+
+def registry(cfg: Any = None) -> dict[str, PolicyEntry]:
+    """Every policy by name, in report order: F, the learned ones, Phi_RAND, then one held
+    controller per controller of ``cfg``'s library (the default library without cfg)."""
+    from ..config import DEFAULT_LIBRARY
+    ctrl = controller_names(cfg) if cfg is not None else DEFAULT_LIBRARY
+    held = tuple(PolicyEntry(f"held_{c}", f"held {c}", "held", controller=c) for c in ctrl)
+    return {e.name: e for e in _POLICIES + held}
+
+
+def entry(name: str, cfg: Any = None) -> PolicyEntry:
+    reg = registry(cfg)
+    if name not in reg:
+        raise ValueError(f"unknown policy {name!r} (known: {', '.join(reg)})")
+    return reg[name]
+
+
+def of_kind(*kinds: str, cfg: Any = None) -> tuple[PolicyEntry, ...]:
+    """The registry's policies of these kinds, in report order."""
+    return tuple(e for e in registry(cfg).values() if e.kind in kinds)
+
+
+def learned(labels: str | None = None) -> tuple[PolicyEntry, ...]:
+    """The learned policies (those trained on ``labels`` when given)."""
+    return tuple(e for e in of_kind("learned") if labels is None or e.labels == labels)
+
+
+def by_variant(variant: str) -> PolicyEntry:
+    """The learned policy of a training variant."""
+    for e in learned():
+        if e.variant == variant:
+            return e
+    raise ValueError(f"no learned policy for training variant {variant!r} "
+                     f"(known: {', '.join(e.variant for e in learned())})")
+
+
+def labels() -> dict[str, str]:
+    """Policy name -> display label, for every policy of the default registry."""
+    return {e.name: e.label for e in registry().values()}
+
+
+def build(name: str, cfg: Any, rate: float | None = None, model: Any = None) -> Policy:
+    """The policy ``name`` for ``cfg``: ``rate`` [1/s] is Phi_RAND's switching rate;
+    ``model`` a learned policy's loaded model (a mission policy, e.g.
+    :class:`lfo.learning.imitator.MLPPolicy`), returned as it is."""
+    e = entry(name, cfg)
+    if e.kind == "expert":
+        from .expert import Expert
+        return Expert(cfg)
+    if e.kind == "random":
+        if rate is None:
+            raise ValueError("policy phi_rand needs its switching rate")
+        return RandomPolicy(rate, cfg.robot.dt, len(controller_names(cfg)))
+    if e.kind == "held":
+        lib = controller_names(cfg)
+        return FixedPolicy(lib.index(e.controller), e.name, len(lib))
+    if model is None:
+        raise ValueError(f"policy {name} needs its trained model (variant {e.variant})")
+    return model
+
+
+def redraw_other(current: int, rng: np.random.Generator, n: int) -> int:
     """A controller drawn uniformly among the ``n - 1`` others than ``current``: the
     project's one convention for a random switch (every switch changes the controller,
     so the visible switching rate is the rate the switches are drawn at)."""
@@ -27,7 +135,7 @@ class RandomPolicy:
 
     name = "phi_rand"
 
-    def __init__(self, rate: float, dt: float, n_controllers: int = N_CONTROLLERS):
+    def __init__(self, rate: float, dt: float, n_controllers: int):
         if not rate > 0:
             raise ValueError(f"random policy: switching rate must be positive, got {rate!r}")
         if n_controllers < 2:
@@ -49,12 +157,10 @@ class RandomPolicy:
 class FixedPolicy:
     """One controller held for the whole mission (a baseline the expert must beat)."""
 
-    def __init__(self, controller: int, name: str | None = None):
-        from .controllers import CONTROLLERS
-        if not 0 <= controller < N_CONTROLLERS:
-            raise ValueError(f"fixed policy: controller {controller!r} is not in 0..{N_CONTROLLERS - 1}")
-        self.controller = int(controller)
-        self.name = name or f"held_{CONTROLLERS[controller]}"
+    def __init__(self, controller: int, name: str, n_controllers: int):
+        if not 0 <= controller < n_controllers:
+            raise ValueError(f"fixed policy: controller {controller!r} is not in 0..{n_controllers - 1}")
+        self.controller, self.name = int(controller), name
 
     def __call__(self, inp, rng: np.random.Generator) -> int:
         return self.controller

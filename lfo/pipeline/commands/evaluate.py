@@ -17,13 +17,17 @@ HEADLINE = ("episodes_per_policy", "missions_per_policy", "vs_expert", "switch_r
 
 def run(args) -> int:
     from ...evaluation import plots
-    from ...evaluation.closed_loop import LEARNED, POLICIES, PRETTY, evaluate, visible_switch_rate
+    from ...evaluation.closed_loop import evaluate, evaluated, visible_switch_rate
+    from ...world import policies
+    from ...world.controllers import labels
     from ...io.reports import detail_path, pick, read_json, write_json, write_timing
     from ...io.tables import read_truth_column
     from ..tracking import stage_run
     cfg = config.load(args.params)
     sections = config.SIMULATION + ("train", "evaluate")
-    variants = tuple(LEARNED.values())
+    learned = policies.learned()
+    variants = tuple(e.variant for e in learned)
+    PRETTY, POLICIES = policies.labels(), evaluated()
     with stage_run("evaluate", cfg.sections(sections), args.params) as tracker:
         t0 = time.perf_counter()
         demo = read_truth_column(args.truth, "controller")
@@ -33,7 +37,7 @@ def run(args) -> int:
         metrics, kept = evaluate(cfg, models, rate, args.episodes_out, workers(args), keep)
         seconds = time.perf_counter() - t0
         train = {v: read_json(detail_path(f"{args.train_reports}/{v}.json")) for v in variants}
-        metrics["learning"] = {f"phi_{v}": {k: train[v][k] for k in (
+        metrics["learning"] = {policies.by_variant(v).name: {k: train[v][k] for k in (
             "train_accuracy", "validation_accuracy", "test_accuracy", "test_balanced_accuracy",
             "test_accuracy_vs_truth")} for v in variants}
         write_json(f"{args.out}/metrics.json", pick(metrics, HEADLINE))  # DVC's: the README's numbers
@@ -44,10 +48,11 @@ def run(args) -> int:
         plots.mission_performance(f"{args.out}/mission_performance.png", pol, metrics["vs_expert"], PRETTY,
                                   ev.n_missions, metrics["episodes_per_policy"])
         plots.imitation_panels(f"{args.out}/imitation.png",
-                               {PRETTY[p]: pol[p]["imitation"] for p in ("phi_imm", "phi_imm_smoothed")},
-                               "Closed-loop choice vs F's in the same state, per F's controller (paper fig. 8)")
+                               {e.label: pol[e.name]["imitation"] for e in policies.learned(labels="imm")},
+                               "Closed-loop choice vs F's in the same state, per F's controller (paper fig. 8)",
+                               labels(cfg))
         plots.learning_bars(f"{args.out}/learning_accuracy.png",
-                            {PRETTY[f"phi_{v}"]: {"test accuracy (own labels)": train[v]["test_accuracy"],
+                            {policies.by_variant(v).label: {"test accuracy (own labels)": train[v]["test_accuracy"],
                                                   "test accuracy vs the true controller": train[v]["test_accuracy_vs_truth"]}
                              for v in variants},
                             f"Learning accuracy on held-out test episodes ({train['gt']['test_episodes']} of "
@@ -67,5 +72,5 @@ def run(args) -> int:
         f"{pol[p]['ci95_bootstrap'][1]:.3f}]" + (f" ({PRETTY[p]} - F {vs[p]['difference']:+.3f} "
                                                  f"[{vs[p]['ci95_bootstrap'][0]:+.3f}, {vs[p]['ci95_bootstrap'][1]:+.3f}])"
                                                  if p in vs else "") for p in POLICIES)
-        + "; imitation " + ", ".join(f"{PRETTY[p]} {pol[p]['imitation_accuracy']:.3f}" for p in LEARNED))
+        + "; imitation " + ", ".join(f"{e.label} {pol[e.name]['imitation_accuracy']:.3f}" for e in learned))
     return 0

@@ -16,7 +16,7 @@ def run(args) -> int:
     from ...io.reports import detail_path, pick, write_json, write_timing
     from ...io.tables import ObservationReader, read_truth_column, write_labels
     from ...inference.labelling import METHOD_NAMES, METHODS, label_missions
-    from ...world.controllers import CONTROLLERS
+    from ...world.controllers import labels, names
     from ...evaluation.metrics import accuracy_report
     from ..tracking import stage_run
     cfg = config.load(args.params)
@@ -46,12 +46,12 @@ def run(args) -> int:
         true = np.concatenate(true).astype(np.int64)
         metrics = {"steps": int(len(true)), "missions": len(obs.missions)}
         for m in METHODS:
-            metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64))
+            metrics[m] = accuracy_report(true, np.concatenate(pred[m]).astype(np.int64), names(cfg))
         if cfg.imm.em_iterations:
             metrics["em_transition_matrix"] = [pi.tolist() for pi in pis]
         # what the safety filter of the mode models did (never silently: counted, and said)
         metrics["safety_filter"] = {"motion_model": cfg.imm.motion_model,
-                                    "mode_predictions": int(len(true)) * len(CONTROLLERS),
+                                    "mode_predictions": int(len(true)) * len(names(cfg)),
                                     **dict(zip(("qp_solved", "infeasible", "not_converged"),
                                                map(int, filter_counts)))}
         if filter_counts[1:].any():
@@ -71,13 +71,13 @@ def run(args) -> int:
                                [f"{METHOD_NAMES[m]}: {metrics[m]['balanced_accuracy']:.3f} balanced, "
                                 f"{metrics[m]['accuracy']:.3f} pooled" for m in ("online", "smoothed")],
                                f"Inference per controller, {len(obs.missions)} demonstration missions, "
-                               f"{cfg.imm.motion_model.replace('_', '-')} models (paper fig. 6)")
+                               f"{cfg.imm.motion_model.replace('_', '-')} models (paper fig. 6)", labels(cfg))
         lab0 = first[0]
         window = slice(0, min(len(lab0.episode), int(120 / cfg.robot.dt)))
         t = np.arange(len(lab0.episode))[window] * cfg.robot.dt
         plots.mode_timeline(args.timeline, t, truth[lab0.mission][window].astype(int),
                             {METHOD_NAMES[m]: lab0.labels[m][window].astype(int) for m in ("online", "smoothed")},
-                            f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)")
+                            f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)", labels(cfg))
         tracker.log_metrics({k: v for k, v in metrics.items() if k != "em_transition_matrix"})
         tracker.log_metrics(timing)
         for path in (args.metrics, detail_path(args.metrics), args.figure, args.timeline):

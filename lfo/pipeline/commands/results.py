@@ -10,10 +10,11 @@ import subprocess
 from pathlib import Path
 
 from ...errors import LfoError
+from ...world import policies
 
-VARIANTS = ("gt", "imm", "imm_smoothed")
-PRETTY = {"expert": "F", "phi_gt": "Phi_GT", "phi_imm": "Phi_IMM", "phi_imm_smoothed": "Phi_IMM-smoothed",
-          "phi_rand": "Phi_RAND"}
+VARIANTS = tuple(e.variant for e in policies.learned())
+#: the policies of the evaluate stage, name -> label (the registry's, in its order)
+PRETTY = {e.name: e.label for e in policies.of_kind("expert", "learned", "random")}
 FILES = ("label/metrics.json", *(f"train/{v}.json" for v in VARIANTS), "evaluate/metrics.json")
 
 
@@ -67,7 +68,7 @@ METHODS = (("online", "online MAP, mu after z(k) (the paper's definition)"),
            ("lagged", "one-step lag, mu after z(k+1)"),
            ("smoothed", "forward-backward smoothed MAP"),
            ("viterbi", "Viterbi"))
-TRAINED = {"gt": "Phi_GT", "imm": "Phi_IMM (online labels, the paper's)", "imm_smoothed": "Phi_IMM-smoothed"}
+TRAINED = {e.variant: e.label + e.note for e in policies.learned()}
 
 
 def _pair(a, b) -> str:
@@ -94,7 +95,7 @@ def rows(m: dict[str, dict]) -> list[tuple[str, str]]:
                     _pair(t.get("test_accuracy"), t.get("test_balanced_accuracy"))))
         if v != "gt":
             out.append((f"test accuracy {name} vs the true controller", _num(t.get("test_accuracy_vs_truth"))))
-    for p in ("phi_gt", "phi_imm", "phi_imm_smoothed"):
+    for p in (e.name for e in policies.learned()):
         out.append((f"imitation accuracy {PRETTY[p]}, closed loop vs F in the same state (pooled / balanced)",
                     _pair(_get(pol, p, "imitation_accuracy"), _get(pol, p, "imitation_balanced_accuracy"))))
     n = _num(ev.get("episodes_per_policy"), "{}")
@@ -106,7 +107,7 @@ def rows(m: dict[str, dict]) -> list[tuple[str, str]]:
                     _num(_get(pol, p, "mission_performance")) + counts + _interval(_get(pol, p, "ci95_wilson"))
                     + _interval(_get(pol, p, "ci95_bootstrap"))))
     for p in PRETTY:
-        if p != "expert":
+        if p != policies.EXPERT:
             out.append((f"{PRETTY[p]} - F, paired over the same missions (bootstrap 95%)",
                         _num(_get(vs, p, "difference"), "{:+.3f}") + _interval(_get(vs, p, "ci95_bootstrap"),
                                                                               "{:+.3f}")))

@@ -7,8 +7,6 @@ from pathlib import Path
 from ... import config
 from . import workers  # noqa: F401  (uniform command interface)
 
-#: the policy each variant trains, as named in reports and figures
-POLICY_NAMES = {"gt": "Phi_GT", "imm": "Phi_IMM", "imm_smoothed": "Phi_IMM-smoothed"}
 #: the keys of reports/train/<variant>.json (DVC metrics); the rest is in the detail file
 HEADLINE = ("rows", "epochs_run", "label_accuracy_vs_truth", "train_accuracy", "validation_accuracy",
             "test_accuracy", "test_balanced_accuracy", "test_accuracy_vs_truth")
@@ -23,6 +21,8 @@ def run(args) -> int:
     from ...learning.imitator import SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, feature_names, layout_from_config, save_policy, split_episodes, train_policy
     from ...io.reports import detail_path, pick, write_json, write_timing
     from ...evaluation.metrics import accuracy_report
+    from ...world.controllers import names
+    from ...world.policies import by_variant
     from ...io.atomic import raise_if_stopped
     from ..tracking import stage_run
     import torch
@@ -43,13 +43,13 @@ def run(args) -> int:
             bar.update()
             bar.set_postfix(val_acc=f"{history['val_accuracy'][-1]:.3f}")
 
-        res = train_policy(ds.X, ds.y, split, cfg.train, on_epoch=on_epoch)
+        res = train_policy(ds.X, ds.y, split, cfg.train, len(layout.controllers), on_epoch=on_epoch)
         bar.close()
         seconds = time.perf_counter() - t0
         save_policy(f"{args.out}/policy.pt", res, layout, cfg.train, variant)
         pol = MLPPolicy(f"{args.out}/policy.pt", layout)
         pred = pol.logits(ds.X).argmax(-1)
-        report = {"variant": variant, "policy": POLICY_NAMES[variant], "rows": int(len(ds.y)),
+        report = {"variant": variant, "policy": by_variant(variant).label, "rows": int(len(ds.y)),
                   "epochs_run": len(res.history["val_loss"]), "best_epoch": res.best_epoch,
                   "history": res.history, "features": list(layout.features),
                   "label_accuracy_vs_truth": float((ds.y == ds.truth).mean())}
@@ -61,16 +61,16 @@ def run(args) -> int:
         test = split == TEST
         # the reported learning accuracy: on the held-out test episodes, against the
         # variant's own labels (the paper's) and against the expert's true controller
-        report["test"] = accuracy_report(ds.y[test], pred[test])
+        report["test"] = accuracy_report(ds.y[test], pred[test], names(cfg))
         report["test_balanced_accuracy"] = report["test"]["balanced_accuracy"]
-        report["test_vs_truth"] = accuracy_report(ds.truth[test], pred[test])
+        report["test_vs_truth"] = accuracy_report(ds.truth[test], pred[test], names(cfg))
         report["test_accuracy_vs_truth"] = report["test_vs_truth"]["accuracy"]
         # DVC's metrics file: the headline accuracies; everything (history, per-controller
         # reports, split sizes) in <variant>_detail.json beside it
         write_json(args.report, pick(report, HEADLINE))
         write_json(detail_path(args.report), report)
         write_timing(Path(args.report).with_name(f"{variant}_timing.json"), {"wall_seconds": seconds})
-        plots.learning_curve(args.curve, res.history, f"Learning curve, {POLICY_NAMES[variant]}")
+        plots.learning_curve(args.curve, res.history, f"Learning curve, {by_variant(variant).label}")
         tracker.log_metrics({k: v for k, v in report.items() if k not in ("history",)})
         tracker.log_metrics({"wall_seconds": seconds})
         for epoch, (tl, vl, ta, va) in enumerate(zip(*(res.history[k] for k in

@@ -15,6 +15,7 @@ def run(args) -> int:
     from ...inference.labelling import METHOD_NAMES, METHODS
     from ..tracking import stage_run
     from ...inference.validation import validate
+    from ...world.controllers import labels
     cfg = config.load(args.params)
     params = cfg.sections(("seed", "robot", "barrier", "team", "controllers", "noise", "imm", "validation"))
     with stage_run("validate", params, args.params) as tracker:
@@ -30,7 +31,7 @@ def run(args) -> int:
         plots.mode_timeline(f"{args.out}/timeline.png", t, truth, series,
                             f"IMM validation: random switching, minimum sojourn {cfg.validation.min_sojourn_s} s "
                             "(paper fig. 4); online / smoothed over all sequences: "
-                            + ", ".join(f"{m} {tm[m]['online']:.3f} / {tm[m]['smoothed']:.3f}" for m in tm))
+                            + ", ".join(f"{m} {tm[m]['online']:.3f} / {tm[m]['smoothed']:.3f}" for m in tm), labels(cfg))
         n = cfg.validation.n_sequences
         each = f"{n} sequences x {cfg.validation.duration_s:g} s, the same in every setting; bars: +-1 s.e."
         so = res["sweep_min_sojourn"]
