@@ -29,9 +29,10 @@ def _run(cmd, cwd, env):
     return out.stdout + out.stderr
 
 
-@pytest.fixture(scope="module")
-def repo(tmp_path_factory):
-    dst = tmp_path_factory.mktemp("repo")
+def copy_repository(dst: Path, overrides: dict) -> dict:
+    """The repository's tracked files (no data, reports or lock) in ``dst`` at TINY params
+    updated with ``overrides`` (section -> keys), committed in a fresh git repository;
+    returns the environment to run its stages in."""
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     for f in files:
         if f.startswith(("data/", "reports/")) or f == "dvc.lock":
@@ -39,7 +40,7 @@ def repo(tmp_path_factory):
         (dst / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, dst / f)
     params = yaml.safe_load((dst / "params.yaml").read_text())
-    for section, values in TINY.items():
+    for section, values in list(TINY.items()) + list(overrides.items()):
         params[section].update(values)
     (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     env = {k: v for k, v in os.environ.items() if k not in ("LFO_TRACKING", "MLFLOW_TRACKING_URI", "DVC_ROOT")}
@@ -49,6 +50,13 @@ def repo(tmp_path_factory):
     _run(["git", "init", "-q"], dst, env)
     _run(git + ["add", "-A"], dst, env)
     _run(git + ["commit", "-qm", "copy"], dst, env)
+    return env
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    dst = tmp_path_factory.mktemp("repo")
+    env = copy_repository(dst, {})
     first = _run(["dvc", "repro"], dst, env)
     return dst, env, first
 

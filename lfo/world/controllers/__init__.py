@@ -33,12 +33,18 @@ class LibraryError(ValueError):
 
 
 def resolve(entry: str) -> type[Controller]:
-    """The controller class of a library entry (a built-in name or a module's dotted name)."""
+    """The controller class of a library entry: a built-in name, or the dotted name of a
+    module importable from the environment or the working directory (the project's root,
+    where DVC runs the stages)."""
     if entry in BUILTIN:
         return BUILTIN[entry]
     if "." not in entry:
         raise LibraryError(f"controllers.library: {entry!r} is neither a built-in controller "
                            f"({', '.join(BUILTIN)}) nor a module's dotted name")
+    import os
+    import sys
+    if os.getcwd() not in sys.path:  # the project's own modules (DVC runs stages from its root)
+        sys.path.append(os.getcwd())
     try:
         module = importlib.import_module(entry)
     except ImportError as exc:
