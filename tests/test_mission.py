@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lfo.world.expert import Expert
-from lfo.world.mission import EVALUATION, run_mission
+from lfo.world.mission import DEMONSTRATION, EVALUATION, run_mission
 from lfo.parallel import imap_ordered
 
 
@@ -123,3 +123,59 @@ def test_in_evaluation_the_acting_team_is_the_imitator(tiny_cfg):
     from lfo.world.mission import EVALUATION
     rec = run_mission(tiny_cfg, 0, Expert(tiny_cfg), purpose=EVALUATION)
     np.testing.assert_array_equal(rec.e_hat, rec.e_act)
+
+
+def test_the_engine_runs_any_backend(tiny_cfg):
+    """A backend written here: the engine calls start once, team_pose / step every step,
+    finish once; wrapping lfo's own model it gives run_mission's record exactly; a
+    different model (here: SI points moved exactly by the nominal command) moves the team."""
+    from lfo.world.mission import ModelBackend, StepOutcome, World, mission_streams, run, run_mission
+    from lfo.world.robot import projected_points
+    cfg = tiny_cfg
+
+    class Counting(ModelBackend):
+        calls: list = []
+
+        def start(self, pose, intruders):
+            self.calls.append("start")
+            super().start(pose, intruders)
+
+        def step(self, u_nom, intruders, k):
+            self.calls.append("step")
+            return super().step(u_nom, intruders, k)
+
+        def finish(self):
+            self.calls.append("finish")
+
+    world = World(cfg)
+    rs = mission_streams(cfg, DEMONSTRATION, 1)
+    backend = Counting(world, rs["process"])
+    rec = run(cfg, rs, Expert(cfg), backend, own_view=True, max_steps=cfg.mission.max_steps,
+              episodes=cfg.mission.episodes_per_mission, seed=(cfg.seed, DEMONSTRATION, 1), mission=1)
+    ref = run_mission(cfg, 1, Expert(cfg))
+    for field in ref._fields:
+        assert np.array_equal(getattr(rec, field), getattr(ref, field)), field
+    assert backend.calls == ["start"] + ["step"] * len(rec.t) + ["finish"]
+
+    class Ideal:  # SI points follow the nominal command exactly, headings fixed
+        def start(self, pose, intruders):
+            self.pose = pose.copy()
+
+        def team_pose(self):
+            return self.pose
+
+        def step(self, u_nom, intruders, k):
+            self.pose = self.pose.copy()
+            self.pose[:, :2] += u_nom * cfg.robot.dt
+            return StepOutcome(False, False)
+
+        def finish(self):
+            pass
+
+    rs = mission_streams(cfg, DEMONSTRATION, 1)
+    ideal = run(cfg, rs, Expert(cfg), Ideal(), own_view=True, max_steps=200, episodes=None)
+    p = projected_points(ideal.pose, cfg.robot.projection_distance)
+    lib = World(cfg).library
+    u = np.stack([lib.saturated(int(j), p[k], ideal.e_act[k]) for k, j in enumerate(ideal.controller)])
+    np.testing.assert_allclose(p[1:] - p[:-1], u[:-1] * cfg.robot.dt, atol=1e-12)
+    assert len(ideal.t) == 200 and len(ideal.attack_start) == 0  # episodes None: no attacks

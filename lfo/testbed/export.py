@@ -59,8 +59,7 @@ def _variant(policy: str) -> str:
 #: imports hold): top-level names left out (None: copied as it is), or ("keep", names)
 RUNTIME_MODULES: dict[str, Any] = {
     "__init__": None, "errors": None, "world/__init__": None, "world/expert": None, "world/policies": None,
-    **{f"world/controllers/{m}": None for m in ("__init__", "base", "blocking", "cyclic_pursuit", "leader_follower",
-                                                  "circle", "wedge", "star")},
+    **{f"world/controllers/{p.stem}": None for p in sorted((PACKAGE / "world" / "controllers").glob("*.py"))},
     "world/intruders": None, "world/mission": None, "testbed/__init__": None, "testbed/runtime": None,
     "learning/__init__": None,
     "config": {"yaml", "_Loader", "_refuse_duplicates", "read_yaml", "load"},
