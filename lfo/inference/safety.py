@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config import Barrier
+from ..world.robot import pair_alpha, pair_alpha_slope, pair_indices
 
 #: status of one problem
 SOLVED, INFEASIBLE, NOT_CONVERGED = 0, 1, 2
@@ -77,20 +78,14 @@ class Filtered(NamedTuple):
     status: np.ndarray  # [...] int8 (SOLVED for the untouched ones)
 
 
-def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.triu_indices(n, k=1)
-
-
 def pair_rows(p: np.ndarray, barrier: Barrier) -> PairRows:
     """The barrier QP's pair rows (:func:`lfo.world.robot.barrier_constraints`'s first
     rows) for every leading index of ``p``."""
     n = p.shape[-2]
-    ii, jj = _pairs(n)
+    ii, jj = pair_indices(n)
     diff = p[..., ii, :] - p[..., jj, :]
     h = (diff * diff).sum(-1) - barrier.safety_radius ** 2
-    pos = h >= 0.0
-    b = np.where(pos, barrier.gamma * h ** 3, barrier.recovery_rate * h)
-    slope = np.where(pos, 3.0 * barrier.gamma * h * h, barrier.recovery_rate)
+    b, slope = pair_alpha(h, barrier), pair_alpha_slope(h, barrier)
     P = len(ii)
     A = np.zeros(p.shape[:-2] + (P, n, 2))
     rows = np.arange(P)
@@ -123,24 +118,23 @@ def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
     # the unfinished problems, compacted: index, rows, iterate, multipliers, active set, row being added
     idx, Al, bl = np.arange(K), A, b
     u, lam, W, pending = out_u.copy(), out_lam.copy(), out_active.copy(), np.full(K, -1)
-    scale = 1.0 + np.abs(b)
     eye = np.eye(m, dtype=bool)
     it = 0
 
     def settle(finished, code=SOLVED):
-        nonlocal idx, Al, bl, u, lam, W, pending, scale
+        nonlocal idx, Al, bl, u, lam, W, pending
         k = idx[finished]
         out_u[k], out_lam[k], out_active[k], status[k] = (0.0 if code == INFEASIBLE else u[finished]), \
             lam[finished], W[finished], code
         keep = ~finished
-        idx, Al, bl, u, lam, W, pending, scale = (a[keep] for a in (idx, Al, bl, u, lam, W, pending, scale))
+        idx, Al, bl, u, lam, W, pending = (a[keep] for a in (idx, Al, bl, u, lam, W, pending))
 
     def select():
         """Rows being added for the problems with none; the ones with no violated row are solved."""
         nonlocal pending
         fresh = pending < 0
         if fresh.any():
-            s = np.where(W, -np.inf, (np.einsum("kmn,kn->km", Al, u) - bl) / scale)
+            s = np.where(W, -np.inf, _violation(Al, u, bl))
             worst = s.argmax(-1)
             over = np.take_along_axis(s, worst[:, None], -1)[:, 0] > tol
             pending = np.where(fresh & over, worst, pending)
@@ -186,7 +180,7 @@ def project(u0: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 1e-12,
     # one beyond verify_tol (scaled), e.g. for points all but coincident, is not SOLVED
     solved = np.flatnonzero(status == SOLVED)
     if solved.size:
-        worst = ((np.einsum("kmn,kn->km", A[solved], out_u[solved]) - b[solved]) / (1.0 + np.abs(b[solved]))).max(-1)
+        worst = _violation(A[solved], out_u[solved], b[solved]).max(-1)
         status[solved[worst > verify_tol]] = NOT_CONVERGED
     out_lam = np.where(out_active, np.maximum(out_lam, 0.0), 0.0)
     return Projection(out_u, out_lam, out_active, status, it)
@@ -220,7 +214,7 @@ def _solution_jacobian(sol: Projection, A: np.ndarray, J0: np.ndarray, diff: np.
                        slope: np.ndarray, N: int) -> np.ndarray:
     """du*/dx on the final active set (module doc); J0 [K, n, n]."""
     K, m, n = A.shape
-    ii, jj = _pairs(N)
+    ii, jj = pair_indices(N)
     W = sol.active
     # D1 = -2 (L_lambda (x) I2)
     Lam = np.zeros((K, N, N))

@@ -26,7 +26,7 @@ from .. import config
 from ..config import MOTION_MODELS, Config
 from .labelling import METHODS, build_model
 from ..evaluation.metrics import accuracy_report
-from ..world.mission import VALIDATION, ModelBackend, World, run
+from ..world.mission import IMM_VALIDATION, ModelBackend, World, run
 from ..parallel import imap_ordered
 from ..world.controllers import names as controller_names
 from ..world.policies import redraw_other
@@ -59,7 +59,7 @@ class ScheduledSwitching:
         return self.j
 
 
-#: sequence i's streams: child c of SeedSequence(seed, spawn_key=(VALIDATION, i)) in this order
+#: sequence i's streams: child c of SeedSequence(seed, spawn_key=(IMM_VALIDATION, i)) in this order
 _STREAMS = ("init", "policy", "waypoints", "process", "z", "e", "e_imitator")
 
 
@@ -67,7 +67,7 @@ def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: flo
          sigma_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sequence i through the mission engine on lfo's robot model: no attacks (the
     intruders only loiter), no dropped frames, z observed with ``sigma_z``."""
-    ss = np.random.SeedSequence(cfg.seed, spawn_key=(VALIDATION, i))
+    ss = np.random.SeedSequence(cfg.seed, spawn_key=(IMM_VALIDATION, i))
     rs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, ss.spawn(len(_STREAMS)))}
     vcfg = config.replace(cfg, **{"noise.sigma_z": sigma_z, "noise.dropout_rate": 0.0})
     world = World(vcfg)
@@ -75,7 +75,7 @@ def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: flo
     policy = ScheduledSwitching(len(world.library), cfg.robot.dt, min_sojourn_s, rate)
     rec = run(vcfg, rs, policy, ModelBackend(world, rs["process"]),
               own_view=cfg.noise.imitator_view == "independent", max_steps=T, episodes=None,
-              seed=(cfg.seed, VALIDATION, i), mission=i, library=world.library)
+              seed=(cfg.seed, IMM_VALIDATION, i), mission=i, library=world.library)
     return rec.z.reshape(T, -1), rec.e_hat, rec.controller.astype(np.int64)
 
 

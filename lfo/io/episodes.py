@@ -47,7 +47,7 @@ from ..config import SIMULATION, Config
 from ..world.controllers import names
 from ..errors import LfoError
 from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
-from ..world.mission import DEMONSTRATION, EVALUATION, VALIDATION, MissionRecord
+from ..world.mission import DEMONSTRATION, EVALUATION, IMM_VALIDATION, MissionRecord
 from . import messages as msg
 from .atomic import write_bytes
 
@@ -60,7 +60,7 @@ _MODE_COLOURS = [Color(r=0.95, g=0.8, b=0.1, a=1), Color(r=0.9, g=0.1, b=0.1, a=
 
 
 #: the purpose index of a mission's seed (``SeedSequence(seed, spawn_key=(purpose, mission))``)
-PURPOSES = {DEMONSTRATION: "demonstration", EVALUATION: "evaluation", VALIDATION: "validation"}
+PURPOSES = {DEMONSTRATION: "demonstration", EVALUATION: "evaluation", IMM_VALIDATION: "validation"}
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, summary_crc
 _DATA_END = struct.Struct("<BQI")  # opcode, length, data_section_crc

@@ -43,7 +43,7 @@ from .policies import Policy, PolicyInput
 from .robot import QP_INFEASIBLE, barrier_filter, drive, projected_points
 
 #: spawn_key purposes: demonstration data, closed-loop evaluation, IMM validation.
-DEMONSTRATION, EVALUATION, VALIDATION = 0, 1, 2
+DEMONSTRATION, EVALUATION, IMM_VALIDATION = 0, 1, 2
 #: appended, never reordered: stream i is child i of the mission's SeedSequence
 _STREAMS = ("init", "attack_times", "attack_choice", "waypoints", "process", "z", "e", "dropout",
             "policy", "e_imitator")

@@ -135,6 +135,17 @@ def pair_alpha(h: np.ndarray, barrier: Barrier) -> np.ndarray:
     return np.where(h >= 0.0, barrier.gamma * h ** 3, barrier.recovery_rate * h)
 
 
+def pair_alpha_slope(h: np.ndarray, barrier: Barrier) -> np.ndarray:
+    """d alpha / d h of :func:`pair_alpha`: 3 gamma h^2 for h >= 0, recovery_rate below."""
+    return np.where(h >= 0.0, 3.0 * barrier.gamma * h * h, barrier.recovery_rate)
+
+
+def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) of every pair i < j, in the pair rows' order."""
+    lay = _layout(n)
+    return lay.ii, lay.jj
+
+
 class BarrierQP(NamedTuple):
     """The barrier QP  min ||u - u_nom||^2  s.t.  A u <= b  (u flattened robot-major)."""
 
