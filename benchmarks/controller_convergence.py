@@ -15,7 +15,6 @@ import sys
 import numpy as np
 
 from lfo import config
-from lfo.world.controllers import CONTROLLERS, CYCLIC_PURSUIT, N_CONTROLLERS, formation_error
 from lfo.world.mission import World
 from lfo.world.robot import projected_points
 
@@ -28,9 +27,8 @@ def converged(world: World, j: int, pose: np.ndarray, seconds: float) -> bool:
     for _ in range(int(seconds / cfg.robot.dt)):
         pose, _ = world.team_step(pose, j, none)
     p = projected_points(pose, cfg.robot.projection_distance)
-    if formation_error(j, p, world.library) >= tc.TOL:
-        return False
-    return j == CYCLIC_PURSUIT or np.linalg.norm(p[world.library.leader] - world.library.goal(j, p, none)) < tc.TOL
+    c = world.library.controllers[j]
+    return c.formation_error(p) < tc.TOL and c.leader_error(p, none) < tc.TOL
 
 
 def main() -> None:
@@ -45,12 +43,12 @@ def main() -> None:
     for n in args.robots:
         cfg = config.for_team(base, n)
         world = World(cfg)
-        for j in range(N_CONTROLLERS):
-            uniform = CONTROLLERS[j] in tc.GLOBAL and n == 5
+        for j, c in enumerate(world.library.controllers):
+            uniform = tc._global(cfg, c)
             missed = [s for s in range(args.starts)
                       if not converged(world, j, tc._start(cfg, world.library, j, np.random.default_rng(100 + s)),
                                        args.seconds)]
-            print(f"{n:>6d}  {CONTROLLERS[j]:16s}{'uniform' if uniform else 'near':>8s}  "
+            print(f"{n:>6d}  {c.name:16s}{'uniform' if uniform else 'near':>8s}  "
                   f"{args.starts - len(missed)} of {args.starts}" + (f"  (missed seeds {[100 + s for s in missed]})" if missed else ""),
                   flush=True)
 
