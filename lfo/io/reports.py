@@ -8,6 +8,7 @@ from typing import Any
 
 from ..errors import LfoError
 from .atomic import write_text
+from .catalog import detail_path  # noqa: F401  (where a report's detail goes)
 
 
 def _clean(v: Any) -> Any:
@@ -31,14 +32,6 @@ def write_timing(path: str | Path, data: dict[str, Any]) -> None:
     out of git (.gitignore) and of DVC's metrics, because they differ run to run and the
     tracked metrics must not; the stage logs them to MLflow as well."""
     write_json(path, data)
-
-
-def detail_path(report: str | Path) -> Path:
-    """Where a DVC metrics file's detail goes: ``<dir>/metrics.json`` -> ``<dir>/detail.json``,
-    ``<dir>/<name>.json`` -> ``<dir>/<name>_detail.json``.  The metrics file keeps the
-    headline numbers only, so that ``dvc metrics show`` / ``dvc exp show`` stay readable."""
-    report = Path(report)
-    return report.with_name("detail.json" if report.stem == "metrics" else f"{report.stem}_detail.json")
 
 
 def pick(data: dict[str, Any], keys) -> dict[str, Any]:
