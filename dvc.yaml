@@ -14,6 +14,7 @@ stages:
       - lfo/errors.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
       - lfo/io/reports.py
@@ -59,6 +60,7 @@ stages:
       - lfo/errors.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/extraction.py
       - lfo/io/messages.py
@@ -115,6 +117,7 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -171,6 +174,7 @@ stages:
       - lfo/inference/validation.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -228,6 +232,7 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -281,6 +286,7 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -335,6 +341,7 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -397,6 +404,7 @@ stages:
       - lfo/evaluation/plots.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
       - lfo/io/reports.py
