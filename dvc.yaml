@@ -233,6 +233,7 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -287,6 +288,7 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -342,6 +344,7 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -407,6 +410,7 @@ stages:
       - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/messages.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py

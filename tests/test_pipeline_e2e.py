@@ -60,7 +60,7 @@ def test_every_output_and_metric_exists(repo):
     for path in ["data/episodes/mission_0000.mcap", "data/episodes/mission_0001.mcap",
                  "data/observations/observations.parquet", "data/observations/truth.parquet",
                  "data/observations/attacks.parquet", "data/labels/labels.parquet",
-                 "data/models/gt/policy.pt", "data/models/imm/policy.pt",
+                 "data/models/gt/policy.npz", "data/models/imm/policy.npz",
                  "data/evaluate/phi_imm/mission_0000.mcap", "reports/label/inference.png",
                  "reports/label/timeline.png", "reports/validation/timeline.png",
                  "reports/train/gt_curve.png", "reports/evaluate/episode.gif",
@@ -195,7 +195,7 @@ def test_the_registered_model_is_the_policy(repo):
     mlflow.set_tracking_uri(f"sqlite:///{dst / 'mlflow.db'}")
     try:
         for v in ("gt", "imm", "imm_smoothed"):
-            pol = MLPPolicy(dst / f"data/models/{v}/policy.pt", layout)
+            pol = MLPPolicy(dst / f"data/models/{v}/policy.npz", layout)
             model = mlflow.pyfunc.load_model(f"models:/phi_{v}/1")
             assert model.metadata.get_input_schema().input_names() == feature_names(layout)
             ds = build_dataset(v, layout, dst / "data/observations/observations.parquet",
@@ -212,6 +212,30 @@ def test_the_registered_model_is_the_policy(repo):
                 assert (out["controller_index"].to_numpy() == want).all(), v
                 assert list(out["controller"]) == [CONTROLLERS[i] for i in want], v
             assert len(held) > 0 and len(set(want.tolist())) > 1  # a test that can fail: not one class
+            # its one artifact is the policy file itself, byte for byte
+            logged = Path(mlflow.artifacts.download_artifacts(artifact_uri=f"models:/phi_{v}/1"))
+            assert (logged / "artifacts" / "policy.npz").read_bytes() == \
+                (dst / f"data/models/{v}/policy.npz").read_bytes(), v
+        # and it loads and predicts where neither lfo nor torch can be imported
+        np.save(dst / "rand.npy", rand)
+        code = f"""
+import importlib.abc, sys
+class _Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("lfo", "torch"):
+            raise ImportError("blocked for this test: " + name)
+sys.meta_path.insert(0, _Block())
+import mlflow, numpy as np, pandas as pd
+mlflow.set_tracking_uri("sqlite:///{dst / 'mlflow.db'}")
+model = mlflow.pyfunc.load_model("models:/phi_imm_smoothed/1")
+X = np.load("{dst / 'rand.npy'}")
+out = model.predict(pd.DataFrame(X, columns=model.metadata.get_input_schema().input_names()))
+np.save("{dst / 'rand_out.npy'}", out["controller_index"].to_numpy())
+"""
+        env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "MLFLOW_TRACKING_URI")}
+        done = subprocess.run([sys.executable, "-c", code], cwd="/", env=env, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-3000:]
+        np.testing.assert_array_equal(np.load(dst / "rand_out.npy"), want)
     finally:
         mlflow.set_tracking_uri(None)
 

@@ -45,7 +45,7 @@ def short_cfg(cfg):
 @pytest.fixture(scope="module")
 def tiny_models(cfg, tmp_path_factory):
     """A Phi trained for a few epochs on the expert's choices of one short mission,
-    saved as data/models/imm/policy.pt would be."""
+    saved as data/models/imm/policy.npz would be; and its training result."""
     c = config.replace(cfg, **{"mission.episodes_per_mission": 3})
     rec = run_mission(c, 0, Expert(c))
     layout = layout_from_config(cfg)
@@ -56,8 +56,8 @@ def tiny_models(cfg, tmp_path_factory):
     root = tmp_path_factory.mktemp("models")
     for variant in ("gt", "imm"):
         (root / variant).mkdir()
-        save_policy(root / variant / "policy.pt", res, layout, cfg.train, variant)
-    return root
+        save_policy(root / variant / "policy.npz", res, layout, cfg.train, variant)
+    return root, res
 
 
 # ------------------------------------------------------------ constants, step, QP
@@ -131,7 +131,7 @@ def test_exported_runtime_computes_lfos_controls_without_lfo(cfg, tiny_models, t
     lfo's F, the torch model's logits."""
     folder = tmp_path / "exp"
     testbed.export(config.replace(cfg, **{"mission.n_missions": 1}), "phi_imm", folder, episodes=1,
-                   models=tiny_models, progress=False)
+                   models=tiny_models[0], progress=False)
     c = config.replace(cfg, **{"mission.episodes_per_mission": 2})
     rec = run_mission(c, 2, Expert(c))
     lib = World(c).library
@@ -148,18 +148,16 @@ from lfo_runtime.testbed import runtime as tx
 from lfo_runtime.config import from_dict
 from lfo_runtime.world.robot import barrier_filter
 from lfo_runtime.world.expert import expert_policy
-from lfo_runtime.learning.imitator import FeatureLayout, features
+from lfo_runtime.learning.imitator import features
+from lfo_runtime.io.policy_file import read_policy
 exp = json.load(open({str(folder / 'experiment.json')!r}))
 cfg = from_dict(exp["params"])
 z = np.load({str(tmp_path / 'in.npz')!r})
 res = [barrier_filter(z["u"][i], z["poses"][i], cfg.barrier, cfg.arena, cfg.robot) for i in range(len(z["u"]))]
-lay = exp["policy"]["layout"]
-layout = FeatureLayout(tuple(lay["features"]), lay["sort_intruders"], lay["n_robots"], lay["n_intruders"])
-w = np.load({str(folder / 'policy.npz')!r})
-mlp = tx.NumpyMLP({{k: w[k] for k in w.files}}, exp["policy"], layout)
+mlp = tx.NumpyMLP(read_policy({str(folder / 'policy.npz')!r}))
 np.savez({str(tmp_path / 'out.npz')!r}, u=np.stack([r.u for r in res]), status=[r.status for r in res],
          expert=[int(expert_policy(z["p"][i], z["e"][i], cfg)) for i in range(len(z["u"]))],
-         logits=mlp.logits(features(layout, z["p"], z["e"])))
+         logits=mlp.logits(features(mlp.layout, z["p"], z["e"])))
 bad = [m for m in {BLOCKED!r} if m in sys.modules]
 print("loaded blocked:", bad)
 """
@@ -172,10 +170,13 @@ print("loaded blocked:", bad)
     np.testing.assert_allclose(got["u"], np.stack([r.u for r in ref]), atol=1e-5, rtol=0)
     np.testing.assert_array_equal(got["expert"], [int(expert_policy(p[i], e[i], cfg)) for i in range(len(u))])
     import torch
-    mlp = MLPPolicy(tiny_models / "imm" / "policy.pt", layout_from_config(cfg))
+    root, trained = tiny_models
+    mlp = MLPPolicy(root / "imm" / "policy.npz", layout_from_config(cfg))
+    assert (folder / "policy.npz").read_bytes() == (root / "imm" / "policy.npz").read_bytes()  # the very file
     X = features(mlp.layout, p, e)
+    np.testing.assert_array_equal(got["logits"], mlp.logits(X))  # the same reader, the same forward pass
     with torch.no_grad():
-        want = mlp.model(torch.as_tensor((X - mlp.mean) / mlp.std, dtype=torch.float32)).numpy()
+        want = trained.model(torch.as_tensor((X - trained.mean) / trained.std, dtype=torch.float32)).numpy()
     np.testing.assert_allclose(got["logits"], want, atol=1e-4, rtol=0)
     assert (got["logits"].argmax(-1) == want.argmax(-1)).mean() > 0.99
 
@@ -184,7 +185,7 @@ print("loaded blocked:", bad)
 @pytest.mark.parametrize("policy", ["expert", "phi_imm"])
 def test_export_runs_in_rps_without_lfo_with_no_errors_and_imports_back(policy, short_cfg, tiny_models, tmp_path):
     folder = tmp_path / policy
-    dry = testbed.export(short_cfg, policy, folder, episodes=1, models=tiny_models, progress=False)
+    dry = testbed.export(short_cfg, policy, folder, episodes=1, models=tiny_models[0], progress=False)
     code = f"""
 import runpy, sys
 sys.argv = ["main.py", "--no-figure", "--fast", "--out", {str(tmp_path / 'run')!r}]
@@ -273,7 +274,7 @@ def test_export_refuses_what_cannot_run(short_cfg, tmp_path):
         testbed.export(short_cfg, "phi_nope", tmp_path / "a")
     with pytest.raises(testbed.TestbedError, match="testbed.time_limit_s = 600"):
         testbed.export(short_cfg, "expert", tmp_path / "a", episodes=30)
-    with pytest.raises(testbed.TestbedError, match="imm/policy.pt: missing"):
+    with pytest.raises(testbed.TestbedError, match="imm/policy.npz: missing"):
         testbed.export(short_cfg, "phi_imm", tmp_path / "a", models=tmp_path / "none")
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "notes.txt").write_text("mine")
@@ -305,7 +306,7 @@ def test_a_re_export_never_deletes_a_recording(short_cfg, tmp_path):
 
 def test_export_is_deterministic(short_cfg, tiny_models, tmp_path):
     for name in ("a", "b"):
-        testbed.export(short_cfg, "phi_gt", tmp_path / name, episodes=1, models=tiny_models, progress=False)
+        testbed.export(short_cfg, "phi_gt", tmp_path / name, episodes=1, models=tiny_models[0], progress=False)
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     assert files and all((tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes() for f in files)
 

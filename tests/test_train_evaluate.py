@@ -66,7 +66,7 @@ def _tiny_policy(cfg, tmp_path, layout=None):
     X = features(layout, p, e, rng.integers(-1, 5, 600))
     y = rng.integers(0, 5, 600)
     res = train_policy(X, y, np.where(np.arange(600) % 5 == 0, VALIDATION, TRAIN), _train_cfg(cfg, epochs=2))
-    path = tmp_path / "policy.pt"
+    path = tmp_path / "policy.npz"
     save_policy(path, res, layout, cfg.train, "gt")
     return path, res, X, p, e
 
@@ -85,7 +85,7 @@ def test_saved_policy_reloads_to_identical_predictions(cfg, tmp_path):
 def test_policy_for_another_layout_is_refused(cfg, tmp_path):
     path, *_ = _tiny_policy(cfg, tmp_path)
     other = FeatureLayout(("team", "intruders", "previous_controller"), True, 5, 3)
-    with pytest.raises(PolicyFileError, match="policy.pt: saved for feature layout"):
+    with pytest.raises(PolicyFileError, match="policy.npz: saved for feature layout"):
         MLPPolicy(path, other)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"nope")

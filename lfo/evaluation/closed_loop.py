@@ -24,6 +24,7 @@ from ..config import Config, replace
 from ..world.controllers import CONTROLLERS
 from ..world.expert import Expert
 from ..learning.imitator import MLPPolicy, PolicyFileError, layout_from_config
+from ..io.policy_file import read_policy_bytes
 from ..world.intruders import BREACHED, THWARTED
 from ..io.atomic import write_bytes
 from ..io.episodes import encode_mission
@@ -102,12 +103,7 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
              workers: int | None = None, keep: tuple[str, int] | None = None) -> tuple[dict[str, Any], Any]:
     """Run every policy on every evaluation mission; return (metrics, kept record).
     ``model_paths``: variant (gt, imm, imm_smoothed) -> policy file."""
-    models = {}
-    for v, p in model_paths.items():
-        try:
-            models[v] = (str(p), Path(p).read_bytes())
-        except OSError as exc:
-            raise PolicyFileError(f"{p}: cannot read policy: {exc}") from exc
+    models = {v: (str(p), read_policy_bytes(p)) for v, p in model_paths.items()}
     for v, (p, data) in models.items():  # fail here, naming the file, not in a worker
         MLPPolicy(p, layout_from_config(cfg), data=data)
     missing = sorted(set(LEARNED.values()) - set(models))

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import stat
 import sys
 import tempfile
 import threading
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator, Mapping
 
 
 def _umask() -> int:
@@ -193,3 +194,42 @@ class AtomicGroup:
             self.commit()
         else:
             self.abort()
+
+
+def write_texts(files: Iterable[tuple[str | Path, str]]) -> None:
+    """Several text files (target, text) that appear together or not at all
+    (:class:`AtomicGroup`); an :class:`OSError` passes through, nothing written."""
+    with AtomicGroup() as group:
+        for target, text in files:
+            group.path(target).write_text(text)
+
+
+def write_folder(target: str | Path, files: Mapping[str, str | bytes], mode: int = 0o755) -> None:
+    """A folder that appears whole: ``files`` (path inside it -> text or bytes) written
+    into a temp folder beside ``target``, which then replaces ``target`` (an existing one
+    is removed first: the caller has made sure it may be).  On any error the temp
+    folder is removed; ``target`` is as it was, unless removing it or the rename itself
+    failed."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = None
+    try:
+        with uninterrupted():
+            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+        for name, content in files.items():
+            path = tmp / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if isinstance(content, bytes):
+                path.write_bytes(content)
+            else:
+                path.write_text(content)
+        os.chmod(tmp, mode)
+        with uninterrupted():
+            raise_if_stopped()
+            if target.exists():
+                shutil.rmtree(target)
+            os.replace(tmp, target)
+    except BaseException:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise

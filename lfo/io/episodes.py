@@ -152,6 +152,15 @@ def write_mission(path: str | Path, rec: MissionRecord, cfg: Config, policy: str
 ORIGIN = "lfo_origin"
 
 
+def read_origin(path: str | Path) -> dict[str, str]:
+    """The :data:`ORIGIN` metadata record of an episode MCAP ({} for lfo's own runs)."""
+    with open(path, "rb") as fh:
+        for m in make_reader(fh).iter_metadata():
+            if m.name == ORIGIN:
+                return dict(m.metadata)
+    return {}
+
+
 def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scene_every: int = 3,
                    label=None, origin: dict[str, str] | None = None) -> bytes:
     """One mission as the bytes of an MCAP file.  ``label(k)`` may give the scene's text

@@ -12,13 +12,13 @@ Features (``train.features``, in this order, concatenated):
 Features are standardised with the training split's mean and std, saved with the
 model.  The MLP: hidden layers (``train.hidden``, ``train.activation``), a linear
 output of 5 logits; softmax / cross-entropy; Adam; early stopping on the validation
-loss; deterministic on CPU.  A saved model (weights, scaling, layout, controller
-names) is all that :class:`MLPPolicy` needs: no training state.
+loss; deterministic on CPU.  A saved model (the policy file ``policy.npz``: weights,
+scaling, layout, controller names; docs/data.md) is all that :class:`MLPPolicy` needs:
+no training state, numpy only.
 """
 from __future__ import annotations
 
 import copy
-import io
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
 
@@ -27,10 +27,8 @@ import torch
 from torch import nn
 
 from ..world.controllers import CONTROLLERS, N_CONTROLLERS
-from ..errors import LfoError
+from ..io.policy_file import PolicyFileError, read_policy, write_policy  # noqa: F401  (PolicyFileError: lfo's)
 from .serving import mlp_logits
-
-FORMAT = "lfo-policy-1"
 
 
 class FeatureLayout(NamedTuple):
@@ -48,6 +46,11 @@ class FeatureLayout(NamedTuple):
     def as_dict(self) -> dict[str, Any]:
         return {"features": list(self.features), "sort_intruders": self.sort_intruders,
                 "n_robots": self.n_robots, "n_intruders": self.n_intruders}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "FeatureLayout":
+        """The inverse of :meth:`as_dict`."""
+        return cls(tuple(d["features"]), bool(d["sort_intruders"]), int(d["n_robots"]), int(d["n_intruders"]))
 
 
 def layout_from_config(cfg) -> FeatureLayout:
@@ -190,53 +193,32 @@ def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, on_
 
 
 def save_policy(path: str | Path, result: TrainResult, layout: FeatureLayout, cfg_train, variant: str) -> None:
-    """One file with everything evaluate needs (torch.save of tensors and plain data;
-    loads with ``weights_only=True``)."""
-    from ..io.atomic import atomic_path
-    blob = {"format": FORMAT, "variant": variant, "layout": layout.as_dict(),
+    """The policy file (lfo/io/policy_file.py, docs/data.md): everything evaluate, MLflow
+    and the Robotarium need; the weights as trained (float32)."""
+    layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in result.model if isinstance(m, nn.Linear)]
+    meta = {"variant": variant, "layout": layout.as_dict(), "columns": feature_names(layout),
             "hidden": [int(h) for h in cfg_train.hidden], "activation": cfg_train.activation,
-            "controllers": list(CONTROLLERS), "mean": torch.as_tensor(result.mean),
-            "std": torch.as_tensor(result.std), "state_dict": result.model.state_dict()}
-    buf = io.BytesIO()  # not the temp path: torch names the archive after the file, which would vary
-    torch.save(blob, buf)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(buf.getvalue())
-
-
-class PolicyFileError(LfoError):
-    """A saved policy cannot be used here; the message names the file and the problem."""
+            "controllers": list(CONTROLLERS)}
+    write_policy(path, meta, result.mean, result.std, layers)
 
 
 class MLPPolicy:
     """A trained Phi as a mission policy: Phi(p, e_hat[, previous]) -> controller index.
-    Inference in numpy (identical argmax to the torch model; tested)."""
+    Inference in numpy (:func:`lfo.learning.serving.mlp_logits`; identical argmax to the
+    torch model, tested)."""
 
     def __init__(self, path: str | Path, expected: FeatureLayout | None = None, name: str | None = None,
                  data: bytes | None = None):
-        """Load ``path`` (or ``data``, the file's bytes, when given: ``path`` then only names it)."""
+        """Load ``path`` (or ``data``, the file's bytes, when given: ``path`` then only names it);
+        a file saved for another feature layout than ``expected`` or other controllers
+        raises :class:`PolicyFileError`."""
         path = Path(path)
-        try:
-            blob = torch.load(path if data is None else io.BytesIO(data), map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - any unreadable file
-            raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
-        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-            raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
-        layout = FeatureLayout(tuple(blob["layout"]["features"]), bool(blob["layout"]["sort_intruders"]),
-                               int(blob["layout"]["n_robots"]), int(blob["layout"]["n_intruders"]))
-        if expected is not None and layout != expected:
-            raise PolicyFileError(f"{path}: saved for feature layout {layout.as_dict()}, "
-                                  f"but this run needs {expected.as_dict()}; re-train")
-        if list(blob["controllers"]) != list(CONTROLLERS):
-            raise PolicyFileError(f"{path}: saved for controllers {blob['controllers']}, not {list(CONTROLLERS)}")
-        self.path, self.layout, self.variant = path, layout, blob["variant"]
-        self.name = name or f"phi_{blob['variant']}"
-        self.model = make_mlp(layout.width, blob["hidden"], blob["activation"])
-        self.model.load_state_dict(blob["state_dict"])
-        self.model.eval()
-        self.mean, self.std = blob["mean"].numpy(), blob["std"].numpy()
-        self._layers = [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
-                        for m in self.model if isinstance(m, nn.Linear)]
-        self.activation, self.controllers = blob["activation"], tuple(blob["controllers"])
+        saved = read_policy(path, data, CONTROLLERS, None if expected is None else expected.as_dict())
+        meta = saved.meta
+        self.path, self.layout, self.variant = path, FeatureLayout.from_dict(meta["layout"]), meta["variant"]
+        self.name = name or f"phi_{meta['variant']}"
+        self.mean, self.std, self._layers = saved.mean, saved.std, list(saved.layers)
+        self.activation, self.controllers = meta["activation"], tuple(meta["controllers"])
 
     def logits(self, X: np.ndarray) -> np.ndarray:
         return mlp_logits(X, self.mean, self.std, self._layers, self.activation)

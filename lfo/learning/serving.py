@@ -10,14 +10,13 @@ policy picks for the same feature rows (tested) and needs neither torch nor lfo.
   (not standardised) values; the signature lists them.
 * Output: a DataFrame with ``controller`` (its name) and ``controller_index``.
 
-This module is also the model's code ("models from code"): :func:`model_code` is its
-source plus the ``set_model`` line, logged beside the weights (``policy.npz``: mean,
-std, W0, b0, W1, b1, ...; ``policy.json``: columns, activation, controllers).  It
-imports only numpy, pandas and mlflow.
+This file is also the model's code ("models from code", logged as it is), its one
+artifact the policy file itself (``data/models/<variant>/policy.npz``, docs/data.md),
+read by the one reader, lfo/io/policy_file.py, logged beside it.  It imports only
+numpy, pandas and mlflow.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,17 @@ try:  # the class must subclass PythonModel when MLflow loads it; lfo itself nee
     from mlflow.pyfunc import PythonModel
 except ImportError:  # pragma: no cover
     PythonModel = object
+
+
+def _policy_file():
+    """The policy file's reader, lfo/io/policy_file.py: lfo's module, or (this file run
+    alone, as MLflow's model code) the copy logged beside it, which MLflow puts on the
+    path when it loads the model."""
+    if __package__:
+        from ..io import policy_file
+    else:
+        import policy_file
+    return policy_file
 
 
 def mlp_logits(X: np.ndarray, mean: np.ndarray, std: np.ndarray, layers, activation: str) -> np.ndarray:
@@ -44,53 +54,29 @@ def mlp_logits(X: np.ndarray, mean: np.ndarray, std: np.ndarray, layers, activat
     return h
 
 
-def export(dst: str | Path, columns, mean, std, layers, activation: str, controllers) -> dict[str, str]:
-    """Write ``policy.npz`` and ``policy.json`` into ``dst``; the artifacts mapping."""
-    dst = Path(dst)
-    arrays = {"mean": np.asarray(mean, np.float64), "std": np.asarray(std, np.float64)}
-    for i, (W, b) in enumerate(layers):
-        arrays[f"W{i}"], arrays[f"b{i}"] = np.asarray(W, np.float64), np.asarray(b, np.float64)
-    np.savez(dst / "policy.npz", **arrays)
-    (dst / "policy.json").write_text(json.dumps({"columns": list(columns), "activation": activation,
-                                                 "controllers": list(controllers), "layers": len(layers)}))
-    return {"weights": str(dst / "policy.npz"), "meta": str(dst / "policy.json")}
-
-
-def log(tracker, policy, columns, example, name: str) -> None:
-    """Log ``policy`` (an :class:`lfo.learning.imitator.MLPPolicy`) through ``tracker``
-    (:mod:`lfo.pipeline.tracking`) as the pyfunc model ``name``, registered; ``example``: a few
-    raw feature rows."""
+def log(tracker, path: str | Path, example, name: str) -> None:
+    """Log the policy file ``path`` through ``tracker`` (:mod:`lfo.pipeline.tracking`) as
+    the pyfunc model ``name``, registered; ``example``: a few raw feature rows."""
     if getattr(tracker, "mlflow", None) is None:  # tracking off (LFO_TRACKING=0)
         return
-    import tempfile
-
     import mlflow
-    with tempfile.TemporaryDirectory() as tmp:
-        artifacts = export(tmp, columns, policy.mean, policy.std, policy._layers, policy.activation,
-                           policy.controllers)
-        code = Path(tmp) / "policy_model.py"
-        code.write_text(model_code())
-        tracker.log_pyfunc(name, code, artifacts, [("double", c) for c in columns],
-                           [("string", "controller"), ("long", "controller_index")],
-                           pd.DataFrame(np.asarray(example, np.float64), columns=list(columns)),
-                           [f"numpy=={np.__version__}", f"pandas=={pd.__version__}", f"mlflow=={mlflow.__version__}"])
-
-
-def model_code() -> str:
-    """The source MLflow logs as the model's code."""
-    return Path(__file__).read_text() + "\n\nimport mlflow  # noqa: E402\nmlflow.models.set_model(PolicyModel())\n"
+    policy_file = _policy_file()
+    columns = policy_file.read_policy(path).meta["columns"]
+    tracker.log_pyfunc(name, Path(__file__), {"policy": str(path)}, [("double", c) for c in columns],
+                       [("string", "controller"), ("long", "controller_index")],
+                       pd.DataFrame(np.asarray(example, np.float64), columns=list(columns)),
+                       [f"numpy=={np.__version__}", f"pandas=={pd.__version__}", f"mlflow=={mlflow.__version__}"],
+                       code_paths=[policy_file.__file__])
 
 
 class PolicyModel(PythonModel):
     """standardise -> MLP -> argmax (:func:`mlp_logits`, as :class:`lfo.learning.imitator.MLPPolicy`)."""
 
     def load_context(self, context):
-        meta = json.loads(Path(context.artifacts["meta"]).read_text())
-        with np.load(context.artifacts["weights"]) as z:
-            self.mean, self.std = z["mean"], z["std"]
-            self.layers = [(z[f"W{i}"], z[f"b{i}"]) for i in range(meta["layers"])]
-        self.columns, self.controllers = meta["columns"], np.asarray(meta["controllers"])
-        self.activation = meta["activation"]
+        saved = _policy_file().read_policy(context.artifacts["policy"])
+        self.mean, self.std, self.layers = saved.mean, saved.std, list(saved.layers)
+        self.columns, self.controllers = saved.meta["columns"], np.asarray(saved.meta["controllers"])
+        self.activation = saved.meta["activation"]
 
     def logits(self, X: np.ndarray) -> np.ndarray:
         return mlp_logits(X, self.mean, self.std, self.layers, self.activation)
@@ -99,3 +85,9 @@ class PolicyModel(PythonModel):
         X = (model_input[self.columns] if isinstance(model_input, pd.DataFrame) else model_input)
         idx = self.logits(np.asarray(X, dtype=np.float64)).argmax(-1)
         return pd.DataFrame({"controller": self.controllers[idx], "controller_index": idx.astype(np.int64)})
+
+
+if not __package__:  # run by MLflow as the model's code: the model it serves
+    import mlflow
+
+    mlflow.models.set_model(PolicyModel())

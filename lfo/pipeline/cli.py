@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
              "evaluation missions", parallel=True)
     ev.add_argument("--truth", default="data/observations/truth.parquet",
                     help="demonstrations' true controllers (Phi_RAND's switching rate)")
-    ev.add_argument("--models", default="data/models", help="folder holding <variant>/policy.pt")
+    ev.add_argument("--models", default="data/models", help="folder holding <variant>/policy.npz")
     ev.add_argument("--train-reports", default="reports/train", help="folder of the train stages' reports")
     ev.add_argument("--episodes-out", default="data/evaluate", help="evaluation missions as MCAP")
     ev.add_argument("--out", default="reports/evaluate", help="folder of the metrics and figures")
@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     rex.add_argument("--mission", type=int, default=0, help="mission index (its seeds; default: 0)")
     rex.add_argument("--purpose", choices=("demonstration", "evaluation"), default=None,
                      help="whose seeds (default: demonstration for the expert, evaluation otherwise)")
-    rex.add_argument("--models", default="data/models", help="folder holding <variant>/policy.pt")
+    rex.add_argument("--models", default="data/models", help="folder holding <variant>/policy.npz")
     rch = action("check", "run an exported folder in the installed rps, no window: rps's verdict, mission metrics",
                  params=False)
     rch.add_argument("folder", metavar="OUT/", help="experiment folder (lfo robotarium export)")
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     rcm = action("compare", "K expert missions run in rps vs in lfo: IMM inference accuracy; Phi_IMM's thwart rate")
     rcm.add_argument("--missions", type=int, default=4, help="missions per side")
     rcm.add_argument("--episodes", type=int, default=5, help="episodes per mission")
-    rcm.add_argument("--models", default="data/models", help="folder holding imm/policy.pt")
+    rcm.add_argument("--models", default="data/models", help="folder holding imm/policy.npz")
     rcm.add_argument("--work", default="data/testbed", help="exports, recordings and MCAPs go here")
     rcm.add_argument("--out", default="reports/robotarium/compare.json", help="the comparison as JSON")
     args = ap.parse_args(argv)

@@ -112,17 +112,19 @@ class _Run:
         self.mlflow.log_metrics(numeric(metrics), step=step)
 
     def log_pyfunc(self, name: str, code: str | Path, artifacts: Mapping[str, str], inputs, outputs,
-                   example, pip_requirements) -> None:
-        """A pyfunc model from code (``code``: the script that calls ``set_model``), named
-        ``name`` and registered in the Model Registry under ``name`` (one version per
-        run, tagged like the run); ``inputs`` / ``outputs``: (type, column) pairs."""
+                   example, pip_requirements, code_paths=()) -> None:
+        """A pyfunc model from code (``code``: the script that calls ``set_model``; the
+        modules it imports from ``code_paths``), named ``name`` and registered in the
+        Model Registry under ``name`` (one version per run, tagged like the run);
+        ``inputs`` / ``outputs``: (type, column) pairs."""
         from mlflow.models import ModelSignature
         from mlflow.types import ColSpec, Schema
         signature = ModelSignature(inputs=Schema([ColSpec(t, c) for t, c in inputs]),
                                    outputs=Schema([ColSpec(t, c) for t, c in outputs]))
         info = self.mlflow.pyfunc.log_model(name=name, python_model=str(code), artifacts=dict(artifacts),
                                             signature=signature, input_example=example,
-                                            registered_model_name=name, pip_requirements=list(pip_requirements))
+                                            registered_model_name=name, pip_requirements=list(pip_requirements),
+                                            code_paths=[str(p) for p in code_paths] or None)
         version = getattr(info, "registered_model_version", None)
         if version is not None:
             client = self.mlflow.MlflowClient()

@@ -2,8 +2,8 @@
 it in the installed rps, import its recording as an episode MCAP.
 
 * :func:`export` writes ``OUT/``: ``main.py`` (rps's API only), ``experiment.json``
-  (the params, the mission, the policy's layout), ``policy.npz`` (a learned policy's
-  arrays, numpy only) and ``lfo_runtime/``, the parts of lfo it runs, generated from
+  (the params, the mission, where the policy came from), ``policy.npz`` (a learned
+  policy's file, copied as it is: docs/data.md) and ``lfo_runtime/``, the parts of lfo it runs, generated from
   lfo's own source files at export time (:data:`RUNTIME`): modules copied as they
   are, or with named top-level definitions left out (config without its YAML reader,
   imitator without torch) or swapped (robotarium's quadprog solve replaced by
@@ -23,11 +23,8 @@ import json
 import math
 import os
 import re
-import shutil
 import subprocess
 import sys
-import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +34,8 @@ from .. import __version__
 from . import runtime as tx
 from ..config import Config, from_dict, replace
 from ..errors import LfoError
+from ..io import catalog, files
+from ..io.recording import EXPERIMENT, POLICY, RUN_META, read_array, read_run_meta
 from ..world.mission import DEMONSTRATION, EVALUATION, MissionRecord, aggregate, summarize
 
 FORMAT = "lfo-robotarium-1"
@@ -50,16 +49,16 @@ POLICIES = ("expert", *LEARNED)
 RUNTIME_MODULES: dict[str, Any] = {
     "__init__": None, "errors": None, "world/__init__": None, "world/controllers": None, "world/expert": None,
     "world/intruders": None, "world/mission": None, "testbed/__init__": None, "testbed/runtime": None,
-    "learning/__init__": None,
+    "learning/__init__": None, "io/__init__": None, "io/atomic": None, "io/policy_file": None, "io/recording": None,
     "config": {"yaml", "_Loader", "_refuse_duplicates", "read_yaml", "load"},
     "world/robot": {"quadprog", "barrier_filter"},
-    "learning/imitator": ("keep", {"FORMAT", "FeatureLayout", "layout_from_config", "feature_names", "features"}),
+    "learning/imitator": ("keep", {"FeatureLayout", "layout_from_config", "feature_names", "features"}),
     "learning/serving": ("keep", {"mlp_logits"}),
 }
 #: modules the runtime may import (the Robotarium's libraries, and the standard library)
 ALLOWED_IMPORTS = ("numpy", "scipy", "matplotlib", "cvxopt", "rps")
 #: everything an export writes into OUT/ (a re-export replaces a folder holding only these)
-EXPORT_FILES = ("main.py", "experiment.json", "policy.npz", RUNTIME)
+EXPORT_FILES = ("main.py", EXPERIMENT, POLICY, RUNTIME)
 _TORCH = {"torch", "nn", "pandas", "mlflow", "PythonModel"}  # left out of kept imports
 
 
@@ -118,7 +117,7 @@ def runtime_sources() -> dict[str, str]:
     """File name -> text of ``lfo_runtime/``, generated from lfo's source files now."""
     out = {}
     for module, rule in RUNTIME_MODULES.items():
-        src = (PACKAGE / f"{module}.py").read_text()
+        src = files.read_text(PACKAGE / f"{module}.py")
         if isinstance(rule, tuple):
             body = strip_source(src, drop=_TORCH, keep=rule[1])
         elif rule is None:
@@ -126,7 +125,7 @@ def runtime_sources() -> dict[str, str]:
         else:
             body = strip_source(src, drop=rule)
         if module == "world/robot":  # the same QP, solved by cvxopt (no quadprog on the Robotarium)
-            qp = _definition((PACKAGE / "testbed" / "qp.py").read_text(), "barrier_filter_cvxopt")
+            qp = _definition(files.read_text(PACKAGE / "testbed" / "qp.py"), "barrier_filter_cvxopt")
             body = body.rstrip("\n") + "\n\n\n# from lfo/testbed/qp.py\n" + qp + \
                 "\n\nbarrier_filter = barrier_filter_cvxopt\n"
         how = "copied" if rule is None else "with top-level definitions left out or swapped"
@@ -158,32 +157,22 @@ runtime.main(robotarium.Robotarium, HERE, sys.argv[1:])
 '''
 
 
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """np.savez's layout with fixed entry times, so the same arrays give the same bytes."""
-    import io
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrays):
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(info, buf.getvalue())
-
-
 # ------------------------------------------------------------------------ export
-def _policy_arrays(policy: str, models: str | Path, cfg: Config) -> tuple[dict, dict]:
-    from ..learning.imitator import MLPPolicy, layout_from_config
-    path = Path(models) / LEARNED[policy] / "policy.pt"
+def _policy(policy: str, models: str | Path, cfg: Config):
+    """A learned policy's file under ``models``: its bytes, what they hold
+    (:func:`lfo.io.policy_file.read_policy`, refused unless saved for these params'
+    feature layout) and where it came from (experiment.json's ``policy``)."""
+    from ..io.policy_file import read_policy, read_policy_bytes
+    from ..learning.imitator import layout_from_config
+    from ..world.controllers import CONTROLLERS
+    path = catalog.policy_path(LEARNED[policy], models)
     if not path.is_file():
         raise TestbedError(f"{path}: missing (the trained {policy}; run the pipeline, or give --models)")
-    mlp = MLPPolicy(path, layout_from_config(cfg), name=policy)
-    arrays = {"mean": mlp.mean.astype(np.float64), "std": mlp.std.astype(np.float64)}
-    for i, (W, b) in enumerate(mlp._layers):
-        arrays[f"W{i}"], arrays[f"b{i}"] = W, b
-    meta = {"layers": len(mlp._layers), "activation": mlp.activation, "layout": mlp.layout.as_dict(),
-            "controllers": list(mlp.controllers), "source": f"{LEARNED[policy]}/policy.pt",
-            "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-    return arrays, meta
+    data = read_policy_bytes(path)
+    saved = read_policy(path, data, CONTROLLERS, layout_from_config(cfg).as_dict())
+    origin = {"file": POLICY, "source": f"{LEARNED[policy]}/{catalog.POLICY_FILE}",
+              "sha256": hashlib.sha256(data).hexdigest()}
+    return data, saved, origin
 
 
 def experiment_config(cfg: Config, episodes: int) -> Config:
@@ -225,26 +214,21 @@ def plan(cfg: Config, policy: str, episodes: int | None, mission: int, purpose: 
 
 
 def export(cfg: Config, policy: str, out_dir: str | Path, episodes: int | None = None, mission: int = 0,
-           purpose: int | None = None, models: str | Path = "data/models", progress: bool = True) -> dict[str, Any]:
+           purpose: int | None = None, models: str | Path = catalog.MODELS, progress: bool = True) -> dict[str, Any]:
     """Write the experiment folder ``out_dir`` (atomically: built beside it, then renamed
     over it; an existing folder is replaced only if it is an lfo export).  Returns the
     dry run's summary."""
     ecfg, spec = plan(cfg, policy, episodes, mission, purpose)
     out_dir = Path(out_dir)
     if out_dir.exists():
-        if not out_dir.is_dir() or (any(out_dir.iterdir()) and not (out_dir / "experiment.json").is_file()):
+        if not out_dir.is_dir() or (any(out_dir.iterdir()) and not (out_dir / EXPERIMENT).is_file()):
             raise TestbedError(f"{out_dir}: exists and is not an lfo experiment folder; give another OUT/")
         extra = sorted(p.name for p in out_dir.iterdir() if p.name not in EXPORT_FILES)
         if extra:  # e.g. a recording main.py or check saved there: never deleted by a re-export
             raise TestbedError(f"{out_dir / extra[0]}: not part of an export (a recording?); an export replaces "
                                f"only folders holding {', '.join(EXPORT_FILES)}: move it or give another OUT/")
-    arrays, pmeta = _policy_arrays(policy, models, cfg) if policy != "expert" else ({}, None)
-    mlp = None
-    if pmeta is not None:
-        from ..learning.imitator import FeatureLayout
-        lay = pmeta["layout"]
-        mlp = tx.NumpyMLP(arrays, pmeta, FeatureLayout(tuple(lay["features"]), lay["sort_intruders"],
-                                                       lay["n_robots"], lay["n_intruders"]))
+    data, saved, origin = _policy(policy, models, cfg) if policy != "expert" else (None, None, None)
+    mlp = tx.NumpyMLP(saved) if saved is not None else None
     dry = dry_run(ecfg, spec, mlp, progress)
     if len(dry["controller"]) >= spec.max_steps:
         raise TestbedError(f"--episodes = {spec.episodes}: mission {spec.mission} does not end within "
@@ -252,26 +236,16 @@ def export(cfg: Config, policy: str, out_dir: str | Path, episodes: int | None =
                            f"lfo's robot model; export fewer episodes")
     summary = run_summary(dry, ecfg, spec)
     exp = {"format": FORMAT, "lfo_version": __version__, "spec": spec._asdict(), "params": ecfg.to_dict(),
-           "policy": pmeta, "dry_run": summary}
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
-        for name, text in runtime_sources().items():
-            (tmp / RUNTIME / name).parent.mkdir(parents=True, exist_ok=True)
-            (tmp / RUNTIME / name).write_text(text)
-        title = f"{policy}, {('demonstration', 'evaluation')[spec.purpose]} mission {spec.mission}, " \
-                f"{spec.episodes} episodes"
-        (tmp / "main.py").write_text(MAIN_PY.format(title=title, version=__version__))
-        (tmp / "experiment.json").write_text(json.dumps(exp, indent=1, sort_keys=True) + "\n")
-        if arrays:
-            _write_npz(tmp / "policy.npz", arrays)
-        os.chmod(tmp, 0o755)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+           "policy": origin, "dry_run": summary}
+    title = f"{policy}, {('demonstration', 'evaluation')[spec.purpose]} mission {spec.mission}, " \
+            f"{spec.episodes} episodes"
+    tree: dict[str, str | bytes] = {f"{RUNTIME}/{name}": text for name, text in runtime_sources().items()}
+    tree["main.py"] = MAIN_PY.format(title=title, version=__version__)
+    tree[EXPERIMENT] = json.dumps(exp, indent=1, sort_keys=True) + "\n"
+    if data is not None:
+        tree[POLICY] = data  # the very file training wrote
+    from ..io.atomic import write_folder
+    write_folder(out_dir, tree)
     return summary
 
 
@@ -294,11 +268,11 @@ def read_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
     """A recording folder: its arrays, ``run.json`` and the params it ran under.
     Missing files, other dtypes or shapes raise :class:`TestbedError` naming them."""
     run_dir = Path(run_dir)
-    meta_path = run_dir / tx.RUN_META
+    meta_path = run_dir / RUN_META
     if not run_dir.is_dir():
-        raise TestbedError(f"{run_dir}: not a folder (a recording: the .npy files and {tx.RUN_META})")
+        raise TestbedError(f"{run_dir}: not a folder (a recording: the .npy files and {RUN_META})")
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = read_run_meta(str(run_dir))
     except OSError as exc:
         raise TestbedError(f"{meta_path}: cannot read ({exc.strerror})") from exc
     except ValueError as exc:
@@ -319,7 +293,7 @@ def read_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
     for name, (dtype, shape) in {**tx.RECORDING, tx.ATTACKS: ("int64", None)}.items():
         path = run_dir / f"{name}.npy"
         try:
-            arr = np.load(path, allow_pickle=False)
+            arr = read_array(str(path))
         except OSError as exc:
             raise TestbedError(f"{path}: missing or unreadable ({exc})") from exc
         except ValueError as exc:
@@ -415,14 +389,8 @@ def import_run(run_dir: str | Path, out: str | Path, scene_every: int | None = N
 
 def read_origin(path: str | Path) -> dict[str, str]:
     """The ``lfo_origin`` metadata record of an episode MCAP ({} for lfo's own runs)."""
-    from mcap.reader import make_reader
-
-    from ..io.episodes import ORIGIN
-    with open(path, "rb") as fh:
-        for m in make_reader(fh).iter_metadata():
-            if m.name == ORIGIN:
-                return dict(m.metadata)
-    return {}
+    from ..io.episodes import read_origin
+    return read_origin(path)
 
 
 # ------------------------------------------------------------------------- check
@@ -460,7 +428,7 @@ def check(folder: str | Path, run_dir: str | Path | None = None, python: str = s
             raise TestbedError(f"{folder / name}: missing (not an lfo experiment folder: lfo robotarium export)")
     run_dir = Path(run_dir) if run_dir is not None else folder / "run"
     made = not run_dir.exists()
-    run_dir.mkdir(parents=True, exist_ok=True)
+    files.make_folder(run_dir)
     env = {**os.environ, "MPLBACKEND": "Agg", **(env or {})}
     try:
         proc = subprocess.run([python, str((folder / "main.py").resolve()), "--no-figure", "--fast", "--out",
@@ -475,7 +443,7 @@ def check(folder: str | Path, run_dir: str | Path | None = None, python: str = s
             + " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:]))
     if failure is not None:
         if made and not any(run_dir.iterdir()):
-            run_dir.rmdir()  # nothing recorded: leave no empty folder behind
+            files.remove_empty_folder(run_dir)  # nothing recorded: leave no empty folder behind
         raise TestbedError(failure)
     verdict = parse_verdict(proc.stdout)
     recording, meta, cfg = read_run(run_dir)
@@ -496,12 +464,12 @@ def compare(cfg: Config, missions: int, episodes: int, models: str | Path, work:
     from ..world.expert import Expert
     from ..io.extraction import extract
     from ..learning.imitator import MLPPolicy, layout_from_config
-    from ..io.atomic import write_bytes
+    from ..io.catalog import mission_path, policy_path
+    from ..io.episodes import write_mission
     from ..io.tables import ObservationReader, read_truth_column
     from ..inference.labelling import label_missions
     from ..evaluation.metrics import accuracy_report, thwart_rate
     from ..world.mission import run_mission
-    from ..world.demonstrations import mission_path
     if missions < 1 or episodes < 1:
         raise TestbedError(f"--missions = {missions}, --episodes = {episodes}: both must be at least 1")
     work = Path(work)
@@ -519,14 +487,12 @@ def compare(cfg: Config, missions: int, episodes: int, models: str | Path, work:
         out["rps_metrics"][name] = res["metrics"]
         import_run(res["run"], mission_path(work / "rps" / "episodes", m))
         bar.update()
-        from ..io.episodes import encode_mission
         rec = run_mission(kcfg, m, Expert(kcfg), DEMONSTRATION)
         s = summarize(rec, kcfg)
         for k in expert["rps"]:
             expert["rps"][k].append(res["metrics"][k])
             expert["lfo"][k].append(getattr(s, k))
-        write_bytes(mission_path(work / "lfo" / "episodes", m), encode_mission(rec, kcfg, "expert",
-                                                                              kcfg.recording.scene_every))
+        write_mission(mission_path(work / "lfo" / "episodes", m), rec, kcfg, "expert", kcfg.recording.scene_every)
         bar.update()
     for side in ("rps", "lfo"):
         obs_dir = work / side / "observations"
@@ -542,7 +508,7 @@ def compare(cfg: Config, missions: int, episodes: int, models: str | Path, work:
         out["inference"][side] = {"steps": int(len(t)), **{
             method: {k: v for k, v in accuracy_report(t, np.concatenate(p).astype(np.int64)).items()
                      if k in ("accuracy", "balanced_accuracy", "per_controller")} for method, p in pred.items()}}
-    policy_file = Path(models) / "imm" / "policy.pt"
+    policy_file = policy_path("imm", models)
     counts = {"rps": {"thwarted": [], "breached": [], "censored": []},
               "lfo": {"thwarted": [], "breached": [], "censored": []}}
     for m in range(missions):

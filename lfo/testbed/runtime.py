@@ -30,13 +30,13 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import json
 import math
 import os
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from ..io.recording import EXPERIMENT, POLICY, RUN_META, read_experiment, save_recording  # noqa: F401
 from ..world import intruders as intr
 from ..world.controllers import N_CONTROLLERS, Library
 from ..world.expert import expert_policy
@@ -59,7 +59,6 @@ RECORDING = {
 }
 #: attack events [attack, 5]: start step, intruder, end step (-1 open), outcome (lfo.world.intruders), episode
 ATTACKS = "attacks"
-RUN_META = "run.json"
 #: rounding guard: certified wheel speeds are clipped to this fraction of the limit, so that rps's own
 #: (differently rounded) wheel map never reads one as above the limit
 WHEEL_GUARD = 1.0 - 1e-9
@@ -76,16 +75,16 @@ class Spec(NamedTuple):
 
 
 class NumpyMLP:
-    """A trained Phi from its exported arrays: standardise, hidden layers, logits
-    (:func:`lfo.learning.serving.mlp_logits`, as :meth:`lfo.learning.imitator.MLPPolicy.logits`)."""
+    """A trained Phi from its policy file (:func:`lfo.io.policy_file.read_policy`):
+    standardise, hidden layers, logits (:func:`lfo.learning.serving.mlp_logits`, as
+    :meth:`lfo.learning.imitator.MLPPolicy.logits`)."""
 
     name = "mlp"
 
-    def __init__(self, arrays: dict, meta: dict, layout):
-        self.mean, self.std = np.asarray(arrays["mean"], float), np.asarray(arrays["std"], float)
-        self.layers = [(np.asarray(arrays[f"W{i}"], float), np.asarray(arrays[f"b{i}"], float))
-                       for i in range(int(meta["layers"]))]
-        self.activation, self.layout = meta["activation"], layout
+    def __init__(self, policy):
+        from ..learning.imitator import FeatureLayout
+        self.mean, self.std, self.layers = policy.mean, policy.std, list(policy.layers)
+        self.activation, self.layout = policy.meta["activation"], FeatureLayout.from_dict(policy.meta["layout"])
 
     def logits(self, X: np.ndarray) -> np.ndarray:
         from ..learning.serving import mlp_logits
@@ -272,20 +271,6 @@ def run_experiment(robotarium_cls, cfg, spec: Spec, policy: NumpyMLP | None = No
     return out
 
 
-def save_recording(run_dir: str, recording: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-    """One ``<name>.npy`` per array and ``run.json``, each written to a temp file and renamed."""
-    os.makedirs(run_dir, exist_ok=True)
-    for name, arr in recording.items():
-        tmp = os.path.join(run_dir, f".{name}.npy.tmp")
-        with open(tmp, "wb") as fh:
-            np.save(fh, arr, allow_pickle=False)
-        os.replace(tmp, os.path.join(run_dir, f"{name}.npy"))
-    tmp = os.path.join(run_dir, f".{RUN_META}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(meta, fh, indent=1, sort_keys=True)
-    os.replace(tmp, os.path.join(run_dir, RUN_META))
-
-
 def main(robotarium_cls, here: str, argv: list[str]) -> int:
     """An exported main.py's body: ``python main.py [--no-figure] [--fast] [--out DIR]``.
     Reads ``experiment.json`` (and ``policy.npz``) beside main.py, runs, saves the
@@ -304,19 +289,16 @@ def main(robotarium_cls, here: str, argv: list[str]) -> int:
             out = args.pop(0)
         else:
             raise SystemExit(f"usage: python main.py [--no-figure] [--fast] [--out DIR] (got {a!r})")
-    with open(os.path.join(here, "experiment.json")) as fh:
-        exp = json.load(fh)
-    cfg = from_dict(exp["params"], "experiment.json")
+    exp = read_experiment(here)
+    cfg = from_dict(exp["params"], EXPERIMENT)
     spec = Spec(**exp["spec"])
     policy = None
-    if spec.policy != "expert":
-        from ..learning.imitator import FeatureLayout
-        with np.load(os.path.join(here, "policy.npz")) as z:
-            arrays = {key: z[key] for key in z.files}
-        lay = exp["policy"]["layout"]
-        layout = FeatureLayout(tuple(lay["features"]), bool(lay["sort_intruders"]), int(lay["n_robots"]),
-                               int(lay["n_intruders"]))
-        policy = NumpyMLP(arrays, exp["policy"], layout)
+    if spec.policy != "expert":  # the policy file, refused unless saved for these params and controllers
+        from ..io.policy_file import read_policy
+        from ..learning.imitator import layout_from_config
+        from ..world.controllers import CONTROLLERS
+        policy = NumpyMLP(read_policy(os.path.join(here, POLICY), None, CONTROLLERS,
+                                      layout_from_config(cfg).as_dict()))
     recording = run_experiment(robotarium_cls, cfg, spec, policy, show, real_time)
     meta = {"format": exp["format"], "spec": spec._asdict(), "steps": int(len(recording["controller"])),
             "lfo_version": exp["lfo_version"], "origin": "robotarium", "simulator": robotarium_cls.__module__,

@@ -19,6 +19,7 @@ def run(args) -> int:
     from ...evaluation import plots
     from ...evaluation.closed_loop import LEARNED, POLICIES, PRETTY, evaluate, visible_switch_rate
     from ...io.reports import detail_path, pick, read_json, write_json, write_timing
+    from ...io.catalog import policy_path
     from ...io.tables import read_truth_column
     from ..tracking import stage_run
     cfg = config.load(args.params)
@@ -28,7 +29,7 @@ def run(args) -> int:
         t0 = time.perf_counter()
         demo = read_truth_column(args.truth, "controller")
         rate = visible_switch_rate([demo[m] for m in sorted(demo)], cfg.robot.dt)
-        models = {v: f"{args.models}/{v}/policy.pt" for v in variants}
+        models = {v: policy_path(v, args.models) for v in variants}
         keep = ("phi_imm", cfg.evaluate.animation_mission)
         metrics, kept = evaluate(cfg, models, rate, args.episodes_out, workers(args), keep)
         seconds = time.perf_counter() - t0

@@ -20,7 +20,8 @@ def run(args) -> int:
     from ...evaluation import plots
     from ...learning import serving
     from ...learning.datasets import build_dataset
-    from ...learning.imitator import SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, feature_names, layout_from_config, save_policy, split_episodes, train_policy
+    from ...learning.imitator import SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, layout_from_config, save_policy, split_episodes, train_policy
+    from ...io.catalog import POLICY_FILE
     from ...io.reports import detail_path, pick, write_json, write_timing
     from ...evaluation.metrics import accuracy_report
     from ...io.atomic import raise_if_stopped
@@ -46,8 +47,9 @@ def run(args) -> int:
         res = train_policy(ds.X, ds.y, split, cfg.train, on_epoch=on_epoch)
         bar.close()
         seconds = time.perf_counter() - t0
-        save_policy(f"{args.out}/policy.pt", res, layout, cfg.train, variant)
-        pol = MLPPolicy(f"{args.out}/policy.pt", layout)
+        policy_file = Path(args.out) / POLICY_FILE
+        save_policy(policy_file, res, layout, cfg.train, variant)
+        pol = MLPPolicy(policy_file, layout)
         pred = pol.logits(ds.X).argmax(-1)
         report = {"variant": variant, "policy": POLICY_NAMES[variant], "rows": int(len(ds.y)),
                   "epochs_run": len(res.history["val_loss"]), "best_epoch": res.best_epoch,
@@ -80,8 +82,8 @@ def run(args) -> int:
         tracker.log_artifact(args.report)
         tracker.log_artifact(detail_path(args.report))
         tracker.log_artifact(args.curve)
-        serving.log(tracker, pol, feature_names(layout), ds.X[:5], f"phi_{variant}")  # the whole policy
-        tracker.log_artifact(f"{args.out}/policy.pt")
+        serving.log(tracker, policy_file, ds.X[:5], f"phi_{variant}")  # the whole policy
+        tracker.log_artifact(policy_file)
     print(f"train {variant}: accuracy train {report['train_accuracy']:.3f}, validation {report['validation_accuracy']:.3f}, "
           f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
           f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")

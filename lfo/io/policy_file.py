@@ -1,0 +1,170 @@
+"""The policy file: a trained Phi in one numpy-only file, ``policy.npz`` (docs/data.md,
+"The policy file"), with its one writer (:func:`write_policy`) and its one reader
+(:func:`read_policy`).  lfo (:class:`lfo.learning.imitator.MLPPolicy`), MLflow's model
+(lfo/learning/serving.py logs this very file as its artifact) and the Robotarium
+runtime (lfo/testbed/export.py copies the file and this module into an export) all
+read it here.
+
+The file is numpy's ``.npz`` layout, without pickles (read with ``allow_pickle=False``),
+written deterministically (entries sorted, fixed entry times: the same arrays give the
+same bytes):
+
+* ``meta``: a 0-d unicode array, the JSON metadata: ``format`` (:data:`FORMAT`),
+  ``variant``, ``layout`` (``features``, ``sort_intruders``, ``n_robots``,
+  ``n_intruders``), ``columns`` (the feature names, in order), ``hidden``,
+  ``activation``, ``controllers``, ``layers`` (how many linear layers);
+* ``mean``, ``std`` [feature], float64: the training split's standardisation;
+* ``W0``, ``b0``, ``W1``, ``b1``, ...: the linear layers (``h @ W.T + b``), as trained
+  (float32 from torch).
+
+The reader gives every array as float64 (exact from float32).  Numpy and the standard
+library only, and the package imported only where it is one (``__package__``): this
+file runs as it is in lfo, in MLflow's model (beside serving.py) and on the Robotarium.
+"""
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+
+if __package__:
+    from ..errors import LfoError
+else:  # this file alone: MLflow's model code imports it from the model's code/ folder
+    LfoError = ValueError
+
+FORMAT = "lfo-policy-2"
+META = "meta"
+#: the metadata fields the writer needs from its caller (format and layers it adds)
+FIELDS = ("variant", "layout", "columns", "hidden", "activation", "controllers")
+_LAYOUT = {"features": list, "sort_intruders": bool, "n_robots": int, "n_intruders": int}
+
+
+class PolicyFileError(LfoError):
+    """A saved policy cannot be used here; the message names the file and the problem."""
+
+
+class PolicyFile(NamedTuple):
+    meta: dict[str, Any]  # the JSON metadata (FIELDS, format, layers)
+    mean: np.ndarray  # [feature] float64
+    std: np.ndarray  # [feature] float64
+    layers: tuple  # ((W [out, in], b [out]), ...) float64
+
+
+def encode_policy(meta: dict[str, Any], mean: np.ndarray, std: np.ndarray,
+                  layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> bytes:
+    """The bytes of a policy file (see the module's docstring); ``meta`` holds
+    :data:`FIELDS`."""
+    missing = [k for k in FIELDS if k not in meta]
+    if missing:
+        raise ValueError(f"policy metadata lacks {missing}")
+    text = json.dumps({**{k: meta[k] for k in FIELDS}, "format": FORMAT, "layers": len(layers)}, sort_keys=True)
+    arrays = {META: np.array(text), "mean": np.asarray(mean), "std": np.asarray(std)}
+    for i, (W, b) in enumerate(layers):
+        arrays[f"W{i}"], arrays[f"b{i}"] = np.asarray(W), np.asarray(b)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            entry = io.BytesIO()
+            a = arrays[name]  # (ascontiguousarray would make the 0-d meta 1-d)
+            np.lib.format.write_array(entry, a if a.ndim == 0 else np.ascontiguousarray(a), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, entry.getvalue())
+    return buf.getvalue()
+
+
+def write_policy(path: str | Path, meta: dict[str, Any], mean: np.ndarray, std: np.ndarray,
+                 layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
+    """Write a policy file atomically (:func:`encode_policy`)."""
+    from .atomic import write_bytes
+    write_bytes(path, encode_policy(meta, mean, std, layers))
+
+
+def read_policy_bytes(path: str | Path) -> bytes:
+    """A policy file's bytes (to hand to :func:`read_policy` elsewhere, e.g. in a worker)."""
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise PolicyFileError(f"{path}: cannot read policy: {exc}") from exc
+
+
+def _layout(path, meta) -> dict[str, Any]:
+    lay = meta.get("layout")
+    if not isinstance(lay, dict) or set(lay) != set(_LAYOUT) or \
+            not all(isinstance(lay[k], t) and not (t is int and isinstance(lay[k], bool)) for k, t in _LAYOUT.items()):
+        raise PolicyFileError(f"{path}: meta layout = {lay!r}: expected {{{', '.join(_LAYOUT)}}}")
+    return lay
+
+
+def _array(path, z, name: str, ndim: int) -> np.ndarray:
+    if name not in z.files:
+        raise PolicyFileError(f"{path}: entry {name} missing")
+    a = z[name]
+    if a.ndim != ndim or a.dtype not in (np.float32, np.float64):
+        raise PolicyFileError(f"{path}: entry {name} is {a.dtype} of shape {a.shape}, expected a "
+                              f"{ndim}-d float32 or float64 array")
+    if not np.isfinite(a).all():
+        raise PolicyFileError(f"{path}: entry {name} holds non-finite values")
+    return a.astype(np.float64)
+
+
+def read_policy(path: str | Path, data: bytes | None = None, controllers: Sequence[str] | None = None,
+                layout: dict[str, Any] | None = None) -> PolicyFile:
+    """Read a policy file (from ``data``, its bytes, when given: ``path`` then only names
+    it).  With ``controllers`` and ``layout`` (a layout's ``as_dict()``), the file must
+    have been saved for them.  Anything else than a policy file this code wrote raises
+    :class:`PolicyFileError`, one line naming the file and the problem."""
+    try:
+        if data is None:
+            data = Path(path).read_bytes()
+        z = np.load(io.BytesIO(data), allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file
+        raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
+    if not isinstance(z, np.lib.npyio.NpzFile) or META not in z.files:
+        raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
+    with z:
+        try:
+            text = z[META]
+            meta = json.loads(str(text[()])) if text.dtype.kind == "U" and text.ndim == 0 else None
+        except Exception as exc:  # noqa: BLE001 - a corrupted entry
+            raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
+        missing = [k for k in (*FIELDS, "layers") if k not in meta]
+        if missing:
+            raise PolicyFileError(f"{path}: meta lacks {', '.join(missing)}")
+        lay = _layout(path, meta)
+        if layout is not None and lay != {**layout, "features": list(layout["features"])}:
+            saved = {k: lay[k] for k in _LAYOUT}  # in FeatureLayout.as_dict()'s order
+            raise PolicyFileError(f"{path}: saved for feature layout {saved}, but this run needs {dict(layout)}; "
+                                  f"re-train")
+        if controllers is not None and list(meta["controllers"]) != list(controllers):
+            raise PolicyFileError(f"{path}: saved for controllers {meta['controllers']}, not {list(controllers)}")
+        try:
+            mean, std = _array(path, z, "mean", 1), _array(path, z, "std", 1)
+            layers = tuple((_array(path, z, f"W{i}", 2), _array(path, z, f"b{i}", 1))
+                           for i in range(int(meta["layers"])))
+        except PolicyFileError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a corrupted entry
+            raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
+    width = len(meta["columns"])
+    if mean.shape != (width,) or std.shape != (width,):
+        raise PolicyFileError(f"{path}: mean, std of shapes {mean.shape}, {std.shape}; the file names {width} "
+                              f"columns")
+    hidden = [int(h) for h in meta["hidden"]]
+    if [W.shape[0] for W, _ in layers] != hidden + [len(meta["controllers"])]:
+        raise PolicyFileError(f"{path}: layer widths {[W.shape[0] for W, _ in layers]}, expected hidden "
+                              f"{hidden} then one logit per controller ({len(meta['controllers'])})")
+    inputs = [width] + hidden
+    for i, (W, b) in enumerate(layers):
+        if W.shape[1] != inputs[i] or b.shape != (W.shape[0],):
+            raise PolicyFileError(f"{path}: W{i} of shape {W.shape} and b{i} of shape {b.shape} do not follow "
+                                  f"a layer of width {inputs[i]}")
+    if meta["activation"] not in ("tanh", "relu"):
+        raise PolicyFileError(f"{path}: activation = {meta['activation']!r}: not tanh or relu")
+    return PolicyFile(meta, mean, std, layers)
