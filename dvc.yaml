@@ -20,7 +20,7 @@ stages:
       - lfo/io/reports.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/simulate.py
       - lfo/pipeline/tracking.py
@@ -69,7 +69,7 @@ stages:
       - lfo/io/tables.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/extract.py
       - lfo/pipeline/tracking.py
@@ -123,7 +123,7 @@ stages:
       - lfo/io/tables.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/label.py
       - lfo/pipeline/tracking.py
@@ -180,7 +180,7 @@ stages:
       - lfo/io/tables.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/validate.py
       - lfo/pipeline/tracking.py
@@ -243,7 +243,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
@@ -298,7 +298,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
@@ -354,7 +354,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
@@ -419,7 +419,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/evaluate.py
       - lfo/pipeline/tracking.py

@@ -1,7 +1,8 @@
-"""DVC stage 'label': runs `lfo label` (see lfo/pipeline/cli.py)."""
+"""DVC stage 'label': runs `lfo label` (lfo/pipeline/commands/label.py) directly, so its DVC deps are that
+command's code, not lfo/pipeline/cli.py's."""
 import sys
 
-from lfo.pipeline.cli import main
+from lfo.pipeline.commands.label import main
 
 if __name__ == "__main__":
-    sys.exit(main(["label", *sys.argv[1:]]))
+    sys.exit(main(sys.argv[1:]))

@@ -1,8 +1,8 @@
 """DVC stages train_gt, train_imm and train_imm_smoothed: run `lfo train --variant <gt|imm|imm_smoothed>`
-(see lfo/pipeline/cli.py)."""
+(lfo/pipeline/commands/train.py) directly, so their DVC deps are that command's code, not lfo/pipeline/cli.py's."""
 import sys
 
-from lfo.pipeline.cli import main
+from lfo.pipeline.commands.train import main
 
 if __name__ == "__main__":
-    sys.exit(main(["train", *sys.argv[1:]]))
+    sys.exit(main(sys.argv[1:]))

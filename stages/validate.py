@@ -1,7 +1,8 @@
-"""DVC stage 'validate': runs `lfo validate` (see lfo/pipeline/cli.py)."""
+"""DVC stage 'validate': runs `lfo validate` (lfo/pipeline/commands/validate.py) directly, so its DVC deps are that
+command's code, not lfo/pipeline/cli.py's."""
 import sys
 
-from lfo.pipeline.cli import main
+from lfo.pipeline.commands.validate import main
 
 if __name__ == "__main__":
-    sys.exit(main(["validate", *sys.argv[1:]]))
+    sys.exit(main(sys.argv[1:]))

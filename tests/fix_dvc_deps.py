@@ -31,11 +31,10 @@ def main() -> int:
                 block.append(lines[i])
                 i += 1
             script = stages[stage]["cmd"].split()[1]
-            command = re.search(r'main\(\["([a-z-]+)"', (ROOT / script).read_text()).group(1)
-            module = f"lfo.pipeline.commands.{t._command_modules()[command]}"
+            module = t.stage_module(script)
             out.append(f"      - {script}\n")
             out += [b for b in block if not re.match(r"^      - (lfo/|stages/).*\.py\n$", b)]
-            out += [f"      - {p}\n" for p in sorted(str(p) for p in t._closure(["lfo.pipeline.cli", module]))]
+            out += [f"      - {p}\n" for p in sorted(str(p) for p in t._closure([module]))]
     (ROOT / "dvc.yaml").write_text("".join(out))
     return 0
 

@@ -62,9 +62,22 @@ def _closure(start: list[str]) -> set[Path]:
 
 
 def _command_modules() -> dict[str, str]:
-    """lfo command name -> its module in lfo.pipeline.commands, from cli.py's cmd(...) calls."""
-    text = (ROOT / "lfo" / "pipeline" / "cli.py").read_text()
-    return dict(re.findall(r'cmd\("([a-z-]+)", "([a-z_]+)"', text))
+    """lfo command name -> its module in lfo.pipeline.commands: cli.py's table, and each
+    command module's own COMMAND (they must agree)."""
+    import importlib
+
+    from lfo.pipeline.cli import COMMANDS
+    out = {name: f"lfo.pipeline.commands.{module}" for name, (module, _) in COMMANDS.items()}
+    for name, module in out.items():
+        assert importlib.import_module(module).COMMAND.name == name, module
+    return out
+
+
+def stage_module(script: str) -> str:
+    """The command module a stage script runs: its ``from lfo.pipeline.commands.<name> import main``."""
+    found = re.findall(r"^from (lfo\.pipeline\.commands\.[a-z_]+) import main$", (ROOT / script).read_text(), re.M)
+    assert len(found) == 1, f"{script}: runs no command module's main (from lfo.pipeline.commands.<name> import main)"
+    return found[0]
 
 
 def _stages():
@@ -75,14 +88,27 @@ def _stages():
 def test_code_deps_are_the_import_closure(stage):
     spec = _stages()[stage]
     script = spec["cmd"].split()[1]
-    command = re.search(r'main\(\["([a-z-]+)"', (ROOT / script).read_text()).group(1)
-    module = f"lfo.pipeline.commands.{_command_modules()[command]}"
-    needed = {Path(script)} | _closure(["lfo.pipeline.cli", module])
+    module = stage_module(script)
+    assert module in _command_modules().values(), f"{script}: {module} is not an lfo command (lfo/pipeline/cli.py)"
+    needed = {Path(script)} | _closure([module])
     deps = {Path(d) for d in spec["deps"] if str(d).endswith(".py")}
     missing, extra = sorted(map(str, needed - deps)), sorted(map(str, deps - needed))
     assert not missing, (f"dvc.yaml stage {stage}: deps miss {missing} (imported by its command; "
                          "python tests/fix_dvc_deps.py rewrites them)")
     assert not extra, f"dvc.yaml stage {stage}: deps list {extra}, which its command never imports"
+
+
+@pytest.mark.parametrize("stage", sorted(_stages()))
+def test_no_stage_runs_the_cli(stage):
+    """A stage runs its command module alone: lfo/pipeline/cli.py (which knows every
+    command) and the other commands are outside its import closure, so editing one
+    command's options re-runs only its stage."""
+    script = _stages()[stage]["cmd"].split()[1]
+    module = stage_module(script)
+    closure = {str(p) for p in _closure([module])}
+    commands = {m.replace(".", "/") + ".py" for m in _command_modules().values()} - {module.replace(".", "/") + ".py"}
+    assert "lfo/pipeline/cli.py" not in closure, f"{stage}: imports lfo/pipeline/cli.py"
+    assert not closure & commands, f"{stage}: imports other commands {sorted(closure & commands)}"
 
 
 def _tracked(path: str) -> bool:

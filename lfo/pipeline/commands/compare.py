@@ -12,6 +12,9 @@ import re
 import sys
 from pathlib import Path
 
+from ...io import catalog
+from ..command import Command
+
 
 def metric_name(column: str) -> str:
     """A sweep column's name as an MLflow metric name: MLflow accepts only letters, digits,
@@ -66,3 +69,14 @@ def run(args) -> int:
         print(sw.markdown_table(s, rows))
     write_index(out)
     return 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
+    p.add_argument("--out", default=catalog.ABLATIONS, help="folder of the study tables")
+    p.add_argument("--exp-json", default=None, help="read a saved `dvc exp show --json --all-commits`")
+
+
+COMMAND = Command("compare", f"ablations: gather finished sweep experiments into {catalog.ABLATIONS}", add_arguments,
+                  run)
+main = COMMAND.main

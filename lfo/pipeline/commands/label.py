@@ -3,17 +3,17 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 from ... import config
-from . import workers
+from ...io import catalog
+from ..command import Command, workers
 
 
 def run(args) -> int:
     import numpy as np
 
     from ...evaluation import plots
-    from ...io.reports import detail_path, pick, write_json, write_timing
+    from ...io.reports import pick, write_json, write_timing
     from ...io.tables import ObservationReader, read_truth_column, write_labels
     from ...inference.labelling import METHOD_NAMES, METHODS, label_missions
     from ...world.controllers import CONTROLLERS
@@ -57,15 +57,15 @@ def run(args) -> int:
         if filter_counts[1:].any():
             print(f"label: warning: the mode models' safety filter was infeasible {filter_counts[1]} and did not "
                   f"converge {filter_counts[2]} times (those predictions: the safe stop / the last iterate); "
-                  f"see {detail_path(args.metrics)}", file=sys.stderr)
+                  f"see {catalog.detail_path(args.metrics)}", file=sys.stderr)
         # DVC's metrics file holds the headline numbers (README table: pooled, balanced and
         # per-controller recall of every method); counts and confusion matrices go to
         # detail.json beside it
         write_json(args.metrics, pick(metrics, ["steps", "missions", *(f"{m}.{k}" for m in METHODS
                                                                         for k in ("accuracy", "balanced_accuracy", "per_controller"))]))
-        write_json(detail_path(args.metrics), metrics)
+        write_json(catalog.detail_path(args.metrics), metrics)
         timing = {"wall_seconds": seconds, "episode_steps_per_second": len(true) / seconds}
-        write_timing(Path(args.metrics).with_name("timing.json"), timing)
+        write_timing(catalog.timing_path(args.metrics), timing)
         plots.inference_recall(args.figure, {f"{METHOD_NAMES[m]}: {metrics[m]['balanced_accuracy']:.3f} balanced, "
                                              f"{metrics[m]['accuracy']:.3f} pooled": metrics[m] for m in METHODS},
                                [f"{METHOD_NAMES[m]}: {metrics[m]['balanced_accuracy']:.3f} balanced, "
@@ -80,9 +80,22 @@ def run(args) -> int:
                             f"IMM on demonstration mission {lab0.mission} (first {t[-1]:.0f} s)")
         tracker.log_metrics({k: v for k, v in metrics.items() if k != "em_transition_matrix"})
         tracker.log_metrics(timing)
-        for path in (args.metrics, detail_path(args.metrics), args.figure, args.timeline):
+        for path in (args.metrics, catalog.detail_path(args.metrics), args.figure, args.timeline):
             tracker.log_artifact(path)
     print("label: inference accuracy (pooled / balanced) " + ", ".join(
         f"{m} {metrics[m]['accuracy']:.3f} / {metrics[m]['balanced_accuracy']:.3f}" for m in METHODS)
           + f"; {timing['episode_steps_per_second']:.0f} episode-steps/s -> {args.out}")
     return 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--observations", default=catalog.OBSERVATIONS_TABLE, help="observations table")
+    p.add_argument("--truth", default=catalog.TRUTH_TABLE, help="true controllers, for scoring only")
+    p.add_argument("--out", default=catalog.LABELS_TABLE, help="labels table")
+    p.add_argument("--metrics", default=catalog.LABEL_METRICS, help="headline metrics file")
+    p.add_argument("--figure", default=catalog.LABEL_FIGURE, help="inference figure (fig. 6)")
+    p.add_argument("--timeline", default=catalog.LABEL_TIMELINE, help="timeline figure")
+
+
+COMMAND = Command("label", "IMM filter bank: infer the controller at every step", add_arguments, run, parallel=True)
+main = COMMAND.main

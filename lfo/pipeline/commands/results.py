@@ -10,6 +10,8 @@ import subprocess
 from pathlib import Path
 
 from ...errors import LfoError
+from ...io import catalog
+from ..command import Command
 
 VARIANTS = ("gt", "imm", "imm_smoothed")
 PRETTY = {"expert": "F", "phi_gt": "Phi_GT", "phi_imm": "Phi_IMM", "phi_imm_smoothed": "Phi_IMM-smoothed",
@@ -139,3 +141,15 @@ def run(args) -> int:
             raise LfoError(f"{where}: no report of {', '.join(FILES)} could be read (run dvc repro first?)")
     print(table(columns, args.md))
     return 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("experiments", nargs="*", metavar="EXPERIMENT",
+                   help="DVC experiment names or git revisions (none: the workspace's reports/)")
+    p.add_argument("--reports", default=catalog.REPORTS, help="the workspace's reports folder")
+    p.add_argument("--md", action="store_true", help="a Markdown table")
+
+
+COMMAND = Command("results", "the README's headline table, for the workspace or experiments side by side",
+                  add_arguments, run)
+main = COMMAND.main

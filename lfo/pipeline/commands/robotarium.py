@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 from ... import config
+from ...io import catalog
+from ..command import Command, add_params, _Help
 
 
 def run(args) -> int:
@@ -52,3 +54,46 @@ def run(args) -> int:
               f"({exp[side]['thwarted']}/{exp[side]['thwarted'] + exp[side]['breached']})")
     print(f"  -> {args.out}")
     return 0
+
+
+def add_arguments(p) -> None:
+    act = p.add_subparsers(dest="action", required=True, metavar="<action>")
+
+    def action(name: str, help: str, params: bool = True):
+        a = act.add_parser(name, help=help, description=help, formatter_class=_Help)
+        if params:  # check and import read only the folder's own experiment.json / run.json
+            add_params(a)
+        return a
+
+    rex = action("export", "an experiment folder the Robotarium runs: main.py, the policy's arrays, lfo_runtime/")
+    rex.add_argument("out", metavar="OUT/", help="experiment folder to write")
+    rex.add_argument("--policy", default="expert", help="expert, phi_gt, phi_imm or phi_imm_smoothed")
+    rex.add_argument("--episodes", type=int, default=None,
+                     help="episodes of the mission (default: half what testbed.time_limit_s holds on "
+                          "average, time_limit_s * intruders.attack_rate / 2: 10 at default params)")
+    rex.add_argument("--mission", type=int, default=0, help="mission index (its seeds; default: 0)")
+    rex.add_argument("--purpose", choices=("demonstration", "evaluation"), default=None,
+                     help="whose seeds (default: demonstration for the expert, evaluation otherwise)")
+    rex.add_argument("--models", default=catalog.MODELS, help=f"folder holding <variant>/{catalog.POLICY_FILE}")
+    rch = action("check", "run an exported folder in the installed rps, no window: rps's verdict, mission metrics",
+                 params=False)
+    rch.add_argument("folder", metavar="OUT/", help="experiment folder (lfo robotarium export)")
+    rch.add_argument("--run", default=None, help="where the recording goes (default: OUT/run)")
+    rch.add_argument("--json", default=None, help="also write the verdict and metrics as JSON here")
+    rim = action("import", "a recording (RUN/: the .npy files and run.json) -> an episode MCAP extract accepts",
+                 params=False)
+    rim.add_argument("run", metavar="RUN/", help="recording folder")
+    rim.add_argument("mcap", metavar="OUT.mcap", help="episode file to write")
+    rcm = action("compare", "K expert missions run in rps vs in lfo: IMM inference accuracy; Phi_IMM's thwart rate")
+    rcm.add_argument("--missions", type=int, default=4, help="missions per side")
+    rcm.add_argument("--episodes", type=int, default=5, help="episodes per mission")
+    rcm.add_argument("--models", default=catalog.MODELS, help=f"folder holding imm/{catalog.POLICY_FILE}")
+    rcm.add_argument("--work", default=catalog.TESTBED, help="exports, recordings and MCAPs go here")
+    rcm.add_argument("--out", default=catalog.ROBOTARIUM_COMPARE, help="the comparison as JSON")
+
+
+COMMAND = Command("robotarium", "the real Robotarium: export an experiment, check it in rps, import its recording, "
+                  "compare rps-run with lfo-run missions", add_arguments, run, params=False,
+                  description="the real Robotarium: export an experiment, check it in rps, import its recording, "
+                              "compare rps-run with lfo-run missions (README: On the Robotarium)")
+main = COMMAND.main

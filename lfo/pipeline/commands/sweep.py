@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 
 from ...errors import LfoError
+from ...io import catalog
+from ..command import Command
 from ..sweeps import DVC, dvc
 
 
@@ -109,3 +111,19 @@ def run(args) -> int:
     if args.no_compare:
         return 0
     return compare.run(args)
+
+
+def add_arguments(p) -> None:
+    import argparse
+    p.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
+    p.add_argument("--jobs", type=int, default=1, help="experiments run at once (dvc queue start -j)")
+    p.add_argument("--queue-only", action="store_true", help="only queue; run with `dvc queue start`")
+    p.add_argument("--no-compare", action="store_true", help="do not gather the tables afterwards")
+    p.add_argument("--poll", type=float, default=5.0, help="s between two looks at the queue")
+    p.add_argument("--out", default=catalog.ABLATIONS, help="folder of the study tables")
+    p.add_argument("--exp-json", default=None, help=argparse.SUPPRESS)
+
+
+COMMAND = Command("sweep", "ablations: queue and run one DVC experiment per sweep point, then compare", add_arguments,
+                  run)
+main = COMMAND.main

@@ -5,7 +5,8 @@ import time
 from pathlib import Path
 
 from ... import config
-from . import workers  # noqa: F401  (uniform command interface)
+from ...io import catalog
+from ..command import Command
 
 #: the policy each variant trains, as named in reports and figures
 POLICY_NAMES = {"gt": "Phi_GT", "imm": "Phi_IMM", "imm_smoothed": "Phi_IMM-smoothed"}
@@ -21,13 +22,15 @@ def run(args) -> int:
     from ...learning import serving
     from ...learning.datasets import build_dataset
     from ...learning.imitator import SPLITS, TEST, TRAIN, VALIDATION, MLPPolicy, layout_from_config, save_policy, split_episodes, train_policy
-    from ...io.catalog import POLICY_FILE
-    from ...io.reports import detail_path, pick, write_json, write_timing
+    from ...io.reports import pick, write_json, write_timing
     from ...evaluation.metrics import accuracy_report
     from ...io.atomic import raise_if_stopped
     from ..tracking import stage_run
     import torch
     cfg = config.load(args.params)
+    args.out = args.out or str(catalog.model_dir(args.variant))
+    args.report = args.report or str(catalog.train_report(args.variant))
+    args.curve = args.curve or str(catalog.train_curve(args.variant))
     torch.set_num_threads(1)  # same bytes run to run on one machine (not across CPU types)
     torch.use_deterministic_algorithms(True)
     variant = args.variant
@@ -47,7 +50,7 @@ def run(args) -> int:
         res = train_policy(ds.X, ds.y, split, cfg.train, on_epoch=on_epoch)
         bar.close()
         seconds = time.perf_counter() - t0
-        policy_file = Path(args.out) / POLICY_FILE
+        policy_file = Path(args.out) / catalog.POLICY_FILE
         save_policy(policy_file, res, layout, cfg.train, variant)
         pol = MLPPolicy(policy_file, layout)
         pred = pol.logits(ds.X).argmax(-1)
@@ -70,8 +73,8 @@ def run(args) -> int:
         # DVC's metrics file: the headline accuracies; everything (history, per-controller
         # reports, split sizes) in <variant>_detail.json beside it
         write_json(args.report, pick(report, HEADLINE))
-        write_json(detail_path(args.report), report)
-        write_timing(Path(args.report).with_name(f"{variant}_timing.json"), {"wall_seconds": seconds})
+        write_json(catalog.detail_path(args.report), report)
+        write_timing(catalog.timing_path(args.report, variant), {"wall_seconds": seconds})
         plots.learning_curve(args.curve, res.history, f"Learning curve, {POLICY_NAMES[variant]}")
         tracker.log_metrics({k: v for k, v in report.items() if k not in ("history",)})
         tracker.log_metrics({"wall_seconds": seconds})
@@ -80,7 +83,7 @@ def run(args) -> int:
             tracker.log_metrics({"epoch_train_loss": tl, "epoch_val_loss": vl, "epoch_train_accuracy": ta,
                                  "epoch_val_accuracy": va}, step=epoch)
         tracker.log_artifact(args.report)
-        tracker.log_artifact(detail_path(args.report))
+        tracker.log_artifact(catalog.detail_path(args.report))
         tracker.log_artifact(args.curve)
         serving.log(tracker, policy_file, ds.X[:5], f"phi_{variant}")  # the whole policy
         tracker.log_artifact(policy_file)
@@ -88,3 +91,21 @@ def run(args) -> int:
           f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
           f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")
     return 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--variant", choices=catalog.VARIANTS, required=True,
+                   help="gt: true labels; imm: online IMM labels (the paper); imm_smoothed: smoothed IMM "
+                        "labels (required)")
+    p.add_argument("--observations", default=catalog.OBSERVATIONS_TABLE, help="observations table")
+    p.add_argument("--truth", default=catalog.TRUTH_TABLE, help="true controllers (gt's labels)")
+    p.add_argument("--labels", default=catalog.LABELS_TABLE, help="IMM labels (imm, imm_smoothed)")
+    p.add_argument("--out", default=None, help=f"model folder (default: {catalog.MODELS}/<variant>)")
+    p.add_argument("--report", default=None,
+                   help=f"metrics file (default: {catalog.train_report('<variant>')})")
+    p.add_argument("--curve", default=None, help=f"learning curve (default: {catalog.train_curve('<variant>')})")
+
+
+COMMAND = Command("train", "learn Phi_GT, Phi_IMM or Phi_IMM-smoothed (MLP controller-selection policy)",
+                  add_arguments, run)
+main = COMMAND.main
