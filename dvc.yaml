@@ -16,6 +16,7 @@ stages:
       - lfo/io/atomic.py
       - lfo/io/catalog.py
       - lfo/io/episodes.py
+      - lfo/io/files.py
       - lfo/io/messages.py
       - lfo/io/reports.py
       - lfo/parallel.py
@@ -63,6 +64,7 @@ stages:
       - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/extraction.py
+      - lfo/io/files.py
       - lfo/io/messages.py
       - lfo/io/reports.py
       - lfo/io/schema.py
@@ -75,7 +77,6 @@ stages:
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
       - lfo/world/controllers.py
-      - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
@@ -118,6 +119,8 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -175,6 +178,8 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -233,6 +238,8 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
@@ -288,6 +295,8 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
@@ -344,6 +353,8 @@ stages:
       - lfo/io/__init__.py
       - lfo/io/atomic.py
       - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
@@ -409,6 +420,8 @@ stages:
       - lfo/io/atomic.py
       - lfo/io/catalog.py
       - lfo/io/episodes.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/messages.py
       - lfo/io/policy_file.py
       - lfo/io/reports.py
@@ -425,7 +438,6 @@ stages:
       - lfo/pipeline/tracking.py
       - lfo/world/__init__.py
       - lfo/world/controllers.py
-      - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py

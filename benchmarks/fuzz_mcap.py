@@ -25,7 +25,8 @@ import yaml
 
 from lfo import config
 from lfo.pipeline.cli import main as cli
-from lfo.world.demonstrations import mission_path, simulate
+from lfo.io.catalog import mission_path
+from lfo.world.demonstrations import simulate
 
 TABLES = ("observations", "truth", "attacks")
 

@@ -497,9 +497,10 @@ def from_dict(data: Mapping[str, Any], source: str = "<params>") -> Config:
 
 def load(path: str | Path = "params.yaml") -> Config:
     """Parse and validate a params file."""
+    from .io.files import read_text
     path = Path(path)
     try:
-        text = path.read_text()
+        text = read_text(path)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read parameter file: {exc}") from exc
     return from_dict(read_yaml(text, str(path)), str(path))

@@ -15,7 +15,8 @@ from lfo.io.extraction import extract
 from lfo.io.episodes import EpisodeFileError, read_mission, write_mission
 from lfo.io.tables import TABLES, columns_for
 from lfo.world.mission import run_mission
-from lfo.world.demonstrations import mission_path, simulate
+from lfo.io.catalog import mission_path
+from lfo.world.demonstrations import simulate
 
 
 @pytest.fixture(scope="module")

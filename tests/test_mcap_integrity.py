@@ -14,7 +14,8 @@ from lfo.pipeline.cli import main as cli
 from lfo.world.expert import Expert
 from lfo.io.episodes import encode_mission
 from lfo.world.mission import EVALUATION, run_mission
-from lfo.world.demonstrations import mission_path, simulate
+from lfo.io.catalog import mission_path
+from lfo.world.demonstrations import simulate
 
 TABLES = ("observations", "truth", "attacks")
 

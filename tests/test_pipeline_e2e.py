@@ -67,6 +67,11 @@ def test_every_output_and_metric_exists(repo):
                  "reports/evaluate/mission_performance.png", "reports/evaluate/imitation.png",
                  "reports/evaluate/learning_accuracy.png"]:
         assert (dst / path).is_file(), path
+    # and nothing but the catalog's outputs (lfo/io/catalog.py), of the stage that declares them
+    from .test_catalog import output_of
+    written = [p.relative_to(dst).as_posix() for d in ("data", "reports") for p in (dst / d).rglob("*")
+               if p.is_file() and p.name != ".gitignore"]
+    assert written and not [p for p in written if output_of(p) is None], written
     metrics = {m: json.loads((dst / f"reports/{m}").read_text()) for m in
                ["simulate/metrics.json", "extract/metrics.json", "label/metrics.json", "validation/metrics.json",
                 "train/gt.json", "train/imm.json", "evaluate/metrics.json"]}

@@ -168,12 +168,6 @@ def test_rejudging_a_file_that_is_not_a_check_names_it(good, tmp_path, capsys):
 
 
 def test_scenario_check_runs_by_default_as_many_episodes_as_its_verdict_asks():
-    import argparse
-    from unittest import mock
-
-    from lfo.pipeline import cli
     from lfo.evaluation.scenario import CRITERIA
-    with mock.patch("importlib.import_module") as imp:
-        cli.main(["scenario-check"])
-    (args,), _ = imp.return_value.run.call_args
-    assert isinstance(args, argparse.Namespace) and args.episodes == CRITERIA.min_episodes
+    from lfo.pipeline.commands.scenario_check import COMMAND
+    assert COMMAND.parser().parse_args([]).episodes == CRITERIA.min_episodes

@@ -209,7 +209,7 @@ print("loaded blocked:", [m for m in {BLOCKED!r} if m in sys.modules])
         np.testing.assert_allclose(recording["poses"], model["poses"], atol=1e-4, rtol=0)
     # import: an MCAP that extract accepts, saying where it came from
     from lfo.io.extraction import extract
-    from lfo.world.demonstrations import mission_path
+    from lfo.io.catalog import mission_path
     mcap = mission_path(tmp_path / "episodes", 0)
     testbed.import_run(tmp_path / "run", mcap)
     assert testbed.read_origin(mcap)["origin"] == "robotarium"

@@ -32,7 +32,7 @@ from .metrics import accuracy_report, mission_performance, versus_expert
 from ..world.mission import EVALUATION, run_mission, summarize
 from ..parallel import imap_ordered
 from ..world.policies import RandomPolicy, fit_switch_rate, switching_intervals
-from ..world.demonstrations import mission_path
+from ..io.catalog import mission_path
 
 POLICIES = ("expert", "phi_gt", "phi_imm", "phi_imm_smoothed", "phi_rand")
 #: the trained variant behind each learned policy

@@ -12,15 +12,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..world.controllers import CONTROLLERS  # noqa: E402
-from ..io.atomic import atomic_path  # noqa: E402
+from ..io.figures import save_animation, save_png  # noqa: E402
 
 PRETTY = {"cyclic_pursuit": "cyclic pursuit", "leader_follower": "leader-follower", "circle": "circle",
           "wedge": "wedge", "star": "star"}
 
 
 def _save(fig, path: str | Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight", metadata={"Software": None})
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -179,8 +178,7 @@ def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: flo
         return robots, heads, dots, text
 
     anim = FuncAnimation(fig, draw, frames=list(frames), blit=False)
-    with atomic_path(path) as tmp:
-        anim.save(str(tmp), writer=PillowWriter(fps=int(round(1 / (dt * every)))))
+    save_animation(anim, path, PillowWriter(fps=int(round(1 / (dt * every)))))
     plt.close(fig)
 
 

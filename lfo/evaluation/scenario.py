@@ -212,9 +212,9 @@ def rejudge(path: str) -> dict[str, Any]:
     import json
 
     from ..errors import LfoError
+    from ..io.files import read_text
     try:
-        with open(path) as fh:
-            rep = json.load(fh)
+        rep = json.loads(read_text(path))
     except (OSError, ValueError) as exc:
         raise LfoError(f"{path}: cannot read a scenario check ({exc})") from exc
 
@@ -260,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     import sys
 
     from ..errors import LfoError
-    from ..io.atomic import AtomicGroup, stoppable
+    from ..io.atomic import stoppable, write_texts
     ap = argparse.ArgumentParser(prog="python -m lfo.evaluation.scenario",
                                  description="re-judge a saved scenario check by the current criteria "
                                              "(exit 0 meaningful, 1 not, 2 bad input)")
@@ -277,13 +277,9 @@ def main(argv: list[str] | None = None) -> int:
             for target, _ in targets:
                 if os.path.isdir(target):
                     raise LfoError(f"{target}: is a folder, not a file to write")
-            out = AtomicGroup()  # both files or neither (short of a failing rename)
             try:
-                with out:
-                    for target, body in targets:
-                        out.path(target).write_text(body)
+                write_texts(targets)  # both files or neither (short of a failing rename)
             except OSError as exc:
-                out.abort()
                 raise LfoError(f"cannot write {exc.filename}: {exc.strerror}") from exc
     except LfoError as exc:
         print(f"python -m lfo.evaluation.scenario: error: {exc}", file=sys.stderr)

@@ -152,14 +152,15 @@ class StudyFiles(NamedTuple):
     plot: Path
 
 
-def study_files(folder: str | Path) -> StudyFiles:
-    folder = Path(folder)
-    return StudyFiles(folder / "table.md", folder / "table.csv", folder / "points.csv", folder / "sweep.yaml",
-                      folder / "plot.png")
-
-
+STUDY_TABLE, STUDY_CSV, STUDY_POINTS, STUDY_SWEEP, STUDY_PLOT = "table.md", "table.csv", "points.csv", "sweep.yaml", \
+    "plot.png"
 #: the index of the studies in the ablations folder
 STUDY_INDEX = "README.md"
+
+
+def study_files(folder: str | Path) -> StudyFiles:
+    folder = Path(folder)
+    return StudyFiles(*(folder / name for name in (STUDY_TABLE, STUDY_CSV, STUDY_POINTS, STUDY_SWEEP, STUDY_PLOT)))
 
 #: the train stages' variants, as dvc.yaml names them (train_<variant>)
 VARIANTS = ("gt", "imm", "imm_smoothed")

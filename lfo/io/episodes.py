@@ -50,6 +50,7 @@ from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
 from ..world.mission import DEMONSTRATION, EVALUATION, VALIDATION, MissionRecord
 from . import messages as msg
 from .atomic import write_bytes
+from .catalog import MISSION_GLOB, mission_path
 
 FRAME = "arena"
 METADATA = "lfo"
@@ -140,6 +141,17 @@ def _scene(cfg: Config, rec: MissionRecord, k: int, ns: int, label: str) -> Scen
 def params_json(cfg: Config) -> str:
     """The simulation params (:data:`lfo.config.SIMULATION`) as canonical JSON."""
     return json.dumps(cfg.sections(SIMULATION), sort_keys=True)
+
+
+def remove_stale_missions(folder: str | Path, n_missions: int) -> None:
+    """Make ``folder`` (a folder of missions) if need be and remove its mission files
+    beyond the first ``n_missions`` (left by a run with more)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    wanted = {mission_path(folder, m).name for m in range(n_missions)}
+    for stale in folder.glob(MISSION_GLOB):
+        if stale.name not in wanted:
+            stale.unlink()
 
 
 def write_mission(path: str | Path, rec: MissionRecord, cfg: Config, policy: str = "expert",

@@ -10,7 +10,7 @@ from .atomic import AtomicGroup
 from .episodes import EpisodeFileError, check_identity, params_json, read_mission
 from .tables import TABLES, TableWriter, columns_for, mission_columns, table_metadata
 from ..parallel import imap_ordered
-from ..world.demonstrations import mission_path
+from .catalog import MISSION_GLOB, mission_path, table_path
 
 
 def _decode(task: tuple[str, int, bytes], cfg: Config):
@@ -42,7 +42,7 @@ def mission_files(cfg: Config, episodes_dir: str | Path) -> list[Path]:
     if missing:
         raise EpisodeFileError(f"{missing[0]}: missing ({len(missing)} of {len(paths)} mission files "
                                f"absent; re-run simulate)")
-    extra = sorted(set(episodes_dir.glob("mission_*.mcap")) - set(paths))
+    extra = sorted(set(episodes_dir.glob(MISSION_GLOB)) - set(paths))
     if extra:
         raise EpisodeFileError(f"{extra[0]}: not part of mission.n_missions = {cfg.mission.n_missions}")
     return paths
@@ -56,7 +56,7 @@ def extract(cfg: Config, episodes_dir: str | Path, out_dir: str | Path,
     meta = table_metadata(cfg, params_json(cfg))
     rows = dict.fromkeys(TABLES, 0)
     with AtomicGroup() as group:
-        writers = {t: TableWriter(group.path(out_dir / f"{t}.parquet"), columns_for(t, cfg), meta) for t in TABLES}
+        writers = {t: TableWriter(group.path(table_path(out_dir, t)), columns_for(t, cfg), meta) for t in TABLES}
         try:
             for rec in imap_ordered(partial(_decode, cfg=cfg), _files(paths), workers, desc="extract",
                                     total=len(paths)):

@@ -42,6 +42,8 @@ from typing import Any, Mapping
 
 from .. import config
 from ..errors import LfoError
+from ..io import catalog
+from ..io.files import read_text
 from ..evaluation.metrics import wilson_interval
 
 #: DVC, run as this interpreter's module (the one the project installed)
@@ -121,10 +123,10 @@ def _apply(params: dict, overrides: Mapping[str, Any], where: str) -> dict:
         node, parts = out, key.split(".")
         for part in parts[:-1]:
             if not isinstance(node.get(part), dict):
-                raise SweepError(f"{where}: {key!r} is not a key of params.yaml")
+                raise SweepError(f"{where}: {key!r} is not a key of {catalog.PARAMS}")
             node = node[part]
         if parts[-1] not in node:
-            raise SweepError(f"{where}: {key!r} is not a key of params.yaml")
+            raise SweepError(f"{where}: {key!r} is not a key of {catalog.PARAMS}")
         node[parts[-1]] = value
     return out
 
@@ -140,10 +142,10 @@ def _label(overrides: Mapping[str, Any]) -> str:
     return ", ".join(f"{k.split('.')[-1]}={_format(v)}" for k, v in overrides.items())
 
 
-def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
+def load(path: str | Path, params_path: str | Path = catalog.PARAMS) -> Sweep:
     path = Path(path)
     try:
-        raw = config.read_yaml(path.read_text(), str(path))
+        raw = config.read_yaml(read_text(path), str(path))
     except OSError as exc:
         raise SweepError(f"{path}: cannot read the sweep: {exc}") from exc
     except config.ConfigError as exc:
@@ -178,7 +180,7 @@ def load(path: str | Path, params_path: str | Path = "params.yaml") -> Sweep:
             own.append(dict(pt.get("set") or {}))
             labels.append(str(pt.get("label") or _label(own[-1])))
     try:
-        params = config.read_yaml(Path(params_path).read_text(), str(params_path))
+        params = config.read_yaml(read_text(params_path), str(params_path))
     except OSError as exc:
         raise SweepError(f"{params_path}: cannot read parameter file: {exc}") from exc
     except config.ConfigError as exc:
@@ -269,7 +271,7 @@ def gather(sweep: Sweep, exp_show: list[dict]) -> list[Row]:
         if data is None:
             missing.append(name)
             continue
-        params = ((data.get("params") or {}).get("params.yaml") or {}).get("data") or {}
+        params = ((data.get("params") or {}).get(catalog.PARAMS) or {}).get("data") or {}
         for key, want in p.overrides:  # the experiment must be the one this file defines
             node = _get(params, key)
             if _format(node) != _format(want):
@@ -316,8 +318,9 @@ def markdown_table(sweep: Sweep, rows: list[Row]) -> str:
 def markdown(sweep: Sweep, rows: list[Row]) -> str:
     out = [f"# Study `{sweep.study}`", "", sweep.question, "",
            f"Made by `lfo sweep {sweep.path}` then `lfo compare {sweep.path}`; stages "
-           f"{', '.join(sweep.stages)}; the overrides of every point are in `points.csv`, the sweep "
-           f"definition in `sweep.yaml`.", "", markdown_table(sweep, rows), "", "![plot](plot.png)", ""]
+           f"{', '.join(sweep.stages)}; the overrides of every point are in `{catalog.STUDY_POINTS}`, the sweep "
+           f"definition in `{catalog.STUDY_SWEEP}`.", "", markdown_table(sweep, rows), "",
+           f"![plot]({catalog.STUDY_PLOT})", ""]
     return "\n".join(out)
 
 

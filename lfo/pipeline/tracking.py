@@ -26,6 +26,9 @@ import subprocess
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+from ..io import catalog
+from ..io.files import read_bytes
+
 EXPERIMENT = "lfo"
 
 
@@ -34,13 +37,13 @@ def repo_root() -> Path:
         return Path(os.environ["DVC_ROOT"]).resolve()
     here = Path.cwd().resolve()
     for d in (here, *here.parents):
-        if (d / "dvc.yaml").exists() or (d / ".dvc").is_dir():
+        if (d / catalog.DVC_YAML).exists() or (d / catalog.DVC_DIR).is_dir():
             return d
     return here
 
 
 def tracking_uri() -> str:
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / catalog.MLFLOW_DB}"
 
 
 def git_commit(root: Path) -> str:
@@ -56,7 +59,7 @@ def pipeline_id(root: Path, params_path: Path) -> str:
         return os.environ["LFO_PIPELINE_ID"]
     h = hashlib.sha256()
     h.update(git_commit(root).encode())
-    h.update(params_path.read_bytes() if params_path.exists() else b"")
+    h.update(read_bytes(params_path) if params_path.exists() else b"")
     h.update(os.environ.get("DVC_EXP_NAME", "").encode())
     return h.hexdigest()[:16]
 
@@ -142,11 +145,11 @@ def _open_store(mlflow) -> tuple[Path, str]:
     uri = tracking_uri()
     # the project's own store keeps its artifacts beside it; decided from the URI, not
     # from whether MLFLOW_TRACKING_URI is set: MLflow 3's set_tracking_uri exports it
-    own_store = uri == f"sqlite:///{root / 'mlflow.db'}"
+    own_store = uri == f"sqlite:///{root / catalog.MLFLOW_DB}"
     _quiet_store_logs()
     mlflow.set_tracking_uri(uri)
     if mlflow.get_experiment_by_name(EXPERIMENT) is None:
-        art = (root / "mlartifacts").as_uri() if own_store else None
+        art = (root / catalog.MLARTIFACTS).as_uri() if own_store else None
         mlflow.create_experiment(EXPERIMENT, artifact_location=art)
     return root, mlflow.set_experiment(EXPERIMENT).experiment_id
 
@@ -185,7 +188,7 @@ def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mappin
 
 
 @contextlib.contextmanager
-def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = "params.yaml") -> Iterator[Any]:
+def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = catalog.PARAMS) -> Iterator[Any]:
     """An MLflow run for one stage execution, with ``params`` logged flattened."""
     if os.environ.get("LFO_TRACKING", "1") == "0":
         yield _Off()

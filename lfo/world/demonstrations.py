@@ -8,13 +8,10 @@ from typing import Any
 from ..config import Config
 from .expert import Expert
 from ..io.atomic import write_bytes
-from ..io.episodes import encode_mission
+from ..io.catalog import mission_path
+from ..io.episodes import encode_mission, remove_stale_missions
 from .mission import DEMONSTRATION, aggregate, run_mission, summarize
 from ..parallel import imap_ordered
-
-
-def mission_path(out_dir: Path, mission: int) -> Path:
-    return Path(out_dir) / f"mission_{mission:04d}.mcap"
 
 
 def simulate_mission(mission: int, cfg: Config):
@@ -28,11 +25,7 @@ def simulate(cfg: Config, out_dir: str | Path, workers: int | None = None) -> di
     ``out_dir/mission_NNNN.mcap`` atomically, remove stale mission files, and return
     summary metrics."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    wanted = {mission_path(out_dir, m).name for m in range(cfg.mission.n_missions)}
-    for stale in out_dir.glob("mission_*.mcap"):
-        if stale.name not in wanted:
-            stale.unlink()
+    remove_stale_missions(out_dir, cfg.mission.n_missions)
     summaries = []
     for mission, (data, summary) in enumerate(imap_ordered(partial(simulate_mission, cfg=cfg),
                                                            range(cfg.mission.n_missions), workers, desc="simulate")):

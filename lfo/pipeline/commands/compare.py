@@ -33,38 +33,41 @@ def _csv(header, rows) -> str:
 
 def write_index(out: Path) -> None:
     from ...io.atomic import write_text
+    from ...io.files import read_text
     lines = ["# Ablation studies", "", "Made by `lfo sweep sweeps/<study>.yaml` (re-gathered by `lfo compare`); "
              "each folder holds the table (markdown, CSV), the plot, the sweep definition and every point's "
              "overrides.", ""]
-    for d in sorted(p.parent for p in out.glob("*/table.md")):
-        question = d.joinpath("table.md").read_text().splitlines()[2]
-        lines.append(f"* [{d.name}]({d.name}/table.md): {question}")
-    write_text(out / "README.md", "\n".join(lines) + "\n")
+    for d in sorted(p.parent for p in out.glob(f"*/{catalog.STUDY_TABLE}")):
+        question = read_text(catalog.study_files(d).table).splitlines()[2]
+        lines.append(f"* [{d.name}]({d.name}/{catalog.STUDY_TABLE}): {question}")
+    write_text(out / catalog.STUDY_INDEX, "\n".join(lines) + "\n")
 
 
 def run(args) -> int:
     from ...evaluation import plots
     from .. import sweeps as sw
     from ...io.atomic import write_text
+    from ...io.files import read_text
     from ..tracking import log_sweep_point
     sweeps = [sw.load(path, args.params) for path in args.sweeps]
     if args.exp_json:
-        exp_show = json.loads(Path(args.exp_json).read_text())
+        exp_show = json.loads(read_text(args.exp_json))
     else:
         exp_show = json.loads(sw.dvc("exp", "show", "--json", "--all-commits"))
     out = Path(args.out)
     for s in sweeps:
         rows = sw.gather(s, exp_show)
         folder = out / s.study
-        write_text(folder / "table.md", sw.markdown(s, rows))
-        write_text(folder / "table.csv", _csv(*sw.csv_rows(s, rows)))
-        write_text(folder / "points.csv", _csv(*sw.points_rows(s, rows)))
-        write_text(folder / "sweep.yaml", Path(s.path).read_text())
-        plots.ablation(folder / "plot.png", s, rows)
+        files = catalog.study_files(folder)
+        write_text(files.table, sw.markdown(s, rows))
+        write_text(files.csv, _csv(*sw.csv_rows(s, rows)))
+        write_text(files.points, _csv(*sw.points_rows(s, rows)))
+        write_text(files.sweep, read_text(s.path))
+        plots.ablation(files.plot, s, rows)
         logged = sum(log_sweep_point(s.study, r.experiment, r.rev, r.params,
                                      {metric_name(k): v for k, v in sw.row_numbers(s, r).items() if v is not None})
                      for r in rows)
-        print(f"lfo compare: {s.study}: {len(rows)} points -> {folder}/table.md"
+        print(f"lfo compare: {s.study}: {len(rows)} points -> {files.table}"
               f" ({logged} new MLflow sweep runs)", file=sys.stderr)
         print(sw.markdown_table(s, rows))
     write_index(out)

@@ -13,10 +13,19 @@ from ...errors import LfoError
 from ...io import catalog
 from ..command import Command
 
-VARIANTS = ("gt", "imm", "imm_smoothed")
+VARIANTS = catalog.VARIANTS
 PRETTY = {"expert": "F", "phi_gt": "Phi_GT", "phi_imm": "Phi_IMM", "phi_imm_smoothed": "Phi_IMM-smoothed",
           "phi_rand": "Phi_RAND"}
-FILES = ("label/metrics.json", *(f"train/{v}.json" for v in VARIANTS), "evaluate/metrics.json")
+
+
+def _in_reports(path) -> str:
+    return Path(path).relative_to(catalog.REPORTS).as_posix()
+
+
+#: the metrics files the table reads, relative to the reports folder
+LABEL, EVALUATE = _in_reports(catalog.LABEL_METRICS), _in_reports(catalog.evaluate_files().metrics)
+TRAIN = {v: _in_reports(catalog.train_report(v)) for v in VARIANTS}
+FILES = (LABEL, *TRAIN.values(), EVALUATE)
 
 
 def resolve(name: str) -> str:
@@ -34,16 +43,17 @@ def resolve(name: str) -> str:
     raise LfoError(f"{name!r} is neither a DVC experiment (`dvc exp list --all-commits`) nor a git revision")
 
 
-def read_reports(rev: str | None, reports: str = "reports") -> dict[str, dict]:
+def read_reports(rev: str | None, reports: str = catalog.REPORTS) -> dict[str, dict]:
     """The metrics files of the workspace (``rev`` None) or of a commit; a missing file
     reads as {} (its rows print as -)."""
+    from ...io.files import read_text
     out = {}
     for f in FILES:
         try:
             if rev is None:
-                text = (Path(reports) / f).read_text()
+                text = read_text(Path(reports) / f)
             else:
-                got = subprocess.run(["git", "show", f"{rev}:reports/{f}"], capture_output=True, text=True)
+                got = subprocess.run(["git", "show", f"{rev}:{catalog.REPORTS}/{f}"], capture_output=True, text=True)
                 if got.returncode != 0:
                     raise OSError(got.stderr)
                 text = got.stdout
@@ -85,8 +95,8 @@ def rows(m: dict[str, dict]) -> list[tuple[str, str]]:
     pooled / class-balanced, mission performance = thwarted / (thwarted + breached) with
     its Wilson and mission-bootstrap intervals, and each policy's paired difference
     from F."""
-    label, ev = m["label/metrics.json"], m["evaluate/metrics.json"]
-    train = {v: m[f"train/{v}.json"] for v in VARIANTS}
+    label, ev = m[LABEL], m[EVALUATE]
+    train = {v: m[TRAIN[v]] for v in VARIANTS}
     pol, vs = ev.get("policies", {}), ev.get("vs_expert", {})
     out = [(f"inference accuracy, {name} (pooled / balanced)",
             _pair(_get(label, k, "accuracy"), _get(label, k, "balanced_accuracy"))) for k, name in METHODS]

@@ -48,7 +48,9 @@ def uncommitted(paths) -> list[str]:
 
 def stage_names() -> set[str]:
     import yaml
-    return set((yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {}))
+
+    from ...io.files import read_text
+    return set((yaml.safe_load(read_text(catalog.DVC_YAML)) or {}).get("stages", {}))
 
 
 def run(args) -> int:
@@ -72,7 +74,7 @@ def run(args) -> int:
     baseline = git_commit(Path.cwd())  # the experiments hang off this commit, even if HEAD moves
     if baseline == "unknown":
         raise LfoError("lfo sweep needs a git repository with a commit: DVC experiments hang off one")
-    dirty = uncommitted(("params.yaml", "dvc.yaml", *args.sweeps))
+    dirty = uncommitted((catalog.PARAMS, catalog.DVC_YAML, *args.sweeps))
     if dirty:
         raise LfoError(f"{', '.join(dirty)} differ from the commit: a queued experiment would silently include "
                        "the change (e.g. a plain `dvc exp run -S` or `dvc exp apply` leaves its override in "
