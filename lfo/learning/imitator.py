@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from ..world.controllers import CONTROLLERS, N_CONTROLLERS
-from ..io.policy_file import PolicyFileError, read_policy, write_policy  # noqa: F401  (PolicyFileError: lfo's)
+from ..io.policy_file import PolicyFileError, read_policy, write_policy  # noqa: F401  (PolicyFileError: what MLPPolicy raises)
 from .serving import mlp_logits
 
 

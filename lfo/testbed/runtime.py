@@ -36,7 +36,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from ..io.recording import EXPERIMENT, POLICY, RUN_META, read_experiment, save_recording  # noqa: F401
+from ..io.recording import EXPERIMENT, POLICY, read_experiment, save_recording
 from ..world import intruders as intr
 from ..world.controllers import N_CONTROLLERS, Library
 from ..world.expert import expert_policy
