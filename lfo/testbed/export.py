@@ -3,11 +3,11 @@ it in the installed rps, import its recording as an episode MCAP.
 
 * :func:`export` writes ``OUT/``: ``main.py`` (rps's API only), ``experiment.json``
   (the params, the mission, where the policy came from), ``policy.npz`` (a learned
-  policy's file, copied as it is: docs/data.md) and ``lfo_runtime/``, the parts of lfo it runs, generated from
-  lfo's own source files at export time (:data:`RUNTIME`): modules copied as they
-  are, or with named top-level definitions left out (config without its YAML reader,
-  imitator without torch) or swapped (robotarium's quadprog solve replaced by
-  :func:`lfo.testbed.qp.barrier_filter_cvxopt`).  It imports numpy, (cvxopt) and rps
+  policy's file, copied as it is: docs/data.md) and ``lfo_runtime/``, the parts of
+  lfo it runs, generated from lfo's own source files at export time (:data:`RUNTIME`):
+  modules copied as they are, or with named top-level definitions left out (config
+  without its YAML reader, imitator without torch) or swapped (robotarium's quadprog
+  solve replaced by :func:`lfo.testbed.qp.barrier_filter_cvxopt`).  It imports numpy, (cvxopt) and rps
   only.  Before writing, the experiment is dry-run on lfo's own robot model
   (:class:`lfo.testbed.runtime.ModelRobotarium`): an ``--episodes`` that does not
   end within ``testbed.time_limit_s`` is refused.
