@@ -14,12 +14,14 @@ stages:
       - lfo/errors.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/episodes.py
+      - lfo/io/files.py
       - lfo/io/messages.py
       - lfo/io/reports.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/simulate.py
       - lfo/pipeline/tracking.py
@@ -67,15 +69,17 @@ stages:
       - lfo/errors.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/extraction.py
+      - lfo/io/files.py
       - lfo/io/messages.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/extract.py
       - lfo/pipeline/tracking.py
@@ -88,7 +92,6 @@ stages:
       - lfo/world/controllers/leader_follower.py
       - lfo/world/controllers/star.py
       - lfo/world/controllers/wedge.py
-      - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py
@@ -131,12 +134,15 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/label.py
       - lfo/pipeline/tracking.py
@@ -195,12 +201,15 @@ stages:
       - lfo/inference/validation.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/validate.py
       - lfo/pipeline/tracking.py
@@ -259,6 +268,10 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -268,7 +281,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
@@ -320,6 +333,10 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -329,7 +346,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
@@ -382,6 +399,10 @@ stages:
       - lfo/inference/safety.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -391,7 +412,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/train.py
       - lfo/pipeline/tracking.py
@@ -452,8 +473,12 @@ stages:
       - lfo/evaluation/plots.py
       - lfo/io/__init__.py
       - lfo/io/atomic.py
+      - lfo/io/catalog.py
       - lfo/io/episodes.py
+      - lfo/io/figures.py
+      - lfo/io/files.py
       - lfo/io/messages.py
+      - lfo/io/policy_file.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -462,7 +487,7 @@ stages:
       - lfo/learning/serving.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
-      - lfo/pipeline/cli.py
+      - lfo/pipeline/command.py
       - lfo/pipeline/commands/__init__.py
       - lfo/pipeline/commands/evaluate.py
       - lfo/pipeline/tracking.py
@@ -475,7 +500,6 @@ stages:
       - lfo/world/controllers/leader_follower.py
       - lfo/world/controllers/star.py
       - lfo/world/controllers/wedge.py
-      - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
       - lfo/world/mission.py

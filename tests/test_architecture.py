@@ -133,3 +133,9 @@ def test_every_cited_file_exists(folder):
                 missing[str(p.relative_to(ROOT))] = bad
     assert missing == {}
     assert cited_but_missing("see docs/nowhere.md and ../shared/DESIGN.md") == ["DESIGN.md", "docs/nowhere.md"]
+
+
+def test_the_catalogs_variants_are_the_learned_policies():
+    from lfo.io import catalog
+    from lfo.world.policies import learned
+    assert tuple(e.variant for e in learned()) == catalog.VARIANTS

@@ -24,6 +24,7 @@ from ..config import Config, replace
 from ..world import policies
 from ..world.controllers import names
 from ..learning.imitator import MLPPolicy, PolicyFileError, layout_from_config
+from ..io.policy_file import read_policy_bytes
 from ..world.intruders import BREACHED, THWARTED
 from ..io.atomic import write_bytes
 from ..io.episodes import encode_mission
@@ -31,7 +32,7 @@ from .metrics import accuracy_report, mission_performance, versus_expert
 from ..world.mission import EVALUATION, run_mission, summarize
 from ..parallel import imap_ordered
 from ..world.policies import fit_switch_rate, switching_intervals
-from ..world.demonstrations import mission_path
+from ..io.catalog import mission_path
 
 #: what evaluate runs: F, every learned policy and Phi_RAND (the registry's, in its order)
 EVALUATED = ("expert", "learned", "random")
@@ -105,12 +106,7 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
              workers: int | None = None, keep: tuple[str, int] | None = None) -> tuple[dict[str, Any], Any]:
     """Run every policy on every evaluation mission; return (metrics, kept record).
     ``model_paths``: variant (gt, imm, imm_smoothed) -> policy file."""
-    models = {}
-    for v, p in model_paths.items():
-        try:
-            models[v] = (str(p), Path(p).read_bytes())
-        except OSError as exc:
-            raise PolicyFileError(f"{p}: cannot read policy: {exc}") from exc
+    models = {v: (str(p), read_policy_bytes(p)) for v, p in model_paths.items()}
     for v, (p, data) in models.items():  # fail here, naming the file, not in a worker
         MLPPolicy(p, layout_from_config(cfg), data=data)
     missing = sorted({e.variant for e in policies.learned()} - set(models))

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..io.atomic import atomic_path  # noqa: E402
+from ..io.figures import save_animation, save_png  # noqa: E402
 from ..world.controllers import labels as controller_labels  # noqa: E402
 from ..world.policies import registry  # noqa: E402
 
@@ -25,8 +25,7 @@ def short_label(label: str) -> str:
 
 
 def _save(fig, path: str | Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight", metadata={"Software": None})
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -188,8 +187,7 @@ def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: flo
         return robots, heads, dots, text
 
     anim = FuncAnimation(fig, draw, frames=list(frames), blit=False)
-    with atomic_path(path) as tmp:
-        anim.save(str(tmp), writer=PillowWriter(fps=int(round(1 / (dt * every)))))
+    save_animation(anim, path, PillowWriter(fps=int(round(1 / (dt * every)))))
     plt.close(fig)
 
 

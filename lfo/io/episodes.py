@@ -50,6 +50,7 @@ from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
 from ..world.mission import DEMONSTRATION, EVALUATION, IMM_VALIDATION, MissionRecord
 from . import messages as msg
 from .atomic import write_bytes
+from .catalog import MISSION_GLOB, mission_path
 
 FRAME = "arena"
 METADATA = "lfo"
@@ -142,6 +143,17 @@ def params_json(cfg: Config) -> str:
     return json.dumps(cfg.sections(SIMULATION), sort_keys=True)
 
 
+def remove_stale_missions(folder: str | Path, n_missions: int) -> None:
+    """Make ``folder`` (a folder of missions) if need be and remove its mission files
+    beyond the first ``n_missions`` (left by a run with more)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    wanted = {mission_path(folder, m).name for m in range(n_missions)}
+    for stale in folder.glob(MISSION_GLOB):
+        if stale.name not in wanted:
+            stale.unlink()
+
+
 def write_mission(path: str | Path, rec: MissionRecord, cfg: Config, policy: str = "expert",
                   scene_every: int = 3, label=None, origin: dict[str, str] | None = None) -> None:
     """Write one mission atomically (see :func:`encode_mission`)."""
@@ -150,6 +162,15 @@ def write_mission(path: str | Path, rec: MissionRecord, cfg: Config, policy: str
 
 #: name of the optional metadata record saying where a mission was recorded (e.g. the Robotarium)
 ORIGIN = "lfo_origin"
+
+
+def read_origin(path: str | Path) -> dict[str, str]:
+    """The :data:`ORIGIN` metadata record of an episode MCAP ({} for lfo's own runs)."""
+    with open(path, "rb") as fh:
+        for m in make_reader(fh).iter_metadata():
+            if m.name == ORIGIN:
+                return dict(m.metadata)
+    return {}
 
 
 def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scene_every: int = 3,

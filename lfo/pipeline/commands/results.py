@@ -10,12 +10,23 @@ import subprocess
 from pathlib import Path
 
 from ...errors import LfoError
+from ...io import catalog
 from ...world import policies
+from ..command import Command
 
-VARIANTS = tuple(e.variant for e in policies.learned())
+VARIANTS = catalog.VARIANTS
 #: the policies of the evaluate stage, name -> label (the registry's, in its order)
 PRETTY = {e.name: e.label for e in policies.of_kind("expert", "learned", "random")}
-FILES = ("label/metrics.json", *(f"train/{v}.json" for v in VARIANTS), "evaluate/metrics.json")
+
+
+def _in_reports(path) -> str:
+    return Path(path).relative_to(catalog.REPORTS).as_posix()
+
+
+#: the metrics files the table reads, relative to the reports folder
+LABEL, EVALUATE = _in_reports(catalog.LABEL_METRICS), _in_reports(catalog.evaluate_files().metrics)
+TRAIN = {v: _in_reports(catalog.train_report(v)) for v in VARIANTS}
+FILES = (LABEL, *TRAIN.values(), EVALUATE)
 
 
 def resolve(name: str) -> str:
@@ -33,16 +44,17 @@ def resolve(name: str) -> str:
     raise LfoError(f"{name!r} is neither a DVC experiment (`dvc exp list --all-commits`) nor a git revision")
 
 
-def read_reports(rev: str | None, reports: str = "reports") -> dict[str, dict]:
+def read_reports(rev: str | None, reports: str = catalog.REPORTS) -> dict[str, dict]:
     """The metrics files of the workspace (``rev`` None) or of a commit; a missing file
     reads as {} (its rows print as -)."""
+    from ...io.files import read_text
     out = {}
     for f in FILES:
         try:
             if rev is None:
-                text = (Path(reports) / f).read_text()
+                text = read_text(Path(reports) / f)
             else:
-                got = subprocess.run(["git", "show", f"{rev}:reports/{f}"], capture_output=True, text=True)
+                got = subprocess.run(["git", "show", f"{rev}:{catalog.REPORTS}/{f}"], capture_output=True, text=True)
                 if got.returncode != 0:
                     raise OSError(got.stderr)
                 text = got.stdout
@@ -84,8 +96,8 @@ def rows(m: dict[str, dict]) -> list[tuple[str, str]]:
     pooled / class-balanced, mission performance = thwarted / (thwarted + breached) with
     its Wilson and mission-bootstrap intervals, and each policy's paired difference
     from F."""
-    label, ev = m["label/metrics.json"], m["evaluate/metrics.json"]
-    train = {v: m[f"train/{v}.json"] for v in VARIANTS}
+    label, ev = m[LABEL], m[EVALUATE]
+    train = {v: m[TRAIN[v]] for v in VARIANTS}
     pol, vs = ev.get("policies", {}), ev.get("vs_expert", {})
     out = [(f"inference accuracy, {name} (pooled / balanced)",
             _pair(_get(label, k, "accuracy"), _get(label, k, "balanced_accuracy"))) for k, name in METHODS]
@@ -140,3 +152,15 @@ def run(args) -> int:
             raise LfoError(f"{where}: no report of {', '.join(FILES)} could be read (run dvc repro first?)")
     print(table(columns, args.md))
     return 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("experiments", nargs="*", metavar="EXPERIMENT",
+                   help="DVC experiment names or git revisions (none: the workspace's reports/)")
+    p.add_argument("--reports", default=catalog.REPORTS, help="the workspace's reports folder")
+    p.add_argument("--md", action="store_true", help="a Markdown table")
+
+
+COMMAND = Command("results", "the README's headline table, for the workspace or experiments side by side",
+                  add_arguments, run)
+main = COMMAND.main

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 
 from ...errors import LfoError
+from ...io import catalog
+from ..command import Command
 from ..sweeps import DVC, dvc
 
 
@@ -46,7 +48,9 @@ def uncommitted(paths) -> list[str]:
 
 def stage_names() -> set[str]:
     import yaml
-    return set((yaml.safe_load(Path("dvc.yaml").read_text()) or {}).get("stages", {}))
+
+    from ...io.files import read_text
+    return set((yaml.safe_load(read_text(catalog.DVC_YAML)) or {}).get("stages", {}))
 
 
 def run(args) -> int:
@@ -70,7 +74,7 @@ def run(args) -> int:
     baseline = git_commit(Path.cwd())  # the experiments hang off this commit, even if HEAD moves
     if baseline == "unknown":
         raise LfoError("lfo sweep needs a git repository with a commit: DVC experiments hang off one")
-    dirty = uncommitted(("params.yaml", "dvc.yaml", *args.sweeps))
+    dirty = uncommitted((catalog.PARAMS, catalog.DVC_YAML, *args.sweeps))
     if dirty:
         raise LfoError(f"{', '.join(dirty)} differ from the commit: a queued experiment would silently include "
                        "the change (e.g. a plain `dvc exp run -S` or `dvc exp apply` leaves its override in "
@@ -109,3 +113,19 @@ def run(args) -> int:
     if args.no_compare:
         return 0
     return compare.run(args)
+
+
+def add_arguments(p) -> None:
+    import argparse
+    p.add_argument("sweeps", nargs="+", help="sweep definitions (sweeps/*.yaml)")
+    p.add_argument("--jobs", type=int, default=1, help="experiments run at once (dvc queue start -j)")
+    p.add_argument("--queue-only", action="store_true", help="only queue; run with `dvc queue start`")
+    p.add_argument("--no-compare", action="store_true", help="do not gather the tables afterwards")
+    p.add_argument("--poll", type=float, default=5.0, help="s between two looks at the queue")
+    p.add_argument("--out", default=catalog.ABLATIONS, help="folder of the study tables")
+    p.add_argument("--exp-json", default=None, help=argparse.SUPPRESS)
+
+
+COMMAND = Command("sweep", "ablations: queue and run one DVC experiment per sweep point, then compare", add_arguments,
+                  run)
+main = COMMAND.main
