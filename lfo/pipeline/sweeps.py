@@ -142,14 +142,18 @@ def _label(overrides: Mapping[str, Any]) -> str:
     return ", ".join(f"{k.split('.')[-1]}={_format(v)}" for k, v in overrides.items())
 
 
-def load(path: str | Path, params_path: str | Path = catalog.PARAMS) -> Sweep:
-    path = Path(path)
+def _read_yaml(path: str | Path, what: str):
     try:
-        raw = config.read_yaml(read_text(path), str(path))
+        return config.read_yaml(read_text(path), str(path))
     except OSError as exc:
-        raise SweepError(f"{path}: cannot read the sweep: {exc}") from exc
+        raise SweepError(f"{path}: cannot read {what}: {exc}") from exc
     except config.ConfigError as exc:
         raise SweepError(str(exc)) from exc
+
+
+def load(path: str | Path, params_path: str | Path = catalog.PARAMS) -> Sweep:
+    path = Path(path)
+    raw = _read_yaml(path, "the sweep")
     if not isinstance(raw, dict):
         raise SweepError(f"{path}: a sweep is a mapping with keys {sorted(_TOP)}")
     unknown = set(raw) - _TOP
@@ -179,12 +183,7 @@ def load(path: str | Path, params_path: str | Path = catalog.PARAMS) -> Sweep:
                 raise SweepError(f"{path}: points[{i}] must be {{label: ..., set: {{key: value}}}}")
             own.append(dict(pt.get("set") or {}))
             labels.append(str(pt.get("label") or _label(own[-1])))
-    try:
-        params = config.read_yaml(read_text(params_path), str(params_path))
-    except OSError as exc:
-        raise SweepError(f"{params_path}: cannot read parameter file: {exc}") from exc
-    except config.ConfigError as exc:
-        raise SweepError(str(exc)) from exc
+    params = _read_yaml(params_path, "parameter file")
     every = list(dict.fromkeys([*base, *(k for o in own for k in o)]))
     points = []
     for i, (o, label) in enumerate(zip(own, labels)):
