@@ -542,7 +542,8 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
         else:  # pragma: no cover - a new field type needs a branch here
             raise TypeError(f"unsupported config field type {hint!r}")
     obj = cls(**kwargs)
-    obj._check(chk)
+    if hasattr(obj, "_check"):  # a controller's Params may have no checks of its own
+        obj._check(chk)
     return obj
 
 

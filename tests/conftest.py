@@ -25,12 +25,6 @@ def tiny_cfg(cfg):
     return config.replace(cfg, **{"mission.episodes_per_mission": 2, "mission.n_missions": 3})
 
 
-@pytest.fixture(scope="session", params=[5, 8], ids=lambda n: f"N{n}")
-def team_cfg(request, cfg):
-    """The default team and a team of 8 (radii grown by config.for_team)."""
-    return config.for_team(cfg, request.param)
-
-
 #: the sixth controller the tests add through one module plus params (tests/rendezvous.py)
 SIXTH = {"library": ["cyclic_pursuit", "leader_follower", "circle", "wedge", "star", "tests.rendezvous"],
          "rendezvous": {"gain": 0.5, "r_meet": 0.45}}
@@ -46,10 +40,3 @@ def with_sixth(cfg):
 @pytest.fixture(scope="session")
 def six_cfg(cfg):
     return with_sixth(cfg)
-
-
-@pytest.fixture(scope="session", params=[(5, 5), (5, 6), (8, 5), (8, 6)], ids=lambda x: f"N{x[0]}-L{x[1]}")
-def library_cfg(request, cfg):
-    """Teams of 5 and 8 with the default library and with the sixth controller."""
-    n, size = request.param
-    return config.for_team(cfg if size == 5 else with_sixth(cfg), n)

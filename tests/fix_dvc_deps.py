@@ -31,10 +31,9 @@ def main() -> int:
                 block.append(lines[i])
                 i += 1
             script = stages[stage]["cmd"].split()[1]
-            module = t.stage_module(script)
             out.append(f"      - {script}\n")
-            out += [b for b in block if not re.match(r"^      - (lfo/|stages/).*\.py\n$", b)]
-            out += [f"      - {p}\n" for p in sorted(str(p) for p in t._closure([module]))]
+            out += [b for b in block if not re.match(r"^      - .*\.py\n$", b)]
+            out += [f"      - {p}\n" for p in sorted(str(p) for p in t.needed_code(script) - {Path(script)})]
     (ROOT / "dvc.yaml").write_text("".join(out))
     return 0
 

@@ -1,4 +1,4 @@
-"""The package's shape (docs/design.md: code map): no import cycles, no two modules of the
+"""The package's shape (docs/architecture.md): no import cycles, no two modules of the
 same name, the policy and controller names listed only by their registries, every file a
 docstring cites exists.  Each check is planted-violation tested, so it can fail."""
 import ast

@@ -1,9 +1,31 @@
 import numpy as np
 import pytest
 
-from lfo.world.controllers import N_CONTROLLERS, Library
+from lfo import config
+from lfo.config import DEFAULT_LIBRARY
+from lfo.world.controllers import Library, names
 from lfo.world.mission import World, initial_poses
 from lfo.world.robot import projected_points
+
+
+from .conftest import ROOT, with_sixth
+
+
+def _library_cases():
+    """(config, controller index) for every controller of the project's library (params.yaml's
+    controllers.library: the built-ins, and any the project adds) and of the library with the
+    sixth controller of tests/rendezvous.py, for teams of 5 and 8."""
+    base, cases = config.load(ROOT / "params.yaml"), []
+    for n in (5, 8):
+        for sixth in (False, True):
+            cfg = config.for_team(with_sixth(base) if sixth else base, n)
+            for j, name in enumerate(names(cfg)):
+                if not sixth or name not in set(DEFAULT_LIBRARY) | set(names(base)):
+                    cases.append(pytest.param(cfg, j, id=f"N{n}-{name}"))
+    return cases
+
+
+CASES = _library_cases()
 
 
 def _fd_jacobian(fn, p, eps=1e-6):
@@ -17,13 +39,10 @@ def _fd_jacobian(fn, p, eps=1e-6):
     return J
 
 
-@pytest.mark.parametrize("j", range(N_CONTROLLERS + 1))
-def test_jacobian_matches_central_differences(library_cfg, j):
-    """Every controller of the library (the sixth one too): analytic Jacobian == central differences."""
-    cfg = library_cfg
+@pytest.mark.parametrize("cfg, j", CASES)
+def test_jacobian_matches_central_differences(cfg, j):
+    """Every controller of the library (an added one too): analytic Jacobian == central differences."""
     lib = Library.from_config(cfg)
-    if j >= len(lib):
-        pytest.skip("the default library has five controllers")
     rng = np.random.default_rng(j)
     for _ in range(5):
         p = rng.uniform(-0.8, 0.8, (cfg.team.n_robots, 2))
@@ -101,17 +120,12 @@ def _start(cfg, lib, j, rng):
             return pose
 
 
-@pytest.mark.parametrize("j", range(N_CONTROLLERS + 1))
-def test_each_controller_converges_from_random_starts(library_cfg, j):
+@pytest.mark.parametrize("cfg, j", CASES)
+def test_each_controller_converges_from_random_starts(cfg, j):
     """Full simulator (unicycles, wheel limits, barriers), no intruders; 5 and 8 robots; every
-    controller of the library (the sixth one too) reaches its formation and its goal."""
-    cfg = library_cfg
+    controller of the library (an added one too) reaches its formation and its goal."""
     world = World(cfg)
     lib = world.library
-    if j >= len(lib):
-        pytest.skip("the default library has five controllers")
-    if len(lib) > N_CONTROLLERS and j < N_CONTROLLERS:
-        pytest.skip("the five built-ins are tested with the default library")
     c = lib.controllers[j]
     no_intruders = np.zeros((0, 2))
     steps = int(CONVERGE_S / cfg.robot.dt)
@@ -142,10 +156,12 @@ def test_each_controller_converges_from_random_starts(library_cfg, j):
     assert len(failures) <= allowed, f"{c.name}, {cfg.team.n_robots} robots: " + "; ".join(failures)
 
 
-def test_bank_equals_each_controller(library_cfg):
-    lib = Library.from_config(library_cfg)
+@pytest.mark.parametrize("cfg", sorted({id(c.values[0]): c.values[0] for c in CASES}.values(), key=names),
+                         ids=lambda c: f"N{c.team.n_robots}-{len(names(c))}")
+def test_bank_equals_each_controller(cfg):
+    lib = Library.from_config(cfg)
     rng = np.random.default_rng(3)
-    p = rng.uniform(-1, 1, (7, len(lib), library_cfg.team.n_robots, 2))
+    p = rng.uniform(-1, 1, (7, len(lib), cfg.team.n_robots, 2))
     e = rng.uniform(-1.2, 1.2, (7, 3, 2))
     u, J = lib.bank(p, e)
     for j in range(len(lib)):

@@ -84,13 +84,28 @@ def _stages():
     return yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
 
 
+def library_modules() -> set[Path]:
+    """The project's own controller modules that params.yaml's controllers.library names
+    (docs/controllers.md): every stage loads the params, which imports them."""
+    from lfo.world.controllers import BUILTIN
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    entries = params.get("controllers", {}).get("library", [])
+    return {Path(*e.split(".")).with_suffix(".py") for e in entries
+            if e not in BUILTIN and (ROOT / Path(*e.split(".")).with_suffix(".py")).is_file()}
+
+
+def needed_code(script: str) -> set[Path]:
+    """A stage's code deps: its script, its command's import closure, the library's own modules."""
+    return {Path(script)} | _closure([stage_module(script)]) | library_modules()
+
+
 @pytest.mark.parametrize("stage", sorted(_stages()))
 def test_code_deps_are_the_import_closure(stage):
     spec = _stages()[stage]
     script = spec["cmd"].split()[1]
     module = stage_module(script)
     assert module in _command_modules().values(), f"{script}: {module} is not an lfo command (lfo/pipeline/cli.py)"
-    needed = {Path(script)} | _closure([module])
+    needed = needed_code(script)
     deps = {Path(d) for d in spec["deps"] if str(d).endswith(".py")}
     missing, extra = sorted(map(str, needed - deps)), sorted(map(str, deps - needed))
     assert not missing, (f"dvc.yaml stage {stage}: deps miss {missing} (imported by its command; "

@@ -12,7 +12,7 @@ import pytest
 
 from lfo import config
 from lfo.io.foxglove import episode_layout
-from lfo.world.controllers import CONTROLLERS, Library, LibraryError, names
+from lfo.world.controllers import CONTROLLERS, Library, names
 
 from .conftest import ROOT, SIXTH, with_sixth
 from .test_pipeline_e2e import _run, copy_repository
@@ -48,10 +48,13 @@ def test_a_bad_library_is_refused_naming_the_key(cfg, change, message):
 
 
 def test_the_expert_needs_its_five_controllers(cfg):
+    """A library without one of F's controllers is refused in one line (an LfoError, which
+    every command reports as one line) when F is built."""
+    from lfo.errors import LfoError
     from lfo.world.expert import Expert
     d = cfg.to_dict()
     d["controllers"]["library"] = ["cyclic_pursuit", "leader_follower", "circle", "wedge"]
-    with pytest.raises(LibraryError, match="lacks 'star'"):
+    with pytest.raises(LfoError, match="lacks 'star', which the expert F runs"):
         Expert(config.from_dict(d))
 
 
@@ -69,6 +72,9 @@ def test_six_controllers_through_the_pipeline(tmp_path):
     from lfo.learning.imitator import MLPPolicy, layout_from_config
 
     env = copy_repository(tmp_path, {"controllers": SIXTH})
+    _run(["python", "tests/fix_dvc_deps.py"], tmp_path, env)  # the library's own module becomes a code dep
+    assert all("tests/rendezvous.py" in [d for d in s["deps"]] for s in
+               __import__("yaml").safe_load((tmp_path / "dvc.yaml").read_text())["stages"].values())
     out = _run(["dvc", "repro", "evaluate"], tmp_path, env)
     assert "Running stage 'evaluate'" in out
     cfg = config.load(tmp_path / "params.yaml")
@@ -96,3 +102,59 @@ def test_six_controllers_through_the_pipeline(tmp_path):
     rep = json.loads(check.read_text())
     assert "held_rendezvous" in rep["policies"] and set(rep["policies"]["expert"]["controller_share"]) == set(LIBRARY)
     assert "every policy run (F, Phi_RAND, the 6 held controllers)" in rep["verdict"]["checks"]
+    # editing the controller's module makes DVC re-run the pipeline
+    with open(tmp_path / "tests/rendezvous.py", "a") as f:
+        f.write("# edited\n")
+    assert "simulate" in _run(["dvc", "status"], tmp_path, env)
+
+
+def test_an_export_refuses_an_added_controller(six_cfg, tmp_path):
+    from lfo.testbed.export import TestbedError, export
+    with pytest.raises(TestbedError, match="'tests.rendezvous': not a built-in controller"):
+        export(six_cfg, "expert", tmp_path / "x", episodes=1, progress=False)
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_scenario_checks_share_is_over_the_controllers_f_runs():
+    """F never runs an added controller: its zero share does not fail the check."""
+    from lfo.evaluation.scenario import verdict
+    share = {c: 0.2 for c in CONTROLLERS} | {"rendezvous": 0.0}
+    rep = {"missions": 20, "policies": {"expert": {"mission_performance": 0.9, "controller_share": share,
+                                                   "collisions": 0, "arena_exits": 0, "qp_infeasible": 0,
+                                                   "episodes": 400}}}
+    checks = verdict(rep)["checks"]
+    assert checks["every controller >= 3% of F's time"]
+    rep["policies"]["expert"]["controller_share"]["star"] = 0.01
+    assert not verdict(rep)["checks"]["every controller >= 3% of F's time"]
+
+
+def test_a_formation_with_its_own_field_is_not_stacked(six_cfg):
+    """The bank stacks only formations that keep Formation's field; one that overrides it is
+    evaluated alone, so the IMM models what the team runs."""
+    from lfo.world.controllers.circle import Circle
+
+    class Swirl(Circle):
+        name = "swirl"
+
+        def velocity(self, p, e):
+            u = super().velocity(p, e)
+            return u + 0.1 * np.stack([-p[..., 1], p[..., 0]], -1)
+
+        def jacobian(self, p, e):
+            J = super().jacobian(p, e)
+            n = p.shape[-2]
+            for i in range(n):
+                J[..., i, 0, i, 1] -= 0.1
+                J[..., i, 1, i, 0] += 0.1
+            return J
+
+    base = Library.from_config(six_cfg)
+    lib = Library(base.controllers + (Swirl(six_cfg),), six_cfg.controllers.si_speed_max)
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-1, 1, (3, len(lib), 5, 2))
+    e = rng.uniform(-1.2, 1.2, (3, 3, 2))
+    u, J = lib.bank(p, e)
+    for j in range(len(lib)):
+        uj, Jj = lib.saturated_with_jacobian(j, p[:, j], e)
+        np.testing.assert_allclose(u[:, j], uj, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(J[:, j], Jj, rtol=0, atol=1e-12)

@@ -124,24 +124,6 @@ def learning_curve(path: str | Path, history: Mapping[str, Sequence[float]], tit
     _save(fig, path)
 
 
-def accuracy_bars(path: str | Path, values: Mapping[str, float], title: str, ylabel: str = "accuracy",
-                  intervals: Mapping[str, Sequence[float]] | None = None) -> None:
-    """Paper figs. 7 and 9: one bar per variant / policy (with 95% intervals if given)."""
-    names = list(values)
-    fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    vals = [values[n] for n in names]
-    yerr = None
-    if intervals is not None:
-        yerr = np.array([[values[n] - intervals[n][0], intervals[n][1] - values[n]] for n in names]).T
-    ax.bar(names, vals, yerr=yerr, capsize=6, color=["tab:gray", "tab:green", "tab:blue", "tab:red"][:len(names)])
-    for i, v in enumerate(vals):
-        ax.text(i, v + 0.01, f"{v:.3f}", ha="center", va="bottom", fontsize=9)
-    ax.set_ylim(0, 1.1)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    _save(fig, path)
-
-
 def episode_animation(path: str | Path, rec, cfg, policy_name: str, seconds: float, every: int) -> None:
     """A GIF of one evaluation episode: regions, walls, robots (heading ticks),
     intruders coloured by mode with their capture discs, and, as in the paper's fig. 5,

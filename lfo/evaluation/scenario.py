@@ -59,7 +59,7 @@ class Criteria(NamedTuple):
     held_gap: float = 0.10  # F beats every held controller by at least this, paired interval > 0
     random_gap: float = 0.20  # Phi_RAND at least this below F, paired interval > 0
     random_gap_floor: float = 0.15  # ... "at the very least" (reported as the weaker pass)
-    min_share: float = 0.03  # every controller at least this share of F's time
+    min_share: float = 0.03  # every controller F runs at least this share of F's time
     min_episodes: int = 400  # episodes per policy for the numbers to be evidence
     min_missions: int = 10  # missions behind a paired interval for it to count (1 gives zero width)
 
@@ -136,8 +136,10 @@ def verdict(rep: dict[str, Any], crit: Criteria = CRITERIA) -> dict[str, Any]:
         targets.add(name)
         checks[f"F - {RANDOM} >= {crit.random_gap_floor:.2f} (the very least), interval > 0"] = below_f(
             RANDOM, crit.random_gap_floor)
+    from ..world.expert import RULES  # the controllers F runs (an added one is never F's)
+    runs = {r[3] for r in RULES}
     checks[f"every controller >= {crit.min_share:.0%} of F's time"] = (
-        min(f["controller_share"].values()) >= crit.min_share)
+        min(v for c, v in f["controller_share"].items() if c in runs) >= crit.min_share)
     checks["0 collisions, exits and infeasible QPs, every policy"] = all(
         p["collisions"] == 0 and p["arena_exits"] == 0 and p["qp_infeasible"] == 0 for p in pol.values())
     checks[f">= {crit.min_episodes} episodes per policy"] = all(p["episodes"] >= crit.min_episodes

@@ -53,7 +53,7 @@ def truth_columns(n_robots: int, n_intruders: int) -> list[Column]:
         cols += [Column(f"e_act_{axis}_{m}", pa.float64(), "m",
                         f"the expert's own noisy view of intruder m, {axis} (what F and the goal rules acted on)")
                  for m in range(n_intruders)]
-    cols += [Column("controller", pa.int8(), "", "controller in use (index into CONTROLLERS)"),
+    cols += [Column("controller", pa.int8(), "", "controller in use (index into controllers.library)"),
              Column("expert_choice", pa.int8(), "", "F(x, e_act) in the same state"),
              Column("barrier_intervened", pa.bool_(), "", "the barrier certificate changed the command"),
              Column("qp_infeasible", pa.bool_(), "", "infeasible barrier QP: the team was stopped")]

@@ -1,7 +1,7 @@
 """A trained policy as an MLflow model: raw features in, the controller out.
 
 The logged model is the whole policy :class:`lfo.learning.imitator.MLPPolicy` runs: the
-training split's standardisation, the MLP and the argmax over the 5 controllers, in
+training split's standardisation, the MLP and the argmax over the library's controllers, in
 numpy, so that ``mlflow.pyfunc.load_model(uri).predict(df)`` picks exactly what lfo's
 policy picks for the same feature rows (tested) and needs neither torch nor lfo.
 

@@ -1,8 +1,7 @@
 """The lfo command line: lfo <command> [options].
 
-Each pipeline stage is a command here, and stages/<name>.py runs exactly it; the
-commands live in lfo/pipeline/commands (one module each, parsing its own options);
-this module only picks the command.
+Each pipeline stage is a command here, and stages/<name>.py runs exactly it; each
+command is a module of lfo/pipeline/commands with its own options (lfo <command> --help).
 """
 from __future__ import annotations
 

@@ -54,6 +54,8 @@ def exportable() -> tuple[str, ...]:
 def _variant(policy: str) -> str:
     from ..world.policies import entry
     return entry(policy).variant
+
+
 #: the runtime's modules, by path in the package (the exported tree mirrors it, so their relative
 #: imports hold): top-level names left out (None: copied as it is), or ("keep", names)
 RUNTIME_MODULES: dict[str, Any] = {
@@ -202,6 +204,11 @@ def plan(cfg: Config, policy: str, episodes: int | None, mission: int, purpose: 
          ) -> tuple[Config, tx.Spec]:
     if policy not in exportable():
         raise TestbedError(f"--policy = {policy!r}: unknown policy (one of {', '.join(exportable())})")
+    from ..world.controllers import BUILTIN
+    added = [e for e in cfg.controllers.library if e not in BUILTIN]
+    if added:  # lfo_runtime/ carries lfo's own modules only (docs/robotarium.md)
+        raise TestbedError(f"controllers.library entry {added[0]!r}: not a built-in controller; an export runs "
+                           f"lfo's own controllers only ({', '.join(BUILTIN)})")
     purpose = (DEMONSTRATION if policy == "expert" else EVALUATION) if purpose is None else purpose
     if purpose not in (DEMONSTRATION, EVALUATION):
         raise TestbedError(f"purpose = {purpose!r}: must be {DEMONSTRATION} (demonstration) or {EVALUATION} "
@@ -324,8 +331,9 @@ def read_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
             bad = int(arr.min()) if arr.min() < lo else int(arr.max())
             raise TestbedError(f"{run_dir / name}: {what} = {bad}: not in {lo}..{hi}")
 
+    from ..world.controllers import names
     for name in ("controller", "expert_choice"):
-        in_range(f"{name}.npy", out[name], 0, 4, name)
+        in_range(f"{name}.npy", out[name], 0, len(names(cfg)) - 1, name)
     in_range("intruder_modes.npy", out["intruder_modes"], 0, 2, "intruder mode")
     in_range("episode.npy", out["episode"], 0, 10 ** 9, "episode")
     if len(out["episode"]) > 1 and (np.diff(out["episode"]) < 0).any():

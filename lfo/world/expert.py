@@ -90,7 +90,7 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
 
 
 class Expert:
-    """F as a mission policy (see :class:`lfo.world.mission.PolicyInput`)."""
+    """F as a mission policy (see :class:`lfo.world.policies.PolicyInput`)."""
 
     name = "expert"
 

@@ -125,15 +125,19 @@ class World:
         self.library = Library.from_config(cfg)
         self.barrier = barrier  # (u_nom, pose, barrier, arena, robot) -> BarrierResult
 
-    def team_step(self, pose: np.ndarray, j: int, e_hat: np.ndarray, p: np.ndarray | None = None):
-        """One step of the defenders under controller j: returns (new pose, barrier result).
-        ``p`` may pass the SI points of ``pose`` when the caller has them."""
+    def move(self, pose: np.ndarray, u_nom: np.ndarray):
+        """The robot model's step under the nominal SI command ``u_nom``: the barrier QP, then
+        the unicycles with their wheel limits; returns (new pose, barrier result)."""
         cfg = self.cfg
-        d = cfg.robot.projection_distance
-        p = projected_points(pose, d) if p is None else p
-        u_nom = self.library.saturated(j, p, e_hat)
         res = self.barrier(u_nom, pose, cfg.barrier, cfg.arena, cfg.robot)
         return drive(pose, res.u, cfg.robot), res
+
+    def team_step(self, pose: np.ndarray, j: int, e_hat: np.ndarray, p: np.ndarray | None = None):
+        """One step of the defenders under controller j, no process noise (the controllers'
+        convergence tests): returns (new pose, barrier result).  ``p`` may pass the SI
+        points of ``pose`` when the caller has them."""
+        p = projected_points(pose, self.cfg.robot.projection_distance) if p is None else p
+        return self.move(pose, self.library.saturated(j, p, e_hat))
 
 
 class StepOutcome(NamedTuple):
@@ -173,8 +177,7 @@ class ModelBackend:
 
     def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int) -> StepOutcome:
         cfg = self.world.cfg
-        res = self.world.barrier(u_nom, self.pose, cfg.barrier, cfg.arena, cfg.robot)
-        self.pose = drive(self.pose, res.u, cfg.robot)
+        self.pose, res = self.world.move(self.pose, u_nom)
         if cfg.noise.process_std > 0:
             self.pose[:, :2] += self.process.normal(0.0, cfg.noise.process_std, (cfg.team.n_robots, 2))
         return StepOutcome(res.intervened, res.status == QP_INFEASIBLE)

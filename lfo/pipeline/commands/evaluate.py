@@ -35,7 +35,8 @@ def run(args) -> int:
         demo = read_truth_column(args.truth, "controller")
         rate = visible_switch_rate([demo[m] for m in sorted(demo)], cfg.robot.dt)
         models = {v: catalog.policy_path(v, args.models) for v in variants}
-        keep = ("phi_imm", cfg.evaluate.animation_mission)
+        animated = policies.entry("phi_imm")  # the paper's Phi_IMM in the episode animation
+        keep = (animated.name, cfg.evaluate.animation_mission)
         metrics, kept = evaluate(cfg, models, rate, args.episodes_out, workers(args), keep)
         seconds = time.perf_counter() - t0
         train = {v: read_json(catalog.detail_path(catalog.train_report(v, args.train_reports))) for v in variants}
@@ -60,7 +61,7 @@ def run(args) -> int:
                             f"Learning accuracy on held-out test episodes ({train['gt']['test_episodes']} of "
                             f"{train['gt']['train_episodes'] + train['gt']['validation_episodes'] + train['gt']['test_episodes']}"
                             ", never used for a choice; paper fig. 7)")
-        plots.episode_animation(out.animation, kept, cfg, "Phi_IMM", cfg.evaluate.animation_seconds,
+        plots.episode_animation(out.animation, kept, cfg, animated.label, cfg.evaluate.animation_seconds,
                                 cfg.evaluate.animation_every)
         tracker.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k not in ("imitation", "per_mission")}
                                           for p in POLICIES}, "vs_expert": metrics["vs_expert"],

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import circle, cyclic_pursuit, leader_follower, star, wedge
+from ...errors import LfoError
 from .base import Controller, Formation, clip_norm
 
 #: the built-in controllers, by name
@@ -28,7 +29,7 @@ CYCLIC_PURSUIT, LEADER_FOLLOWER, CIRCLE, WEDGE, STAR = range(5)
 N_CONTROLLERS = len(CONTROLLERS)
 
 
-class LibraryError(ValueError):
+class LibraryError(LfoError, ValueError):
     """A library entry cannot be resolved to a controller; the message names the entry."""
 
 
@@ -39,8 +40,8 @@ def resolve(entry: str) -> type[Controller]:
     if entry in BUILTIN:
         return BUILTIN[entry]
     if "." not in entry:
-        raise LibraryError(f"controllers.library: {entry!r} is neither a built-in controller "
-                           f"({', '.join(BUILTIN)}) nor a module's dotted name")
+        raise LibraryError(f"{entry!r} is neither a built-in controller ({', '.join(BUILTIN)}) "
+                           f"nor a module's dotted name")
     import os
     import sys
     if os.getcwd() not in sys.path:  # the project's own modules (DVC runs stages from its root)
@@ -48,10 +49,11 @@ def resolve(entry: str) -> type[Controller]:
     try:
         module = importlib.import_module(entry)
     except ImportError as exc:
-        raise LibraryError(f"controllers.library: cannot import {entry!r}: {exc}") from exc
+        raise LibraryError(f"cannot import {entry!r} (from the environment or the working directory "
+                           f"{os.getcwd()}): {exc}") from exc
     cls = getattr(module, "CONTROLLER", None)
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
-        raise LibraryError(f"controllers.library: module {entry!r} defines no CONTROLLER (a Controller subclass)")
+        raise LibraryError(f"module {entry!r} defines no CONTROLLER (a Controller subclass)")
     return cls
 
 
@@ -82,7 +84,8 @@ class Library:
         self._stacks = []
         by_gain: dict[tuple, list[int]] = {}
         for j, c in enumerate(self.controllers):
-            if isinstance(c, Formation):
+            if isinstance(c, Formation) and type(c).velocity is Formation.velocity \
+                    and type(c).jacobian is Formation.jacobian:  # a formation with its own field: alone
                 by_gain.setdefault((c.formation_gain, c.goal_gain), []).append(j)
         for (kf, kg), idx in by_gain.items():
             D = np.stack([self.controllers[j].delta for j in idx])
