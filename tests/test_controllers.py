@@ -159,10 +159,13 @@ def test_each_controller_converges_from_random_starts(cfg, j):
 @pytest.mark.parametrize("cfg", sorted({id(c.values[0]): c.values[0] for c in CASES}.values(), key=names),
                          ids=lambda c: f"N{c.team.n_robots}-{len(names(c))}")
 def test_bank_equals_each_controller(cfg):
-    lib = Library.from_config(cfg)
-    rng = np.random.default_rng(3)
-    p = rng.uniform(-1, 1, (7, len(lib), cfg.team.n_robots, 2))
-    e = rng.uniform(-1.2, 1.2, (7, 3, 2))
+    assert_bank_is_each_controller(Library.from_config(cfg), np.random.default_rng(3), batch=7)
+
+
+def assert_bank_is_each_controller(lib: Library, rng: np.random.Generator, batch: int) -> None:
+    """The IMM bank (every mode at once, formations stacked) == each controller alone."""
+    p = rng.uniform(-1, 1, (batch, len(lib), lib.n, 2))
+    e = rng.uniform(-1.2, 1.2, (batch, 3, 2))
     u, J = lib.bank(p, e)
     for j in range(len(lib)):
         uj, Jj = lib.saturated_with_jacobian(j, p[:, j], e)

@@ -15,6 +15,7 @@ from lfo.io.foxglove import episode_layout
 from lfo.world.controllers import CONTROLLERS, Library, names
 
 from .conftest import ROOT, SIXTH, with_sixth
+from .test_controllers import assert_bank_is_each_controller
 from .test_pipeline_e2e import _run, copy_repository
 
 LIBRARY = tuple(CONTROLLERS) + ("rendezvous",)
@@ -150,11 +151,4 @@ def test_a_formation_with_its_own_field_is_not_stacked(six_cfg):
 
     base = Library.from_config(six_cfg)
     lib = Library(base.controllers + (Swirl(six_cfg),), six_cfg.controllers.si_speed_max)
-    rng = np.random.default_rng(5)
-    p = rng.uniform(-1, 1, (3, len(lib), 5, 2))
-    e = rng.uniform(-1.2, 1.2, (3, 3, 2))
-    u, J = lib.bank(p, e)
-    for j in range(len(lib)):
-        uj, Jj = lib.saturated_with_jacobian(j, p[:, j], e)
-        np.testing.assert_allclose(u[:, j], uj, rtol=0, atol=1e-14)
-        np.testing.assert_allclose(J[:, j], Jj, rtol=0, atol=1e-12)
+    assert_bank_is_each_controller(lib, np.random.default_rng(5), batch=3)
