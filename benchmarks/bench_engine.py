@@ -8,7 +8,7 @@ repository; the default is the last commit before issue 25's work on the engine.
 
     python benchmarks/bench_engine.py [--reference 5f7950a] [--missions 2] [--episodes 4] [--repeats 3]
 
-A reference from before issue 24's layout (e.g. fd3e1e0) runs its own lfo/mission.py.
+A reference from before issue 24's layout (e.g. fd3e1e0) runs its own flat ``lfo.mission`` module.
 """
 from __future__ import annotations
 
