@@ -102,22 +102,40 @@ def _worker_signals() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+#: most missions the engine steps in one batch (a batch's records and MCAP bytes are held together)
+MAX_BATCH = 25
+
+
+def batches(items: list[T], workers: int | None = None, max_size: int = MAX_BATCH) -> list[list[T]]:
+    """``items`` in contiguous batches, one per worker at least and none larger than
+    ``max_size``, sizes as equal as possible.  The mission engine's results do not depend
+    on the batch a mission runs in (tested), so neither do the outputs."""
+    workers = default_workers() if workers is None else max(1, workers)
+    n = min(len(items), max(workers, -(-len(items) // max_size))) if items else 0
+    bounds = [round(i * len(items) / n) for i in range(n + 1)] if n else [0]
+    return [list(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None = None,
                  desc: str | None = None, unit: str = "mission", window: int | None = None,
-                 total: int | None = None) -> Iterator[R]:
+                 total: int | None = None, size: Callable[[T], int] | None = None) -> Iterator[R]:
     """Yield ``fn(item)`` for each item, in order, with at most ``window`` tasks in
     flight, and a progress bar on stderr.  ``items`` is consumed lazily (a generator
-    keeps the inputs out of memory too); ``total`` sizes the bar when it has no len()."""
-    total = len(items) if hasattr(items, "__len__") else total
+    keeps the inputs out of memory too); ``total`` sizes the bar when it has no len().
+    ``size(item)``: how many units an item is (a batch of missions: its missions); the bar
+    counts units."""
+    items = list(items) if size is not None else items
+    total = (sum(size(it) for it in items) if size is not None else len(items)) if hasattr(items, "__len__") else total
+    single = (len(items) <= 1) if hasattr(items, "__len__") else (total is not None and total <= 1)
+    step = size or (lambda it: 1)
     bar = tqdm(total=total, desc=desc, unit=unit, disable=desc is None, leave=False)
-    single = total is not None and total <= 1
     try:
         with contextlib.nullcontext((None, 1)) if single else executor(workers) as (ex, n):
             if ex is None:
                 for it in items:
                     raise_if_stopped()
                     yield fn(it)
-                    bar.update()
+                    bar.update(step(it))
                 return
             limit = max(1, window or 2 * n)
             todo, pending = iter(items), deque()
@@ -127,15 +145,16 @@ def imap_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None =
                     # a stop held while submit forks the pool's workers: one forked but not
                     # yet recorded by the pool would outlive the stage (it holds the pipes)
                     with uninterrupted():
-                        pending.append(ex.submit(fn, it))
+                        pending.append((ex.submit(fn, it), step(it)))
                     if len(pending) >= limit:
                         return
 
             fill()
             while pending:
-                res = _result(pending.popleft())
+                future, units = pending.popleft()
+                res = _result(future)
                 fill()
                 yield res
-                bar.update()
+                bar.update(units)
     finally:
         bar.close()

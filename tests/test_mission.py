@@ -129,20 +129,29 @@ def test_the_engine_runs_any_backend(tiny_cfg):
     """A backend written here: the engine calls start once, team_pose / step every step,
     finish once; wrapping lfo's own model it gives run_mission's record exactly; a
     different model (here: SI points moved exactly by the nominal command) moves the team."""
-    from lfo.world.mission import ModelBackend, StepOutcome, World, mission_streams, run, run_mission
+    from lfo.world.mission import StepOutcome, World, mission_streams, run, run_mission
+    from lfo.world.robot import QP_INFEASIBLE
     from lfo.world.robot import projected_points
     cfg = tiny_cfg
 
-    class Counting(ModelBackend):
+    class Counting:  # one team on lfo's robot model, its process noise drawn step by step
         calls: list = []
+
+        def __init__(self, world, process):
+            self.world, self.process = world, process
 
         def start(self, pose, intruders):
             self.calls.append("start")
-            super().start(pose, intruders)
+            self.pose = pose
+
+        def team_pose(self):
+            return self.pose
 
         def step(self, u_nom, intruders, k):
             self.calls.append("step")
-            return super().step(u_nom, intruders, k)
+            self.pose, res = self.world.move(self.pose, u_nom)
+            self.pose[:, :2] += self.process.normal(0.0, cfg.noise.process_std, (cfg.team.n_robots, 2))
+            return StepOutcome(res.intervened, res.status == QP_INFEASIBLE)
 
         def finish(self):
             self.calls.append("finish")
@@ -152,7 +161,7 @@ def test_the_engine_runs_any_backend(tiny_cfg):
     backend = Counting(world, rs["process"])
     rec = run(cfg, rs, Expert(cfg), backend, own_view=True, max_steps=cfg.mission.max_steps,
               episodes=cfg.mission.episodes_per_mission, seed=(cfg.seed, DEMONSTRATION, 1), mission=1)
-    ref = run_mission(cfg, 1, Expert(cfg))
+    ref = run_mission(cfg, 1, Expert(cfg))  # the batched robot model, its noise drawn ahead in blocks
     for field in ref._fields:
         assert np.array_equal(getattr(rec, field), getattr(ref, field)), field
     assert backend.calls == ["start"] + ["step"] * len(rec.t) + ["finish"]

@@ -3,21 +3,29 @@ import numpy as np
 import pytest
 
 from lfo.world.controllers import N_CONTROLLERS
-from lfo.world.policies import FixedPolicy, RandomPolicy, fit_switch_rate, redraw_other, switching_intervals
-
-
-class _Inp:
-    previous = -1
+from lfo.world.policies import (FixedPolicy, PolicyInput, RandomPolicy, fit_switch_rate, one, redraw_other,
+                                switching_intervals)
 
 
 def _roll(policy, steps, seed=0):
+    """One mission's controller sequence under ``policy`` (a batch of one, its own stream)."""
     rng = np.random.default_rng(seed)
-    inp = _Inp()
-    inp.previous = -1
-    out = np.empty(steps, np.int64)
+    out, previous = np.empty(steps, np.int64), -1
+    p, e = np.zeros((5, 2)), np.zeros((3, 2))
     for k in range(steps):
-        inp.previous = out[k] = policy(inp, rng)
+        previous = out[k] = one(policy, k, p, e, previous, rng)
     return out
+
+
+def test_a_batch_draws_each_mission_from_its_own_stream(cfg):
+    """Phi_RAND over a batch of missions gives each mission the sequence it gets alone."""
+    policy, steps, seeds = RandomPolicy(3.0, cfg.robot.dt, N_CONTROLLERS), 2000, (0, 1, 7)
+    alone = np.stack([_roll(policy, steps, s) for s in seeds])
+    rngs = [np.random.default_rng(s) for s in seeds]
+    prev, got = np.full(3, -1), np.empty((3, steps), np.int64)
+    for k in range(steps):
+        prev = got[:, k] = policy(PolicyInput(k, np.zeros((3, 5, 2)), np.zeros((3, 3, 2)), prev, np.arange(3)), rngs)
+    np.testing.assert_array_equal(got, alone)
 
 
 def test_random_policy_switches_visibly_at_the_given_rate(cfg):

@@ -29,8 +29,8 @@ from ..world.intruders import BREACHED, THWARTED
 from ..io.atomic import write_bytes
 from ..io.episodes import encode_mission
 from .metrics import accuracy_report, mission_performance, versus_expert
-from ..world.mission import EVALUATION, run_mission, summarize
-from ..parallel import imap_ordered
+from ..world.mission import EVALUATION, run_missions, summarize
+from ..parallel import batches, imap_ordered
 from ..world.policies import fit_switch_rate, switching_intervals
 from ..io.catalog import mission_path
 
@@ -65,17 +65,22 @@ def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], ra
     return policies.build(name, cfg, rate=rate, model=model)
 
 
-def _run(task: tuple[str, int], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float, record: bool):
-    """Pure task: one policy on one evaluation mission -> (record, MCAP bytes or None)."""
-    name, mission = task
+def _run(task: tuple[str, list[int]], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float,
+         record: bool) -> list:
+    """Pure task: one policy on a batch of evaluation missions, stepped together -> each
+    mission's (record, MCAP bytes or None)."""
+    name, missions = task
     ecfg = evaluation_config(cfg)
     policy = make_policy(name, ecfg, models, rate)
-    rec = run_mission(ecfg, mission, policy, EVALUATION)
-    if not record:
-        return rec, None
-    lib = names(ecfg)
-    label = lambda k: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
-    return rec, encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
+    out = []
+    for rec in run_missions(ecfg, missions, policy, EVALUATION):
+        data = None
+        if record:
+            lib = names(ecfg)
+            label = lambda k, rec=rec: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
+            data = encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
+        out.append((rec, data))
+    return out
 
 
 def policy_metrics(summaries: list, expert_choice: np.ndarray, used: np.ndarray, interventions: int,
@@ -113,20 +118,22 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
     if missing:
         raise PolicyFileError(f"evaluate: no policy file given for variant {missing[0]!r}")
     run_names = evaluated()
-    tasks = [(p, m) for p in run_names for m in range(cfg.evaluate.n_missions)]
+    tasks = [(p, b) for p in run_names for b in batches(list(range(cfg.evaluate.n_missions)), workers)]
     summaries: dict[str, list] = {p: [] for p in run_names}
     choices: dict[str, list] = {p: [] for p in run_names}
     kept = None
     ecfg = evaluation_config(cfg)
     run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
-    for (name, mission), (rec, data) in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate")):
-        if data is not None:
-            write_bytes(mission_path(Path(out_dir) / name, mission), data)
-        summaries[name].append(summarize(rec, ecfg))
-        choices[name].append((rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
-                              int(rec.barrier_intervened.sum())))
-        if keep == (name, mission):
-            kept = rec
+    for (name, batch), results in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate",
+                                                          size=lambda t: len(t[1]))):
+        for mission, (rec, data) in zip(batch, results):
+            if data is not None:
+                write_bytes(mission_path(Path(out_dir) / name, mission), data)
+            summaries[name].append(summarize(rec, ecfg))
+            choices[name].append((rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
+                                  int(rec.barrier_intervened.sum())))
+            if keep == (name, mission):
+                kept = rec
     ev = cfg.evaluate
     out: dict[str, Any] = {"episodes_per_policy": ev.n_missions * ev.episodes_per_mission,
                            "missions_per_policy": ev.n_missions, "bootstrap_samples": ev.bootstrap_samples,

@@ -34,8 +34,8 @@ from .. import config
 from ..config import Config
 from ..world import policies as registry
 from .metrics import mission_performance, versus_expert
-from ..world.mission import DEMONSTRATION, aggregate, run_mission, summarize
-from ..parallel import imap_ordered
+from ..world.mission import DEMONSTRATION, aggregate, run_missions, summarize
+from ..parallel import batches, imap_ordered
 from ..world.policies import fit_switch_rate, switching_intervals
 
 EXPERT, RANDOM = registry.EXPERT, registry.of_kind("random")[0].name
@@ -67,9 +67,16 @@ class Criteria(NamedTuple):
 CRITERIA = Criteria()
 
 
-def _run(mission: int, cfg: Config, kind: str, rate: float):
-    rec = run_mission(cfg, mission, registry.build(kind, cfg, rate=rate), DEMONSTRATION)
-    return summarize(rec, cfg), switching_intervals(rec.controller, cfg.robot.dt)[0]
+def _run(missions: list[int], cfg: Config, kind: str, rate: float) -> list:
+    """Pure task: one policy on a batch of missions -> each one's (summary, sojourns)."""
+    return [(summarize(rec, cfg), switching_intervals(rec.controller, cfg.robot.dt)[0])
+            for rec in run_missions(cfg, missions, registry.build(kind, cfg, rate=rate), DEMONSTRATION)]
+
+
+def _runs(cfg: Config, kind: str, rate: float, missions: list[int], workers: int | None) -> list:
+    work = batches(missions, workers)
+    return [r for batch in imap_ordered(partial(_run, cfg=cfg, kind=kind, rate=rate), work, workers,
+                                        desc=kind, size=len) for r in batch]
 
 
 def _policy_report(summaries, expert_summaries, boot_seed: int, samples: int) -> dict[str, Any]:
@@ -93,14 +100,12 @@ def scenario_check(cfg: Config, min_episodes: int = 200, workers: int | None = N
         cfg = config.replace(cfg, seed=int(seed))
     policies = checked(cfg) if policies is None else policies
     n_missions = -(-min_episodes // cfg.mission.episodes_per_mission)
-    missions = range(n_missions)
-    runs = {EXPERT: list(imap_ordered(partial(_run, cfg=cfg, kind=EXPERT, rate=0.0), missions, workers,
-                                      desc=EXPERT))}
+    missions = list(range(n_missions))
+    runs = {EXPERT: _runs(cfg, EXPERT, 0.0, missions, workers)}
     rate = fit_switch_rate(np.concatenate([iv for _, iv in runs[EXPERT]]))
     for kind in policies:
         if kind != EXPERT:
-            runs[kind] = list(imap_ordered(partial(_run, cfg=cfg, kind=kind, rate=rate), missions, workers,
-                                           desc=kind))
+            runs[kind] = _runs(cfg, kind, rate, missions, workers)
     expert = [s for s, _ in runs[EXPERT]]
     reps = {kind: _policy_report([s for s, _ in r], expert, cfg.seed, bootstrap_samples) for kind, r in runs.items()}
     rep = {"seed": cfg.seed, "missions": n_missions, "random_switch_rate": rate, "policies": reps}

@@ -26,8 +26,8 @@ from .. import config
 from ..config import MOTION_MODELS, Config
 from .labelling import METHODS, build_model
 from ..evaluation.metrics import accuracy_report
-from ..world.mission import IMM_VALIDATION, ModelBackend, World, run
-from ..parallel import imap_ordered
+from ..world.mission import IMM_VALIDATION, ModelBackend, World, run_batch
+from ..parallel import batches, imap_ordered
 from ..world.controllers import names as controller_names
 from ..world.policies import redraw_other
 
@@ -47,45 +47,54 @@ class ScheduledSwitching:
 
     def __init__(self, n_controllers: int, dt: float, min_sojourn_s: float, rate: float):
         self.n, self.dt, self.min_sojourn_s, self.rate = n_controllers, dt, min_sojourn_s, rate
-        self.j, self.next_switch = -1, 0.0
+        self.j: dict[int, int] = {}  # batch slot -> controller in use
+        self.next_switch: dict[int, float] = {}  # batch slot -> time [s] of its next switch
 
-    def __call__(self, inp, rng: np.random.Generator) -> int:
-        if inp.previous < 0:
-            self.j = int(rng.integers(self.n))
-            self.next_switch = self.min_sojourn_s + rng.exponential(1.0 / self.rate)
-        if inp.step * self.dt >= self.next_switch:
-            self.j = redraw_other(self.j, rng, self.n)
-            self.next_switch = inp.step * self.dt + self.min_sojourn_s + rng.exponential(1.0 / self.rate)
-        return self.j
+    def __call__(self, inp, rngs) -> np.ndarray:
+        out = np.empty(len(inp.rows), np.int64)
+        t = inp.step * self.dt
+        for i, (row, prev, rng) in enumerate(zip(inp.rows.tolist(), inp.previous.tolist(), rngs)):
+            if prev < 0:
+                self.j[row] = int(rng.integers(self.n))
+                self.next_switch[row] = self.min_sojourn_s + rng.exponential(1.0 / self.rate)
+            if t >= self.next_switch[row]:
+                self.j[row] = redraw_other(self.j[row], rng, self.n)
+                self.next_switch[row] = t + self.min_sojourn_s + rng.exponential(1.0 / self.rate)
+            out[i] = self.j[row]
+        return out
 
 
 #: sequence i's streams: child c of SeedSequence(seed, spawn_key=(IMM_VALIDATION, i)) in this order
 _STREAMS = ("init", "policy", "waypoints", "process", "z", "e", "e_imitator")
 
 
-def _one(i: int, cfg: Config, duration_s: float, min_sojourn_s: float, rate: float,
-         sigma_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sequence i through the mission engine on lfo's robot model: no attacks (the
-    intruders only loiter), no dropped frames, z observed with ``sigma_z``."""
-    ss = np.random.SeedSequence(cfg.seed, spawn_key=(IMM_VALIDATION, i))
-    rs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, ss.spawn(len(_STREAMS)))}
+def _batch(seqs: list[int], cfg: Config, duration_s: float, min_sojourn_s: float, rate: float,
+           sigma_z: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Sequences ``seqs``, stepped together by the mission engine on lfo's robot model: no
+    attacks (the intruders only loiter), no dropped frames, z observed with ``sigma_z``.
+    Sequence i draws from SeedSequence(seed, spawn_key=(IMM_VALIDATION, i)) alone."""
+    streams = []
+    for i in seqs:
+        ss = np.random.SeedSequence(cfg.seed, spawn_key=(IMM_VALIDATION, i))
+        streams.append({name: np.random.default_rng(s) for name, s in zip(_STREAMS, ss.spawn(len(_STREAMS)))})
     vcfg = config.replace(cfg, **{"noise.sigma_z": sigma_z, "noise.dropout_rate": 0.0})
     world = World(vcfg)
     T = int(round(duration_s / cfg.robot.dt))
     policy = ScheduledSwitching(len(world.library), cfg.robot.dt, min_sojourn_s, rate)
-    rec = run(vcfg, rs, policy, ModelBackend(world, rs["process"]),
-              own_view=cfg.noise.imitator_view == "independent", max_steps=T, episodes=None,
-              seed=(cfg.seed, IMM_VALIDATION, i), mission=i, library=world.library)
-    return rec.z.reshape(T, -1), rec.e_hat, rec.controller.astype(np.int64)
+    recs = run_batch(vcfg, streams, policy, ModelBackend(world, [rs["process"] for rs in streams]),
+                     own_view=cfg.noise.imitator_view == "independent", max_steps=T, episodes=None,
+                     seeds=[(cfg.seed, IMM_VALIDATION, i) for i in seqs], missions=list(seqs),
+                     library=world.library)
+    return [(rec.z.reshape(T, -1), rec.e_hat, rec.controller.astype(np.int64)) for rec in recs]
 
 
 def switching_sequences(cfg: Config, n: int, duration_s: float, min_sojourn_s: float, rate: float,
                         sigma_z: float | None = None, workers: int | None = 1) -> Sequences:
     """Sequences 0..n-1 (the same draws whatever the other arguments)."""
     sigma = cfg.noise.sigma_z if sigma_z is None else sigma_z
-    fn = partial(_one, cfg=cfg, duration_s=duration_s, min_sojourn_s=min_sojourn_s, rate=rate,
+    fn = partial(_batch, cfg=cfg, duration_s=duration_s, min_sojourn_s=min_sojourn_s, rate=rate,
                  sigma_z=sigma)
-    out = list(imap_ordered(fn, range(n), workers))
+    out = [o for batch in imap_ordered(fn, batches(list(range(n)), workers), workers) for o in batch]
     return Sequences(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), np.stack([o[2] for o in out]))
 
 

@@ -231,5 +231,8 @@ class MLPPolicy:
     def predict(self, p: np.ndarray, e_hat: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
         return self.logits(features(self.layout, p, e_hat, previous)).argmax(-1)
 
-    def __call__(self, inp, rng: np.random.Generator) -> int:
-        return int(self.predict(inp.p, inp.e_hat, np.asarray(inp.previous)))
+    def __call__(self, inp, rngs) -> np.ndarray:
+        """A mission policy (lfo/world/policies.py).  Each team's row goes through the MLP as
+        its own (1, F) product, so its logits, bit for bit, do not depend on the batch."""
+        X = features(self.layout, inp.p, inp.e_hat, inp.previous)
+        return self.logits(X[:, None, :])[:, 0, :].argmax(-1)

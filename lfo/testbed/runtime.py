@@ -90,10 +90,12 @@ class NumpyMLP:
         from ..learning.serving import mlp_logits
         return mlp_logits(X, self.mean, self.std, self.layers, self.activation)
 
-    def __call__(self, inp, rng: np.random.Generator) -> int:
-        """A mission policy (lfo/world/policies.py): Phi(p, e_hat, previous)."""
+    def __call__(self, inp, rngs) -> np.ndarray:
+        """A mission policy (lfo/world/policies.py): Phi(p, e_hat, previous), each team's row
+        its own (1, F) product (as :class:`lfo.learning.imitator.MLPPolicy`)."""
         from ..learning.imitator import features
-        return int(self.logits(features(self.layout, inp.p, inp.e_hat, np.asarray(inp.previous))).argmax(-1))
+        X = features(self.layout, inp.p, inp.e_hat, inp.previous)
+        return self.logits(X[:, None, :])[:, 0, :].argmax(-1)
 
 
 def avatar_start(e0: np.ndarray, pose: np.ndarray, cfg, robot) -> np.ndarray:

@@ -10,14 +10,15 @@ from .expert import Expert
 from ..io.atomic import write_bytes
 from ..io.catalog import mission_path
 from ..io.episodes import encode_mission, remove_stale_missions
-from .mission import DEMONSTRATION, aggregate, run_mission, summarize
-from ..parallel import imap_ordered
+from .mission import DEMONSTRATION, aggregate, run_missions, summarize
+from ..parallel import batches, imap_ordered
 
 
-def simulate_mission(mission: int, cfg: Config):
-    """Pure task: one expert mission -> (its MCAP bytes, its summary)."""
-    rec = run_mission(cfg, mission, Expert(cfg), DEMONSTRATION)
-    return encode_mission(rec, cfg, "expert", cfg.recording.scene_every), summarize(rec, cfg)
+def simulate_missions(missions: list[int], cfg: Config) -> list[tuple[bytes, Any]]:
+    """Pure task: a batch of expert missions, stepped together -> each one's (MCAP bytes,
+    summary)."""
+    return [(encode_mission(rec, cfg, "expert", cfg.recording.scene_every), summarize(rec, cfg))
+            for rec in run_missions(cfg, missions, Expert(cfg), DEMONSTRATION)]
 
 
 def simulate(cfg: Config, out_dir: str | Path, workers: int | None = None) -> dict[str, Any]:
@@ -27,8 +28,10 @@ def simulate(cfg: Config, out_dir: str | Path, workers: int | None = None) -> di
     out_dir = Path(out_dir)
     remove_stale_missions(out_dir, cfg.mission.n_missions)
     summaries = []
-    for mission, (data, summary) in enumerate(imap_ordered(partial(simulate_mission, cfg=cfg),
-                                                           range(cfg.mission.n_missions), workers, desc="simulate")):
-        write_bytes(mission_path(out_dir, mission), data)  # streamed: one mission in memory at a time
-        summaries.append(summary)
+    work = batches(list(range(cfg.mission.n_missions)), workers)
+    for batch, results in zip(work, imap_ordered(partial(simulate_missions, cfg=cfg), work, workers,
+                                                  desc="simulate", size=len)):
+        for mission, (data, summary) in zip(batch, results):
+            write_bytes(mission_path(out_dir, mission), data)  # streamed: one batch in memory at a time
+            summaries.append(summary)
     return {"missions": len(summaries), **aggregate(summaries)}

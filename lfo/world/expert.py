@@ -56,29 +56,37 @@ def expert_indices(cfg: Config) -> dict[str, int]:
     return {name: lib.index(name) for name in lib}
 
 
+def _one_state(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str, int]) -> int:
+    """F for one state [robot, 2], [intruder, 2] in plain Python: the same comparisons as the
+    vectorised path (squared distances against squared radii), so the same choice."""
+    r = cfg.regions
+    d2 = (e_hat[:, 0] ** 2 + e_hat[:, 1] ** 2).tolist()
+    n_in_r = sum(x <= r.r_r ** 2 for x in d2)
+    n_band = sum(r.r_r ** 2 < x <= r.r_R ** 2 for x in d2)
+    together = None
+    for inner, band, gather, name in RULES:
+        if not (_count_matches(n_in_r, inner) and _count_matches(n_band, band)):
+            continue
+        if gather is not None:
+            if together is None:
+                together = bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= cfg.expert.r_gather ** 2).all())
+            if together != gather:
+                continue
+        return index[name]
+    raise AssertionError("the rule table covers every state")
+
+
 def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str, int] | None = None) -> np.ndarray:
     """F(p, e_hat): p [..., robot, 2], e_hat [..., intruder, 2] -> int [...].  ``index``:
     the library's name -> index map (looked up from cfg when not given)."""
     index = expert_indices(cfg) if index is None else index
     r = cfg.regions
-    if p.ndim == 2:  # one state (the simulator's per-step path): the first matching row, in plain Python
-        d2 = (e_hat[:, 0] ** 2 + e_hat[:, 1] ** 2).tolist()
-        n_in_r = sum(x <= r.r_r ** 2 for x in d2)
-        n_band = sum(r.r_r ** 2 < x <= r.r_R ** 2 for x in d2)
-        together = None
-        for inner, band, gather, name in RULES:
-            if not (_count_matches(n_in_r, inner) and _count_matches(n_band, band)):
-                continue
-            if gather is not None:
-                if together is None:
-                    together = bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= cfg.expert.r_gather ** 2).all())
-                if together != gather:
-                    continue
-            return np.int64(index[name])
-        raise AssertionError("the rule table covers every state")
-    d = np.sqrt((e_hat ** 2).sum(axis=-1))
-    n_in_r = (d <= r.r_r).sum(axis=-1)
-    n_band = ((d > r.r_r) & (d <= r.r_R)).sum(axis=-1)
+    if p.ndim == 2 or (p.ndim == 3 and len(p) == 1):  # one state: the first matching row, plain floats
+        one = _one_state(p.reshape(-1, 2), e_hat.reshape(-1, 2), cfg, index)
+        return np.int64(one) if p.ndim == 2 else np.array([one], np.int64)
+    d2 = e_hat[..., 0] ** 2 + e_hat[..., 1] ** 2  # squared distances against squared radii
+    n_in_r = (d2 <= r.r_r ** 2).sum(axis=-1)
+    n_band = ((d2 > r.r_r ** 2) & (d2 <= r.r_R ** 2)).sum(axis=-1)
     together = gathered(p, cfg.expert.r_gather)
     out = np.full(np.shape(n_in_r), -1, np.int64)
     for inner, band, gather, name in reversed(RULES):  # the first matching row wins: paint it last
@@ -98,5 +106,5 @@ class Expert:
         self.cfg = cfg
         self.index = expert_indices(cfg)
 
-    def __call__(self, inp, rng: np.random.Generator) -> int:
-        return int(expert_policy(inp.p, inp.e_hat, self.cfg, self.index))
+    def __call__(self, inp, rngs) -> np.ndarray:
+        return expert_policy(inp.p, inp.e_hat, self.cfg, self.index)

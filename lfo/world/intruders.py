@@ -141,3 +141,59 @@ def step_intruders(state: IntruderState, centres: np.ndarray, cfg: Config,
             mode[m] = RETREAT
             target[m] = sample_S(rng, cfg)
     return IntruderState(pos, mode, target), events
+
+
+def _hypot(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """``math.hypot`` element by element (numpy's hypot rounds differently in the last
+    bit; the one-intruder path and every recorded mission use math.hypot)."""
+    return np.array(list(map(math.hypot, dx.ravel().tolist(), dy.ravel().tolist())), float).reshape(dx.shape)
+
+
+def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
+                         rngs: list[np.random.Generator]) -> tuple[IntruderState, list[tuple[int, int, int]]]:
+    """:func:`step_intruders` for a batch of missions: ``state`` with a leading mission
+    axis ([mission, intruder, ...]), ``centres`` [mission, robot, 2], ``rngs`` each
+    mission's waypoint stream.  The moves are vectorised with the one-mission path's
+    floating-point operations (so each mission's result is bit for bit its own, whatever
+    the batch; tested); the waypoint draws, which reject, are made per mission in intruder
+    order.  Returns the new state and the outcomes as (mission row, intruder, outcome)."""
+    if len(state.pos) == 1:  # one mission: plain floats
+        one, events = step_intruders(IntruderState(*(a[0] for a in state)), centres[0], cfg, rngs[0])
+        return IntruderState(*(a[None] for a in one)), [(0, m, outcome) for m, outcome in events]
+    ic, dt = cfg.intruders, cfg.robot.dt
+    pos, mode, target = state.pos, state.mode, state.target
+    attack = mode == ATTACK
+    gx = np.where(attack, 0.0, target[..., 0])
+    gy = np.where(attack, 0.0, target[..., 1])
+    dist = np.where(mode == LOITER, ic.speed_loiter * dt,
+                    np.where(mode == RETREAT, ic.speed_retreat * dt, ic.speed_attack * dt))
+    x, y = pos[..., 0], pos[..., 1]
+    dx, dy = gx - x, gy - y
+    n = _hypot(dx, dy)
+    reached = n <= dist
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = dist / n
+    nx, ny = np.where(reached, gx, x + dx * f), np.where(reached, gy, y + dy * f)
+    new_pos = np.stack([nx, ny], -1)
+    new_mode, new_target = mode.copy(), target.copy()
+    draw_near = reached & ~attack  # loiter or retreat waypoint reached: a new loiter waypoint
+    new_mode[reached & (mode == RETREAT)] = LOITER
+    outcome = np.full(mode.shape, -1, np.int8)
+    if attack.any():
+        ex = (centres[:, None, :, 0] - nx[..., None]) ** 2 + (centres[:, None, :, 1] - ny[..., None]) ** 2
+        caught = attack & (ex < ic.capture_radius ** 2).any(axis=-1)
+        rows, cols = np.nonzero(attack & ~caught)
+        breach = np.zeros(mode.shape, bool)
+        breach[rows, cols] = _hypot(nx[rows, cols], ny[rows, cols]) <= cfg.regions.r_B
+        outcome[caught] = THWARTED
+        outcome[breach] = BREACHED
+        new_mode[outcome >= 0] = RETREAT
+    events: list[tuple[int, int, int]] = []
+    for b, m in zip(*np.nonzero(draw_near | (outcome >= 0))):  # mission-major, intruder order within
+        b, m = int(b), int(m)
+        if outcome[b, m] >= 0:
+            events.append((b, m, int(outcome[b, m])))
+            new_target[b, m] = sample_S(rngs[b], cfg)
+        else:
+            new_target[b, m] = sample_S(rngs[b], cfg, near=new_pos[b, m])
+    return IntruderState(new_pos, new_mode, new_target), events

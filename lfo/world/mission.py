@@ -40,7 +40,7 @@ from .controllers import Library, names
 from ..errors import LfoError
 from .expert import expert_indices, expert_policy
 from .policies import Policy, PolicyInput
-from .robot import QP_INFEASIBLE, barrier_filter, drive, projected_points
+from .robot import QP_INFEASIBLE, barrier_filter, barrier_filter_batch, drive, projected_points
 
 #: spawn_key purposes: demonstration data, closed-loop evaluation, IMM validation.
 DEMONSTRATION, EVALUATION, IMM_VALIDATION = 0, 1, 2
@@ -146,8 +146,8 @@ class StepOutcome(NamedTuple):
 
 
 class Backend(Protocol):
-    """Where the robots are: lfo's own robot model (:class:`ModelBackend`) or a testbed
-    (the Robotarium runtime's backend, lfo/testbed/runtime.py)."""
+    """Where one team is: a testbed (the Robotarium runtime's backend,
+    lfo/testbed/runtime.py) or any single-team robot model; :func:`run` drives it."""
 
     def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
         """Place the team at ``pose`` [robot, 3] (and whatever else the backend moves)."""
@@ -162,122 +162,308 @@ class Backend(Protocol):
         """After the last step."""
 
 
-class ModelBackend:
-    """lfo's robot model: the barrier QP over the team, unicycles with wheel limits, the
-    injected process noise v(k) (``noise.process_std``, the ``process`` stream)."""
-
-    def __init__(self, world: World, process: np.random.Generator):
-        self.world, self.process, self.pose = world, process, None
+class BatchBackend(Protocol):
+    """Where a batch of teams is (:class:`ModelBackend`: lfo's robot model).  ``rows`` are
+    the batch slots (0..B-1, in :func:`run_batch`'s mission order) of the missions still
+    running, in increasing order; every array has their axis first."""
 
     def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
-        self.pose = pose
+        """Place the teams at ``pose`` [mission, robot, 3]."""
 
-    def team_pose(self) -> np.ndarray:
-        return self.pose
+    def team_pose(self, rows: np.ndarray) -> np.ndarray:
+        """The poses [row, robot, 3] of those teams now."""
 
-    def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int) -> StepOutcome:
-        cfg = self.world.cfg
-        self.pose, res = self.world.move(self.pose, u_nom)
-        if cfg.noise.process_std > 0:
-            self.pose[:, :2] += self.process.normal(0.0, cfg.noise.process_std, (cfg.team.n_robots, 2))
-        return StepOutcome(res.intervened, res.status == QP_INFEASIBLE)
+    def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int,
+             rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Filter the nominal commands [row, robot, 2] and move one step; returns (barrier
+        intervened [row], QP infeasible [row])."""
+
+    def finish(self) -> None:
+        """After the last step."""
+
+
+class _Draws:
+    """Each mission's per-step noise streams drawn ahead in blocks (one call per stream
+    per block instead of one per step).  A stream feeds nothing else, and numpy's
+    Generator gives the same values for one draw of K x shape as for K draws of shape
+    (tested), so the values are the step-by-step ones."""
+
+    BLOCK = 256
+
+    def __init__(self, streams: list[dict[str, np.random.Generator]], spec: dict[str, tuple]):
+        self.streams, self.spec, self.start, self.blocks = streams, spec, 0, {}
+        self._fill(0)
+
+    def _fill(self, k: int) -> None:
+        self.start = k
+        for name, (kind, shape, scale) in self.spec.items():
+            if kind == "normal":
+                self.blocks[name] = np.stack([rs[name].normal(0.0, scale, (self.BLOCK,) + shape)
+                                              for rs in self.streams], 1)
+            else:
+                self.blocks[name] = np.stack([rs[name].random(self.BLOCK) for rs in self.streams], 1)
+
+    def at(self, name: str, k: int, rows: np.ndarray, all_rows: bool) -> np.ndarray:
+        """Step k's draw of stream ``name`` for the missions ``rows``.  Steps come in
+        order; a block is refilled for every mission, running or not (a finished
+        mission's stream feeds nothing more)."""
+        if k - self.start >= self.BLOCK:
+            self._fill(k)
+        block = self.blocks[name][k - self.start]
+        return block if all_rows else block[rows]
+
+
+class ModelBackend:
+    """lfo's robot model for a batch of teams: the barrier QP over each team (the row check
+    vectorised over the teams, quadprog only where a row is violated), unicycles with
+    wheel limits, the injected process noise v(k) (``noise.process_std``, each mission's
+    ``process`` stream, drawn ahead by the engine's :class:`_Draws`)."""
+
+    def __init__(self, world: World, process: list[np.random.Generator]):
+        self.world, self.pose = world, None
+        cfg = world.cfg
+        self._noise = (_Draws([{"process": g} for g in process],
+                              {"process": ("normal", (cfg.team.n_robots, 2), cfg.noise.process_std)})
+                       if cfg.noise.process_std > 0 else None)
+
+    def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
+        self.pose = pose.copy()
+
+    def team_pose(self, rows: np.ndarray) -> np.ndarray:
+        return self.pose if len(rows) == len(self.pose) else self.pose[rows]
+
+    def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int,
+             rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg, world = self.world.cfg, self.world
+        everyone = len(rows) == len(self.pose)
+        pose = self.pose if everyone else self.pose[rows]
+        if world.barrier is barrier_filter:
+            res = barrier_filter_batch(u_nom, pose, cfg.barrier, cfg.arena, cfg.robot)
+            u, intervened, infeasible = res.u, res.intervened, res.infeasible
+        else:  # a barrier given for one team (e.g. a benchmark's reference solver): team by team
+            out = [world.barrier(u_nom[t], pose[t], cfg.barrier, cfg.arena, cfg.robot) for t in range(len(pose))]
+            u = np.stack([o.u for o in out])
+            intervened = np.array([o.intervened for o in out], bool)
+            infeasible = np.array([o.status == QP_INFEASIBLE for o in out], bool)
+        new = drive(pose, u, cfg.robot)
+        if self._noise is not None:
+            new[..., :2] += self._noise.at("process", k, rows, everyone)
+        if everyone:
+            self.pose = new
+        else:
+            self.pose[rows] = new
+        return intervened, infeasible
 
     def finish(self) -> None:
         pass
 
 
+class _OneTeam:
+    """A single-team :class:`Backend` seen as a batch of one."""
+
+    def __init__(self, backend: Backend):
+        self.backend = backend
+
+    def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
+        self.backend.start(pose[0], intr.IntruderState(*(a[0] for a in intruders)))
+
+    def team_pose(self, rows: np.ndarray) -> np.ndarray:
+        return self.backend.team_pose()[None]
+
+    def step(self, u_nom, intruders, k, rows):
+        out = self.backend.step(u_nom[0], intr.IntruderState(*(a[0] for a in intruders)), k)
+        return np.array([out.intervened]), np.array([out.infeasible])
+
+    def finish(self) -> None:
+        self.backend.finish()
+
+
+class _Recorder:
+    """Per-step arrays of a batch, written into [block, mission, ...] buffers and handed to
+    each mission's lists block by block (one copy per block, not per step and mission)."""
+
+    BLOCK = 512
+
+    def __init__(self, B: int, fields: dict[str, tuple]):
+        self.B, self.fields, self.k0 = B, fields, 0
+        self.buf = {f: np.zeros((self.BLOCK, B) + shape, dtype) for f, (dtype, shape) in fields.items()}
+        self.parts = {f: [[] for _ in range(B)] for f in fields}
+
+    def put(self, k: int, rows: np.ndarray, all_rows: bool, **values) -> None:
+        t = k - self.k0
+        for f, v in values.items():
+            if all_rows:
+                self.buf[f][t] = v
+            else:
+                self.buf[f][t, rows] = v
+
+    def flush(self, k: int, lengths: np.ndarray) -> None:
+        """Hand steps k0..k-1 to the missions (each up to its own length)."""
+        for b in range(self.B):
+            n = min(int(lengths[b]), k) - self.k0
+            if n > 0:
+                for f in self.fields:
+                    self.parts[f][b].append(self.buf[f][:n, b].copy())
+        self.k0 = k
+
+    def mission(self, b: int, f: str) -> np.ndarray:
+        dtype, shape = self.fields[f]
+        parts = self.parts[f][b]
+        return np.concatenate(parts) if parts else np.zeros((0,) + shape, dtype)
+
+
 def run(cfg: Config, rs: dict[str, np.random.Generator], policy: Policy, backend: Backend, *,
         own_view: bool, max_steps: int, episodes: int | None, seed: tuple = (), mission: int = 0,
         library: Library | None = None, on_step: Callable[[int], None] | None = None) -> MissionRecord:
-    """The mission engine: one loop for every mission lfo runs (demonstration, evaluation,
-    the fig. 4 validation, a Robotarium experiment).
+    """One mission on a single-team ``backend`` (a Robotarium experiment, a test's robot
+    model): :func:`run_batch` with a batch of one."""
+    return run_batch(cfg, [rs], policy, _OneTeam(backend), own_view=own_view, max_steps=max_steps,
+                     episodes=episodes, seeds=[seed], missions=[mission], library=library,
+                     on_step=on_step)[0]
 
-    Step k, in order: the intruders' step k - 1 on the team's centres now; an attack
-    initiation if one is due (the mission ends at the (episodes + 1)-th; ``episodes``
-    None: no attacks); observe; F's choice and the policy's controller; the nominal
-    command sat(f_j(p; e_act)); the backend filters and moves the team.  After the last
-    step the intruders take their step on the final centres."""
+
+def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy: Policy,
+              backend: BatchBackend, *, own_view: bool, max_steps: int, episodes: int | None,
+              seeds: list[tuple] | None = None, missions: list[int] | None = None,
+              library: Library | None = None, on_step: Callable[[int], None] | None = None
+              ) -> list[MissionRecord]:
+    """The mission engine: one loop for every mission lfo runs (demonstration, evaluation,
+    the fig. 4 validation, a Robotarium experiment), stepping a batch of missions at once
+    (``streams``: each mission's random streams, :func:`mission_streams`).
+
+    Step k of each mission, in order: the intruders' step k - 1 on the team's centres now;
+    an attack initiation if one is due (the mission ends at the (episodes + 1)-th;
+    ``episodes`` None: no attacks); observe; F's choice and the policy's controller; the
+    nominal command sat(f_j(p; e_act)); the backend filters and moves the team.  After the
+    last step (the step cap) the intruders take their step on the final centres.
+
+    Every operation is either vectorised over the missions with the one-mission
+    arithmetic, element by element, or done per mission on its own streams, so a
+    mission's record does not depend on the batch it runs in (tested bit for bit).
+    Finished missions leave the batch.  ``on_step(steps)`` after each step, with the
+    number of mission-steps it advanced."""
     library = library or Library.from_config(cfg)
+    B = len(streams)
+    seeds = seeds if seeds is not None else [()] * B
+    missions = missions if missions is not None else list(range(B))
     n, m_int = cfg.team.n_robots, cfg.intruders.n_intruders
     dt, d, T = cfg.robot.dt, cfg.robot.projection_distance, max_steps
     expert_index = expert_indices(cfg)
+    nz = cfg.noise
 
-    pose = initial_poses(rs["init"], cfg)
-    state = intr.init_intruders(rs["init"], cfg)
-    backend.start(pose, state)
+    starts = [(initial_poses(rs["init"], cfg), intr.init_intruders(rs["init"], cfg)) for rs in streams]
+    state = intr.IntruderState(*(np.stack([s[1][f] for s in starts]) for f in range(3)))
+    backend.start(np.stack([s[0] for s in starts]), state)
 
-    rec_pose = np.empty((T, n, 3))
-    rec_ctrl = np.empty(T, np.int8)
-    rec_exp = np.empty(T, np.int8)
-    rec_e = np.empty((T, m_int, 2))
-    rec_mode = np.empty((T, m_int), np.int8)
-    rec_z = np.empty((T, n, 2))
-    rec_eh = np.empty((T, m_int, 2))
-    rec_ea = np.empty((T, m_int, 2))
-    rec_ep = np.empty(T, np.int32)
-    rec_int = np.zeros(T, bool)
-    rec_inf = np.zeros(T, bool)
-    open_attack: dict[int, int] = {}  # intruder -> attack index
-    a_start, a_int, a_end, a_out, a_ep = [], [], [], [], []
+    spec = {"z": ("normal", (n, 2), nz.sigma_z), "e": ("normal", (m_int, 2), nz.sigma_e)}
+    if own_view:
+        spec["e_imitator"] = ("normal", (m_int, 2), nz.sigma_e)
+    if nz.dropout_rate > 0:
+        spec["dropout"] = ("uniform", (), None)
+    draws = _Draws(streams, spec)
+    rec = _Recorder(B, {"pose": (float, (n, 3)), "controller": (np.int8, ()), "expert": (np.int8, ()),
+                        "e": (float, (m_int, 2)), "mode": (np.int8, (m_int,)), "z": (float, (n, 2)),
+                        "e_hat": (float, (m_int, 2)), "e_act": (float, (m_int, 2)), "episode": (np.int32, ()),
+                        "intervened": (bool, ()), "infeasible": (bool, ())})
+    open_attack: list[dict[int, int]] = [{} for _ in range(B)]  # intruder -> attack index
+    attacks: list[list[list[int]]] = [[] for _ in range(B)]  # [start, intruder, end, outcome, episode]
+    waypoints = [rs["waypoints"] for rs in streams]
+    policy_rngs = [rs["policy"] for rs in streams]
+
+    rows = np.arange(B)  # the missions still running
+    lengths = np.full(B, T, np.int64)
+    event_step = np.array([intr.next_initiation(rs["attack_times"], 0.0, cfg) if episodes is not None else T
+                           for rs in streams], np.int64)
+    initiations = np.zeros(B, np.int64)
+    previous = np.full(B, -1, np.int64)
 
     def intruder_step(k: int) -> None:  # the intruders' step k - 1, on the team's centres now
         nonlocal state
-        state, events = intr.step_intruders(state, backend.team_pose()[:, :2], cfg, rs["waypoints"])
-        for w, outcome in events:
-            idx = open_attack.pop(w)
-            a_end[idx], a_out[idx] = k, outcome
+        state, events = intr.step_intruders_batch(state, backend.team_pose(rows)[..., :2], cfg,
+                                                  [waypoints[b] for b in rows.tolist()])
+        for i, w, outcome in events:
+            a = attacks[rows[i]][open_attack[rows[i]].pop(w)]
+            a[2], a[3] = k, outcome
 
-    event_step = intr.next_initiation(rs["attack_times"], 0.0, cfg) if episodes is not None else T
-    initiations = 0
-    previous = -1
     k = 0
-    while k < T:
+    while k < T and len(rows):
         if k > 0:
             intruder_step(k)
-        if k >= event_step:  # attack initiation (thinned if nobody is loitering)
-            event_step = intr.next_initiation(rs["attack_times"], k * dt, cfg)
-            if np.any(state.mode == intr.LOITER):
-                if initiations == episodes:
+        due = np.flatnonzero(k >= event_step[rows])
+        if len(due):  # attack initiations (thinned if nobody is loitering)
+            keep = np.ones(len(rows), bool)
+            mode, pos, target = state.mode.copy(), state.pos, state.target
+            for i in due.tolist():
+                b = int(rows[i])
+                event_step[b] = intr.next_initiation(streams[b]["attack_times"], k * dt, cfg)
+                if not np.any(mode[i] == intr.LOITER):
+                    continue
+                if initiations[b] == episodes:
+                    keep[i], lengths[b] = False, k
+                    continue
+                one, which = intr.initiate_attack(intr.IntruderState(pos[i], mode[i], target[i]),
+                                                  streams[b]["attack_choice"])
+                mode[i] = one.mode
+                initiations[b] += 1
+                for w in which.tolist():
+                    open_attack[b][w] = len(attacks[b])
+                    attacks[b].append([k, w, -1, intr.CENSORED, int(initiations[b]) - 1])
+            state = intr.IntruderState(pos, mode, target)
+            if not keep.all():  # finished missions leave the batch
+                rows = rows[keep]
+                state = intr.IntruderState(*(a[keep] for a in state))
+                if not len(rows):
                     break
-                state, which = intr.initiate_attack(state, rs["attack_choice"])
-                initiations += 1
-                for w in which:
-                    open_attack[int(w)] = len(a_start)
-                    a_start.append(k)
-                    a_int.append(int(w))
-                    a_end.append(-1)
-                    a_out.append(intr.CENSORED)
-                    a_ep.append(initiations - 1)
-        pose = backend.team_pose()
+        everyone = len(rows) == B
+        pose = backend.team_pose(rows)
         p = projected_points(pose, d)
-        e_act, e_hat, z = observe(state, p, rs, cfg, own_view)
-        choice = int(expert_policy(p, e_act, cfg, expert_index))
-        j = int(policy(PolicyInput(k, p, e_act, previous), rs["policy"]))
-        if not 0 <= j < len(library):
-            raise ValueError(f"policy {policy.name!r} returned controller {j} at step {k}")
-        rec_pose[k], rec_ctrl[k], rec_e[k], rec_mode[k] = pose, j, state.pos, state.mode
-        rec_exp[k] = choice
-        rec_z[k], rec_eh[k], rec_ea[k], rec_ep[k] = z, e_hat, e_act, max(initiations - 1, 0)
-        out = backend.step(library.saturated(j, p, e_act), state, k)
-        rec_int[k], rec_inf[k] = out.intervened, out.infeasible
-        previous = j
+        e_act = state.pos + draws.at("e", k, rows, everyone)
+        e_hat = state.pos + draws.at("e_imitator", k, rows, everyone) if own_view else e_act
+        z = p + draws.at("z", k, rows, everyone)
+        if nz.dropout_rate > 0:
+            z[draws.at("dropout", k, rows, everyone) < nz.dropout_rate] = np.nan
+        choice = expert_policy(p, e_act, cfg, expert_index)
+        j = np.asarray(policy(PolicyInput(k, p, e_act, previous[rows], rows),
+                              [policy_rngs[b] for b in rows.tolist()] if not everyone else policy_rngs))
+        if j.shape != rows.shape or not ((j >= 0) & (j < len(library))).all():
+            raise ValueError(f"policy {policy.name!r} returned controllers {j!r} at step {k} for "
+                             f"{len(rows)} missions (the library has {len(library)})")
+        if len(rows) == 1:  # one team: the controllers' one-state paths
+            u_nom = library.saturated(int(j[0]), p[0], e_act[0])[None]
+        else:
+            u_nom = np.empty(p.shape)
+            for c in np.unique(j).tolist():
+                sel = j == c
+                u_nom[sel] = library.saturated(c, p[sel], e_act[sel])
+        rec.put(k, rows, everyone, pose=pose, controller=j, expert=choice, e=state.pos, mode=state.mode,
+                z=z, e_hat=e_hat, e_act=e_act, episode=np.maximum(initiations[rows] - 1, 0))
+        intervened, infeasible = backend.step(u_nom, state, k, rows)
+        rec.put(k, rows, everyone, intervened=intervened, infeasible=infeasible)
+        previous[rows] = j
         k += 1
+        if k - rec.k0 == rec.BLOCK:
+            rec.flush(k, lengths)
         if on_step is not None:
-            on_step(k)
-    if k == T and T > 0:  # ended by the step cap: the intruders' last step
+            on_step(len(rows))
+    if k == T and T > 0 and len(rows):  # ended by the step cap: the intruders' last step
         intruder_step(k)
+    rec.flush(k, lengths)
     backend.finish()
 
-    return MissionRecord(
-        mission=mission, seed=seed, t=np.arange(k) * dt,
-        episode=rec_ep[:k].copy(), pose=rec_pose[:k].copy(), controller=rec_ctrl[:k].copy(),
-        expert_choice=rec_exp[:k].copy(), intruder_pos=rec_e[:k].copy(),
-        intruder_mode=rec_mode[:k].copy(), z=rec_z[:k].copy(), e_hat=rec_eh[:k].copy(),
-        e_act=rec_ea[:k].copy(),
-        barrier_intervened=rec_int[:k].copy(), qp_infeasible=rec_inf[:k].copy(),
-        attack_start=np.array(a_start, np.int64), attack_intruder=np.array(a_int, np.int64),
-        attack_end=np.array(a_end, np.int64), attack_outcome=np.array(a_out, np.int8),
-        attack_episode=np.array(a_ep, np.int64))
+    out = []
+    for b in range(B):
+        a = np.array(attacks[b], np.int64).reshape(-1, 5)
+        L = len(rec.mission(b, "controller"))
+        out.append(MissionRecord(
+            mission=missions[b], seed=seeds[b], t=np.arange(L) * dt,
+            episode=rec.mission(b, "episode"), pose=rec.mission(b, "pose"), controller=rec.mission(b, "controller"),
+            expert_choice=rec.mission(b, "expert"), intruder_pos=rec.mission(b, "e"),
+            intruder_mode=rec.mission(b, "mode"), z=rec.mission(b, "z"), e_hat=rec.mission(b, "e_hat"),
+            e_act=rec.mission(b, "e_act"), barrier_intervened=rec.mission(b, "intervened"),
+            qp_infeasible=rec.mission(b, "infeasible"),
+            attack_start=a[:, 0].copy(), attack_intruder=a[:, 1].copy(), attack_end=a[:, 2].copy(),
+            attack_outcome=a[:, 3].astype(np.int8), attack_episode=a[:, 4].copy()))
+    return out
 
 
 def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONSTRATION,
@@ -285,12 +471,22 @@ def run_mission(cfg: Config, mission: int, policy: Policy, purpose: int = DEMONS
                 ) -> MissionRecord:
     """Simulate one mission of ``cfg.mission.episodes_per_mission`` episodes under
     ``policy`` on lfo's robot model."""
+    return run_missions(cfg, [mission], policy, purpose, world, on_step)[0]
+
+
+def run_missions(cfg: Config, missions: list[int], policy: Policy, purpose: int = DEMONSTRATION,
+                 world: World | None = None, on_step: Callable[[int], None] | None = None
+                 ) -> list[MissionRecord]:
+    """Simulate ``missions`` as one batch (:func:`run_batch`) under ``policy`` on lfo's
+    robot model; each record is the one :func:`run_mission` gives for that mission alone."""
     world = world or World(cfg)
-    rs = mission_streams(cfg, purpose, mission)
+    streams = [mission_streams(cfg, purpose, m) for m in missions]
     own_view = purpose != EVALUATION and cfg.noise.imitator_view == "independent"
-    return run(cfg, rs, policy, ModelBackend(world, rs["process"]), own_view=own_view,
-               max_steps=cfg.mission.max_steps, episodes=cfg.mission.episodes_per_mission,
-               seed=(cfg.seed, purpose, mission), mission=mission, library=world.library, on_step=on_step)
+    return run_batch(cfg, streams, policy, ModelBackend(world, [rs["process"] for rs in streams]),
+                     own_view=own_view, max_steps=cfg.mission.max_steps,
+                     episodes=cfg.mission.episodes_per_mission,
+                     seeds=[(cfg.seed, purpose, m) for m in missions], missions=list(missions),
+                     library=world.library, on_step=on_step)
 
 
 class MissionSummary(NamedTuple):

@@ -9,7 +9,7 @@ build it (:func:`build`); nothing else in lfo lists policy names.
 """
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, Sequence
 
 import numpy as np
 
@@ -17,16 +17,30 @@ from .controllers import names as controller_names
 
 
 class PolicyInput(NamedTuple):
-    step: int
-    p: np.ndarray  # [robot, 2] the team's SI points (the policy's own team)
-    e_hat: np.ndarray  # [intruder, 2] the acting team's own view of the intruders
-    previous: int  # controller of the previous step, -1 at the first step
+    """One step of a batch of missions (the engine steps them together); axis 0 is the
+    mission, over the missions still running."""
+
+    step: int  # k, the same for every mission of the batch
+    p: np.ndarray  # [mission, robot, 2] each team's SI points (the policy's own team)
+    e_hat: np.ndarray  # [mission, intruder, 2] the acting team's own view of the intruders
+    previous: np.ndarray  # [mission] int, controller of the previous step, -1 at the first step
+    rows: np.ndarray  # [mission] int, each mission's slot in the batch (constant over its steps)
 
 
 class Policy(Protocol):
+    """``policy(inp, rngs) -> controllers [mission]``: ``rngs`` holds each mission's own
+    policy stream, aligned with ``inp``'s mission axis.  A policy's choice for a mission
+    may depend only on that mission's input and stream (whatever the batch)."""
+
     name: str
 
-    def __call__(self, inp: PolicyInput, rng: np.random.Generator) -> int: ...
+    def __call__(self, inp: PolicyInput, rngs: Sequence[np.random.Generator]) -> np.ndarray: ...
+
+
+def one(policy: "Policy", step: int, p: np.ndarray, e_hat: np.ndarray, previous: int,
+        rng: np.random.Generator) -> int:
+    """The controller ``policy`` picks for one team's state (a batch of one)."""
+    return int(policy(PolicyInput(step, p[None], e_hat[None], np.array([previous]), np.array([0])), [rng])[0])
 
 
 class PolicyEntry(NamedTuple):
@@ -145,13 +159,17 @@ class RandomPolicy:
         self.rate, self.dt, self.n = rate, dt, n_controllers
         self.p_switch = rate * dt
 
-    def __call__(self, inp, rng: np.random.Generator) -> int:
-        u = rng.random()
-        if inp.previous < 0:
-            return int(rng.integers(self.n))
-        if u < self.p_switch:
-            return redraw_other(inp.previous, rng, self.n)
-        return inp.previous
+    def __call__(self, inp, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        out = np.empty(len(inp.previous), np.int64)
+        for i, (prev, rng) in enumerate(zip(inp.previous.tolist(), rngs)):
+            u = rng.random()
+            if prev < 0:
+                out[i] = rng.integers(self.n)
+            elif u < self.p_switch:
+                out[i] = redraw_other(prev, rng, self.n)
+            else:
+                out[i] = prev
+        return out
 
 
 class FixedPolicy:
@@ -162,8 +180,8 @@ class FixedPolicy:
             raise ValueError(f"fixed policy: controller {controller!r} is not in 0..{n_controllers - 1}")
         self.controller, self.name = int(controller), name
 
-    def __call__(self, inp, rng: np.random.Generator) -> int:
-        return self.controller
+    def __call__(self, inp, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        return np.full(len(inp.previous), self.controller, np.int64)
 
 
 def switching_intervals(controller: np.ndarray, dt: float) -> tuple[np.ndarray, int]:

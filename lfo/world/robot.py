@@ -81,6 +81,8 @@ def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
     kw = half / (robot.projection_distance * r)
     step = robot.dt * r / 2.0
     turn = step / half
+    if pose.ndim == 3 and len(pose) == 1:  # a batch of one team
+        return drive(pose[0], u[0], robot)[None]
     if pose.ndim == 2:
         out = []
         for (x, y, th), (ux, uy) in zip(pose.tolist(), u.tolist()):
@@ -189,7 +191,8 @@ def _wall_limits(barrier: Barrier, arena: Arena) -> np.ndarray:
 
 
 def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot) -> BarrierQP:
-    """The rows of the barrier QP at ``pose`` [robot, 3], in this order:
+    """The rows of the barrier QP at ``pose`` [robot, 3] (or a batch of teams
+    [team, robot, 3], each team's rows bit for bit its own call's), in this order:
 
     - pairs, on the projected points p: -2 (p_i - p_j).(u_i - u_j) <= alpha(h_ij) with
       h_ij = ||p_i - p_j||^2 - R^2 and the class-K function alpha(h) = gamma h^3 for
@@ -209,31 +212,36 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
     The safe stop u = 0 satisfies the wall and wheel rows in every state (hence the
     max(h, 0): a centre pushed past its limit by process noise is held, not made
     infeasible), and the pair rows whenever the pairs are apart."""
-    n = pose.shape[0]
+    lead = pose.shape[:-2]
+    n = pose.shape[-2]
     lay = _layout(n)
     d = robot.projection_distance
-    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-    heading, perp = np.empty((n, 2)), np.empty((n, 2))
-    heading[:, 0], heading[:, 1], perp[:, 0], perp[:, 1] = c, s, -s, c
-    centre = pose[:, :2]
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    heading, perp = np.empty(lead + (n, 2)), np.empty(lead + (n, 2))
+    heading[..., 0], heading[..., 1], perp[..., 0], perp[..., 1] = c, s, -s, c
+    centre = pose[..., :2]
     p = centre + d * heading
-    diff = p[lay.ii] - p[lay.jj]  # [pair, 2]
-    n_pair = len(diff)
-    A = np.zeros((n_pair + 8 * n, n, 2))
-    A[lay.rows, lay.ii] = -2.0 * diff
-    A[lay.rows, lay.jj] = 2.0 * diff
-    unit = np.empty((8 * n, 2))
+    diff = p[..., lay.ii, :] - p[..., lay.jj, :]  # [..., pair, 2]
+    n_pair = diff.shape[-2]
+    A = np.zeros(lead + (n_pair + 8 * n, n, 2))
+    A[..., lay.rows, lay.ii, :] = -2.0 * diff
+    A[..., lay.rows, lay.jj, :] = 2.0 * diff
+    unit = np.empty(lead + (8 * n, 2))
     # walls [wall, robot, 2]: sign * h_axis * h;  wheels [robot, row, 2]: +-(h +- k h_perp)
-    unit[:4 * n] = ((_WALL_SIGN[:, None] * heading.T[_WALL_AXIS])[:, :, None] * heading).reshape(-1, 2)
+    h_axis = np.moveaxis(heading, -1, -2)[..., _WALL_AXIS, :]  # [..., wall, robot]
+    unit[..., :4 * n, :] = ((_WALL_SIGN[:, None] * h_axis)[..., None] * heading[..., None, :, :]
+                            ).reshape(lead + (4 * n, 2))
     k = robot.base_length / (2.0 * d)
-    unit[4 * n:] = (_WHEEL_H[:, None] * heading[:, None, :] + (k * _WHEEL_P)[:, None] * perp[:, None, :]).reshape(-1, 2)
-    A[lay.unit_rows, lay.unit_robots] = unit
-    b = np.empty(n_pair + 8 * n)
-    b[:n_pair] = pair_alpha((diff * diff).sum(axis=1) - barrier.safety_radius ** 2, barrier)
-    gaps = _WALL_SIGN[:, None] * (_wall_limits(barrier, arena)[:, None] - centre.T[_WALL_AXIS])  # [wall, robot]
-    b[n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(-1), 0.0) ** 3
-    b[n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
-    return BarrierQP(A.reshape(n_pair + 8 * n, 2 * n), b)
+    unit[..., 4 * n:, :] = (_WHEEL_H[:, None] * heading[..., :, None, :]
+                            + (k * _WHEEL_P)[:, None] * perp[..., :, None, :]).reshape(lead + (4 * n, 2))
+    A[..., lay.unit_rows, lay.unit_robots, :] = unit
+    b = np.empty(lead + (n_pair + 8 * n,))
+    b[..., :n_pair] = pair_alpha((diff * diff).sum(axis=-1) - barrier.safety_radius ** 2, barrier)
+    c_axis = np.moveaxis(centre, -1, -2)[..., _WALL_AXIS, :]  # [..., wall, robot]
+    gaps = _WALL_SIGN[:, None] * (_wall_limits(barrier, arena)[:, None] - c_axis)
+    b[..., n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(lead + (-1,)), 0.0) ** 3
+    b[..., n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
+    return BarrierQP(A.reshape(lead + (n_pair + 8 * n, 2 * n)), b)
 
 
 class BarrierResult(NamedTuple):
@@ -306,20 +314,102 @@ def barrier_filter(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena:
     violates a row beyond ``tol``) yields the safe command: stop.  The inputs are not
     modified.
     """
-    n = pose.shape[0]
     projected, safe = _projected_nominal(u_nom, pose, barrier, arena, robot)
     if safe:  # then it is the QP's solution
         return BarrierResult(np.array(projected), QP_OK, False)
-    qp = barrier_constraints(pose, barrier, arena, robot)
+    return _solve_barrier_qp(u_nom, pose, barrier, arena, robot, tol)
+
+
+def _solve_barrier_qp(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot,
+                      tol: float, qp: BarrierQP | None = None) -> BarrierResult:
+    """The exact QP of :func:`barrier_constraints` (``qp``: its rows, when the caller built
+    them) for one team whose wheel-projected nominal command violates a pair or wall row
+    (quadprog), checked against every row."""
+    n = pose.shape[0]
+    qp = barrier_constraints(pose, barrier, arena, robot) if qp is None else qp
     a = np.ascontiguousarray(u_nom, dtype=float).reshape(-1)
     G = _EYE_CACHE.get(n)
     if G is None:
         G = _EYE_CACHE.setdefault(n, np.eye(2 * n))
     try:
-        sol = quadprog.solve_qp(G, a, -qp.A.T, -qp.b, 0)[0]
+        # G = I is its own inverse Cholesky factor: passed as factorized (the same solution, bit
+        # for bit, tested; quadprog skips the factorisation)
+        sol = quadprog.solve_qp(G, a, -qp.A.T, -qp.b, 0, True)[0]
     except ValueError:  # quadprog: "constraints are inconsistent, no solution"
         return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
     scale = 1.0 + np.abs(qp.b)
     if not np.all(qp.A @ sol - qp.b <= tol * scale):
         return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
     return BarrierResult(sol.reshape(n, 2), QP_OK, True)
+
+
+def projected_nominal_batch(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
+                            robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_projected_nominal` over a batch of teams: ``u [team, robot, 2]`` and
+    ``pose [team, robot, 3]`` -> (the wheel-projected command [team, robot, 2], whether it
+    satisfies every pair and wall row [team]).  The same floating-point operations in the
+    same order, element by element, so each team's result is bit for bit the one-team
+    path's, whatever the batch (tested)."""
+    d = robot.projection_distance
+    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+    kk, wg = 1.0 + k * k, barrier.wall_gamma
+    x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
+    x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
+    c, s = np.cos(th), np.sin(th)
+    ux, uy = u[..., 0], u[..., 1]
+    v, lat = c * ux + s * uy, c * uy - s * ux
+    ax, ay = np.abs(v), np.abs(lat)
+    out = ax + k * ay > cap  # outside the wheels' rhombus: onto its edge or a vertex
+    if out.any():
+        t = (ax + k * ay - cap) / kk
+        ex, ey = ax - t, ay - k * t
+        below_y, below_x = ey < 0.0, ex < 0.0
+        ex, ey = (np.where(below_y, cap, np.where(below_x, 0.0, ex)),
+                  np.where(below_y, 0.0, np.where(below_x, cap / k, ey)))
+        pv, pl = np.copysign(ex, v), np.copysign(ey, lat)
+        ux, uy = np.where(out, c * pv - s * pl, ux), np.where(out, s * pv + c * pl, uy)
+        v = np.where(out, pv, v)
+    U = np.stack([ux, uy], -1)
+    vx, vy = v * c, v * s  # the centre's velocity v h against the wall it heads for
+    gx = np.where(vx > 0.0, x1 - x, x - x0)
+    gy = np.where(vy > 0.0, y1 - y, y - y0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        safe = ((vx == 0.0) | ((gx > 0.0) & (np.abs(vx) <= wg * gx * gx * gx))) \
+            & ((vy == 0.0) | ((gy > 0.0) & (np.abs(vy) <= wg * gy * gy * gy)))
+    safe = safe.all(axis=-1)
+    lay = _layout(pose.shape[-2])
+    px, py = x + d * c, y + d * s
+    dx, dy = px[..., lay.ii] - px[..., lay.jj], py[..., lay.ii] - py[..., lay.jj]  # [team, pair]
+    h = dx * dx + dy * dy - barrier.safety_radius ** 2
+    lhs = -2.0 * (dx * (ux[..., lay.ii] - ux[..., lay.jj]) + dy * (uy[..., lay.ii] - uy[..., lay.jj]))
+    g, kr = barrier.gamma, barrier.recovery_rate
+    rhs = np.where(h >= 0.0, g * h * h * h, kr * h)
+    return U, safe & ~(lhs > rhs).any(axis=-1)
+
+
+class BatchBarrier(NamedTuple):
+    u: np.ndarray  # [team, robot, 2] safe SI velocities
+    intervened: np.ndarray  # [team] bool
+    infeasible: np.ndarray  # [team] bool: the QP had no solution (that team stopped safely)
+
+
+def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
+                         robot: Robot, tol: float = 1e-7) -> BatchBarrier:
+    """:func:`barrier_filter` for a batch of teams ``[team, robot, ...]``: the wheel
+    projection and the row check vectorised over the teams, the exact QP only for the
+    teams whose projected nominal command violates a row (:func:`_solve_barrier_qp`).  Each team's result
+    is bit for bit the one-team call's (tested)."""
+    if len(pose) == 1:  # one team: plain floats (numpy's per-call cost dominates at this size)
+        res = barrier_filter(u_nom[0], pose[0], barrier, arena, robot, tol)
+        return BatchBarrier(res.u[None], np.array([res.intervened]), np.array([res.status == QP_INFEASIBLE]))
+    u, safe = projected_nominal_batch(u_nom, pose, barrier, arena, robot)
+    intervened = ~safe
+    infeasible = np.zeros(len(u), bool)
+    unsafe = np.flatnonzero(intervened)
+    if not len(unsafe):
+        return BatchBarrier(u, intervened, infeasible)
+    rows = barrier_constraints(pose[unsafe], barrier, arena, robot)  # every unsafe team's rows at once
+    for i, t in enumerate(unsafe.tolist()):
+        res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(rows.A[i], rows.b[i]))
+        u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
+    return BatchBarrier(u, intervened, infeasible)

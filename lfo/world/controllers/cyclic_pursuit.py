@@ -46,7 +46,9 @@ class CyclicPursuit(Controller):
         q = p[..., 0] + 1j * p[..., 1]
         u = k_rot * (q[..., succ] - q)
         u -= self.centre_gain * q.mean(axis=-1, keepdims=True)
-        c1 = (q @ omega_conj)[..., None] / self.n
+        # one (1, N) @ (N, 1) product per team: the same dot whatever the batch (a batched
+        # (B, N) @ (N,) goes through another BLAS kernel and rounds differently)
+        c1 = (q[..., None, :] @ omega_conj[:, None])[..., 0, :] / self.n
         u += (self.radius_gain * (self.r_cp ** 2 - (c1.real ** 2 + c1.imag ** 2))) * c1 * omega
         out = np.empty(p.shape)
         out[..., 0], out[..., 1] = u.real, u.imag

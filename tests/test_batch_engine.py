@@ -1,0 +1,158 @@
+"""The batched mission engine: a mission's record does not depend on the batch it runs in.
+
+Oracle: each mission run alone (a batch of one, which takes the one-team plain-float
+paths), and every batched component against its one-team version on random states,
+compared bit for bit (np.array_equal, not a tolerance): a batch that rounded differently
+would change the data, so equality is the requirement.
+"""
+import numpy as np
+import pytest
+
+from lfo import config
+from lfo.world import intruders as intr
+from lfo.world import policies
+from lfo.world.controllers import Library
+from lfo.world.expert import Expert, expert_policy
+from lfo.world.mission import DEMONSTRATION, EVALUATION, _Draws, run_mission, run_missions
+from lfo.world.robot import (barrier_constraints, barrier_filter, barrier_filter_batch, drive,
+                             projected_nominal_batch, project_to_wheels)
+
+
+def _same(a, b):
+    for field in a._fields:
+        x, y = getattr(a, field), getattr(b, field)
+        assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True), field
+
+
+@pytest.fixture(scope="module")
+def short(cfg):
+    return config.replace(cfg, **{"mission.episodes_per_mission": 1})
+
+
+def _random_states(rng, B, n=5, spread=1.0):
+    pose = np.concatenate([rng.uniform(-1.5, 1.5, (B, n, 1)) * spread, rng.uniform(-0.93, 0.93, (B, n, 1)) * spread,
+                           rng.uniform(-np.pi, np.pi, (B, n, 1))], -1)
+    u = rng.uniform(-0.3, 0.3, (B, n, 2)) * rng.uniform(0.0, 1.0, (B, 1, 1))
+    return pose, u
+
+
+@pytest.mark.parametrize("name", ["expert", "phi_rand", "held_star"])
+def test_a_mission_is_the_same_in_any_batch(short, name):
+    """Missions 0..3 stepped together, in two other batches, and each alone: the same
+    records bit for bit (different lengths, so missions leave the batch at different
+    steps)."""
+    purpose = DEMONSTRATION if name == "expert" else EVALUATION
+    make = lambda: policies.build(name, short, rate=0.5)  # noqa: E731
+    together = run_missions(short, [0, 1, 2, 3], make(), purpose)
+    other = run_missions(short, [3, 1], make(), purpose) + run_missions(short, [0, 2], make(), purpose)
+    other = {r.mission: r for r in other}
+    assert len({len(r.t) for r in together}) > 1  # the batch shrinks as missions end
+    for rec in together:
+        _same(rec, run_mission(short, rec.mission, make(), purpose))
+        _same(rec, other[rec.mission])
+
+
+def test_a_learned_policy_is_the_same_in_any_batch(short, tmp_path):
+    """Phi's logits go through the MLP row by row, so a batch picks what each mission picks
+    alone (a (B, F) @ (F, H) product would round differently)."""
+    from lfo.learning.imitator import TRAIN, VALIDATION, MLPPolicy, features, layout_from_config, save_policy, train_policy
+    import dataclasses
+    layout = layout_from_config(short)
+    rng = np.random.default_rng(1)
+    p, e = rng.uniform(-1, 1, (600, 5, 2)), rng.uniform(-1, 1, (600, 3, 2))
+    X = features(layout, p, e, rng.integers(-1, 5, 600))
+    res = train_policy(X, rng.integers(0, 5, 600), np.where(np.arange(600) % 5 == 0, VALIDATION, TRAIN),
+                       dataclasses.replace(short.train, epochs=2), 5)
+    save_policy(tmp_path / "policy.npz", res, layout, short.train, "gt")
+    make = lambda: MLPPolicy(tmp_path / "policy.npz", layout)  # noqa: E731
+    together = run_missions(short, [0, 1, 2], make(), EVALUATION)
+    for rec in together:
+        _same(rec, run_mission(short, rec.mission, make(), EVALUATION))
+    X = features(layout, p[:50], e[:50], rng.integers(-1, 5, 50))
+    rows = make().logits(X[:, None, :])[:, 0, :]
+    for i in range(50):
+        assert np.array_equal(make().logits(X[i]), rows[i])
+
+
+def test_the_barrier_of_a_batch_is_each_teams_own(cfg):
+    """barrier_filter_batch vs barrier_filter team by team: safe and unsafe teams (the QP),
+    tight and spread out, bit for bit; the rows of the batched barrier_constraints too."""
+    rng = np.random.default_rng(2)
+    b, r, a = cfg.barrier, cfg.robot, cfg.arena
+    solved = safe = 0
+    for spread in (1.0, 0.3):
+        pose, u = _random_states(rng, 300, spread=spread)
+        got = barrier_filter_batch(u, pose, b, a, r)
+        rows = barrier_constraints(pose, b, a, r)
+        for t in range(len(pose)):
+            one = barrier_filter(u[t], pose[t], b, a, r)
+            assert np.array_equal(got.u[t], one.u)
+            assert got.intervened[t] == one.intervened and got.infeasible[t] == (one.status != 0)
+            qp = barrier_constraints(pose[t], b, a, r)
+            assert np.array_equal(rows.A[t], qp.A) and np.array_equal(rows.b[t], qp.b)
+            solved += one.intervened
+            safe += not one.intervened
+    assert solved > 50 and safe > 50  # both branches exercised
+    U, ok = projected_nominal_batch(u, pose, b, a, r)
+    np.testing.assert_allclose(U, project_to_wheels(u, pose[..., 2], r), rtol=0, atol=1e-15)
+    assert np.array_equal(ok, ~barrier_filter_batch(u, pose, b, a, r).intervened)
+
+
+def test_the_robots_of_a_batch_move_as_each_team_alone(cfg):
+    rng = np.random.default_rng(3)
+    pose, u = _random_states(rng, 200)
+    batch = drive(pose, u, cfg.robot)
+    for t in range(len(pose)):
+        assert np.array_equal(batch[t], drive(pose[t], u[t], cfg.robot))
+    assert np.array_equal(drive(pose[:1], u[:1], cfg.robot), batch[:1])
+
+
+def test_the_intruders_of_a_batch_move_as_each_missions_alone(cfg):
+    """step_intruders_batch vs step_intruders mission by mission, with every mode, arrivals,
+    captures and breaches, and the waypoint draws from each mission's own stream."""
+    rng = np.random.default_rng(4)
+    outcomes = set()
+    for _ in range(150):
+        B = 7
+        st = intr.IntruderState(rng.uniform(-1.4, 1.4, (B, 3, 2)), rng.integers(0, 3, (B, 3)).astype(np.int8),
+                                rng.uniform(-1.4, 1.4, (B, 3, 2)))
+        st.pos[0, 0] = st.target[0, 0] + 0.001  # arrives
+        st.pos[1, 1], st.mode[1, 1] = (0.1, 0.05), intr.ATTACK  # breaches
+        centres = rng.uniform(-1, 1, (B, 5, 2))
+        centres[2, 0], st.mode[2, 0] = st.pos[2, 0] * 0.97, intr.ATTACK  # caught
+        seeds = rng.integers(1 << 30, size=B)
+        got, events = intr.step_intruders_batch(st, centres, cfg, [np.random.default_rng(s) for s in seeds])
+        for b in range(B):
+            one, ev = intr.step_intruders(intr.IntruderState(st.pos[b], st.mode[b], st.target[b]), centres[b], cfg,
+                                          np.random.default_rng(seeds[b]))
+            assert np.array_equal(one.pos, got.pos[b]) and np.array_equal(one.mode, got.mode[b])
+            assert np.array_equal(one.target, got.target[b])
+            assert ev == [(m, o) for bb, m, o in events if bb == b]
+            outcomes |= {o for _, o in ev}
+    assert outcomes == {intr.THWARTED, intr.BREACHED}
+
+
+def test_the_controllers_and_the_expert_of_a_batch_are_each_states_own(cfg):
+    """Every controller's sat(f_j) and F over a batch equal the one-state calls bit for bit
+    (cyclic pursuit's centroid term is one (1, N) @ (N, 1) product per team for this)."""
+    lib = Library.from_config(cfg)
+    rng = np.random.default_rng(5)
+    p, e = rng.uniform(-1, 1, (64, 5, 2)), rng.uniform(-1.5, 1.5, (64, 3, 2))
+    for j in range(len(lib)):
+        batch = lib.saturated(j, p, e)
+        for t in range(len(p)):
+            assert np.array_equal(batch[t], lib.saturated(j, p[t], e[t])), lib.names[j]
+    choice = expert_policy(p, e, cfg)
+    assert len(set(choice.tolist())) >= 3
+    assert [int(expert_policy(p[t], e[t], cfg)) for t in range(len(p))] == choice.tolist()
+    assert Expert(cfg)(policies.PolicyInput(0, p, e, np.full(64, -1), np.arange(64)), []).tolist() == choice.tolist()
+
+
+def test_noise_drawn_ahead_is_the_step_by_step_noise():
+    """One draw of K x shape from a Generator equals K draws of shape (what _Draws relies on)."""
+    seq = [np.random.default_rng(s) for s in (1, 2)]
+    draws = _Draws([{"z": g} for g in [np.random.default_rng(1), np.random.default_rng(2)]],
+                   {"z": ("normal", (5, 2), 0.01)})
+    for k in range(3 * _Draws.BLOCK + 5):
+        step = np.stack([g.normal(0.0, 0.01, (5, 2)) for g in seq])
+        assert np.array_equal(draws.at("z", k, np.arange(2), True), step)
