@@ -17,7 +17,9 @@ stages:
       - lfo/io/catalog.py
       - lfo/io/episodes.py
       - lfo/io/files.py
+      - lfo/io/mcapfile.py
       - lfo/io/messages.py
+      - lfo/io/protowire.py
       - lfo/io/reports.py
       - lfo/parallel.py
       - lfo/pipeline/__init__.py
@@ -73,7 +75,9 @@ stages:
       - lfo/io/episodes.py
       - lfo/io/extraction.py
       - lfo/io/files.py
+      - lfo/io/mcapfile.py
       - lfo/io/messages.py
+      - lfo/io/protowire.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py
@@ -477,8 +481,10 @@ stages:
       - lfo/io/episodes.py
       - lfo/io/figures.py
       - lfo/io/files.py
+      - lfo/io/mcapfile.py
       - lfo/io/messages.py
       - lfo/io/policy_file.py
+      - lfo/io/protowire.py
       - lfo/io/reports.py
       - lfo/io/schema.py
       - lfo/io/tables.py

@@ -37,10 +37,7 @@ from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding
-from mcap.writer import CompressionType
-from mcap.writer import Writer as McapWriter
-from mcap_protobuf.decoder import DecoderFactory
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from .. import __version__
 from ..config import SIMULATION, Config
@@ -49,8 +46,10 @@ from ..errors import LfoError
 from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
 from ..world.mission import DEMONSTRATION, EVALUATION, IMM_VALIDATION, MissionRecord
 from . import messages as msg
+from . import protowire as pw
 from .atomic import write_bytes
 from .catalog import MISSION_GLOB, mission_path
+from .mcapfile import McapBuilder, McapFormatError, message_headers, read_messages
 
 FRAME = "arena"
 METADATA = "lfo"
@@ -85,10 +84,6 @@ def _stamp(ns: int) -> Timestamp:
     return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
 
 
-def _yaw(theta: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=float(np.sin(theta / 2)), w=float(np.cos(theta / 2)))
-
-
 def _circle(radius: float, colour: Color, n: int = 96) -> LinePrimitive:
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     return LinePrimitive(type=LinePrimitive.LINE_LOOP, thickness=0.01, color=colour,
@@ -110,32 +105,53 @@ def _arena_scene(cfg: Config) -> SceneUpdate:
                                              frame_locked=True, lines=lines, cylinders=[disc])])
 
 
-def _scene(cfg: Config, rec: MissionRecord, k: int, ns: int, label: str) -> SceneUpdate:
-    diam, eps = cfg.robot.diameter, cfg.intruders.capture_radius
-    bodies, arrows = [], []
-    for x, y, th in rec.pose[k]:
-        q = _yaw(th)
-        bodies.append(CylinderPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.015), orientation=q),
+def _slots(first: int, count: int) -> list[float]:
+    return [pw.sentinel(i) for i in range(first, first + count)]
+
+
+def _yaw_slots(first: int) -> Quaternion:
+    z, w = _slots(first, 2)
+    return Quaternion(z=z, w=w)
+
+
+def _defender_templates(cfg: Config) -> tuple[pw.Template, pw.Template]:
+    """/defenders (PosesInFrame) and the scene's defenders entity, each robot's (x, y,
+    sin(theta/2), cos(theta/2)) to fill: 4 slots a robot."""
+    n, diam = cfg.team.n_robots, cfg.robot.diameter
+    poses, bodies, arrows = [], [], []
+    for i in range(n):
+        x, y = _slots(4 * i, 2)
+        poses.append(Pose(position=Vector3(x=x, y=y), orientation=_yaw_slots(4 * i + 2)))
+        bodies.append(CylinderPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.015), orientation=_yaw_slots(4 * i + 2)),
                                         size=Vector3(x=diam, y=diam, z=0.03), color=Color(r=0.1, g=0.6, b=0.2, a=1)))
-        arrows.append(ArrowPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.035), orientation=q),
+        arrows.append(ArrowPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.035), orientation=_yaw_slots(4 * i + 2)),
                                      shaft_length=0.06, shaft_diameter=0.012, head_length=0.03,
                                      head_diameter=0.03, color=Color(r=1, g=1, b=1, a=1)))
+    return (pw.Template(PosesInFrame(frame_id=FRAME, poses=poses), 4 * n, repeats=1),
+            pw.Template(SceneEntity(frame_id=FRAME, id="defenders", cylinders=bodies, arrows=arrows), 4 * n,
+                        repeats=2))
+
+
+def _intruder_template(cfg: Config) -> pw.Template:
+    """The scene's intruders entity: each intruder's (x, y, r, g, b): 5 slots."""
+    eps = cfg.intruders.capture_radius
     spheres, discs = [], []
-    for (x, y), mode in zip(rec.intruder_pos[k], rec.intruder_mode[k]):
-        c = _MODE_COLOURS[int(mode)]
+    for m in range(cfg.intruders.n_intruders):
+        x, y, r, g, b = _slots(5 * m, 5)
         spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.02), orientation=Quaternion(w=1)),
-                                       size=Vector3(x=0.05, y=0.05, z=0.05), color=c))
+                                       size=Vector3(x=0.05, y=0.05, z=0.05), color=Color(r=r, g=g, b=b, a=1)))
         discs.append(CylinderPrimitive(pose=Pose(position=Vector3(x=x, y=y, z=0.0), orientation=Quaternion(w=1)),
-                                       size=Vector3(x=2 * eps, y=2 * eps, z=0.003),
-                                       color=Color(r=c.r, g=c.g, b=c.b, a=0.25)))
-    text = TextPrimitive(pose=Pose(position=Vector3(x=cfg.arena.x_min + 0.1, y=cfg.arena.y_max + 0.1),
-                                   orientation=Quaternion(w=1)),
-                         billboard=True, font_size=0.1, color=Color(r=0, g=0, b=0, a=1), text=label)
-    st = _stamp(ns)
-    return SceneUpdate(entities=[
-        SceneEntity(timestamp=st, frame_id=FRAME, id="defenders", cylinders=bodies, arrows=arrows),
-        SceneEntity(timestamp=st, frame_id=FRAME, id="intruders", spheres=spheres, cylinders=discs),
-        SceneEntity(timestamp=st, frame_id=FRAME, id="controller", texts=[text])])
+                                       size=Vector3(x=2 * eps, y=2 * eps, z=0.003), color=Color(r=r, g=g, b=b, a=0.25)))
+    return pw.Template(SceneEntity(frame_id=FRAME, id="intruders", spheres=spheres, cylinders=discs),
+                       5 * cfg.intruders.n_intruders, repeats=2)
+
+
+def _controller_entity(cfg: Config, text: str) -> bytes:
+    """The scene's controller entity but its timestamp (field 1, written before it)."""
+    label = TextPrimitive(pose=Pose(position=Vector3(x=cfg.arena.x_min + 0.1, y=cfg.arena.y_max + 0.1),
+                                    orientation=Quaternion(w=1)),
+                          billboard=True, font_size=0.1, color=Color(r=0, g=0, b=0, a=1), text=text)
+    return SceneEntity(frame_id=FRAME, id="controller", texts=[label]).SerializeToString()
 
 
 def params_json(cfg: Config) -> str:
@@ -173,91 +189,124 @@ def read_origin(path: str | Path) -> dict[str, str]:
     return {}
 
 
+#: every channel of an episode file, in channel-id order, with its message type
+CHANNELS = (("/arena", SceneUpdate), ("/scene", SceneUpdate), ("/defenders", PosesInFrame),
+            ("/lfo/controller", msg.Controller), ("/lfo/team", msg.Team), ("/lfo/intruders", msg.Intruders),
+            ("/lfo/observation", msg.Observation), ("/lfo/attack", msg.AttackEvent), ("/lfo/episode", msg.Episode))
+#: the order of a step's messages: attack ends (at the step they ended), a new episode,
+#: attack initiations, the per-step channels, the scene
+_RANK = {"end": 0, "/lfo/episode": 1, "start": 2, "/lfo/controller": 3, "/lfo/team": 4, "/lfo/intruders": 5,
+         "/lfo/observation": 6, "/defenders": 7, "/scene": 8}
+
+
 def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scene_every: int = 3,
                    label=None, origin: dict[str, str] | None = None) -> bytes:
     """One mission as the bytes of an MCAP file.  ``label(k)`` may give the scene's text
     at step k (default: the controller in use); ``origin``, a second metadata record
-    (:data:`ORIGIN`) saying where the mission was recorded (none for lfo's own runs)."""
-    dt = cfg.robot.dt
-    n_steps = len(rec.t)
+    (:data:`ORIGIN`) saying where the mission was recorded (none for lfo's own runs).
+
+    Every message of a channel is serialized at once (:mod:`lfo.io.protowire`), the file
+    built by :class:`lfo.io.mcapfile.McapBuilder`: the same messages as protobuf objects
+    and mcap's Writer gave, written in a fraction of the time."""
+    dt_ns = int(round(cfg.robot.dt * 1e9))
+    n = len(rec.t)
     library = names(cfg)
-    fh = io.BytesIO()
-    w = _Writer(fh)
-    w.add_metadata(METADATA, {
+    b = McapBuilder(f"lfo {__version__}")
+    b.add_metadata(METADATA, {
         "params": params_json(cfg), "mission": str(rec.mission), "seed": json.dumps(list(rec.seed)),
-        "policy": policy, "n_steps": str(n_steps), "lfo_version": __version__,
+        "policy": policy, "n_steps": str(n), "lfo_version": __version__,
         "schema_version": msg.SCHEMA_VERSION, "controllers": json.dumps(list(library))})
     if origin is not None:
-        w.add_metadata(ORIGIN, {str(k): str(v) for k, v in origin.items()})
-    w.write_message("/arena", _arena_scene(cfg), 0, 0)
-    starts = {int(s) for s in np.flatnonzero(np.diff(rec.episode)) + 1}
-    attack_at: dict[int, list[int]] = {}
-    end_at: dict[int, list[int]] = {}
-    for a, (s, e) in enumerate(zip(rec.attack_start, rec.attack_end)):
-        attack_at.setdefault(int(s), []).append(a)
-        end_at.setdefault(int(e) if e >= 0 else n_steps, []).append(a)
-    for k in range(n_steps + 1):
-        ns = _ns(k, dt)
-        for a in end_at.get(k, ()):
-            w.write_message("/lfo/attack", msg.AttackEvent(
-                step=k, attack=a, intruder=int(rec.attack_intruder[a]), episode=int(rec.attack_episode[a]),
-                kind=OUTCOMES[int(rec.attack_outcome[a])]), ns, ns)
-        if k == n_steps:
-            break
-        if k == 0 or k in starts:
-            w.write_message("/lfo/episode", msg.Episode(step=k, episode=int(rec.episode[k])), ns, ns)
-        for a in attack_at.get(k, ()):
-            w.write_message("/lfo/attack", msg.AttackEvent(
-                step=k, attack=a, intruder=int(rec.attack_intruder[a]), episode=int(rec.attack_episode[a]),
-                kind="initiated"), ns, ns)
-        j = int(rec.controller[k])
-        w.write_message("/lfo/controller", msg.Controller(
-            step=k, index=j, name=library[j], expert_choice=int(rec.expert_choice[k]), policy=policy,
-            e_act=rec.e_act[k].reshape(-1)), ns, ns)
-        w.write_message("/lfo/team", msg.Team(
-            step=k, pose=rec.pose[k].reshape(-1), barrier_intervened=bool(rec.barrier_intervened[k]),
-            qp_infeasible=bool(rec.qp_infeasible[k])), ns, ns)
-        w.write_message("/lfo/intruders", msg.Intruders(
-            step=k, position=rec.intruder_pos[k].reshape(-1), mode=rec.intruder_mode[k].tolist()), ns, ns)
-        w.write_message("/lfo/observation", msg.Observation(
-            step=k, z=rec.z[k].reshape(-1), e_hat=rec.e_hat[k].reshape(-1)), ns, ns)
-        w.write_message("/defenders", PosesInFrame(
-            timestamp=_stamp(ns), frame_id=FRAME,
-            poses=[Pose(position=Vector3(x=x, y=y), orientation=_yaw(th)) for x, y, th in rec.pose[k]]), ns, ns)
-        if k % scene_every == 0:
-            text = label(k) if label is not None else f"{policy}: {library[j]}"
-            w.write_message("/scene", _scene(cfg, rec, k, ns, text), ns, ns)
-    w.finish()
-    return fh.getvalue()
+        b.add_metadata(ORIGIN, {str(k): str(v) for k, v in origin.items()})
+    schemas: dict[str, int] = {}
+    channel: dict[str, int] = {}
+    for topic, kind in CHANNELS:
+        name = kind.DESCRIPTOR.full_name
+        if name not in schemas:
+            schemas[name] = b.add_schema(name, "protobuf", build_file_descriptor_set(kind).SerializeToString())
+        channel[topic] = b.add_channel(topic, schemas[name], MessageEncoding.Protobuf)
 
+    groups: list[tuple[str, int, np.ndarray, list]] = []  # (topic, rank, steps, payload segments)
 
-class _Writer:
-    """Protobuf messages to MCAP with every CRC the format has: chunks, summary and the
-    data section (which mcap_protobuf's Writer leaves out: without it a flipped byte
-    in a message index or a metadata record went unseen)."""
+    def one_each(topic: str, rank: int, at: np.ndarray, payloads: list[bytes]) -> None:
+        groups.append((topic, rank, np.asarray(at, np.int64), [pw.Var.lookup(payloads, np.arange(len(payloads)))]))
 
-    def __init__(self, fh) -> None:
-        self._w = McapWriter(fh, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-        self._w.start(profile="", library=f"lfo {__version__}")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+    one_each("/arena", -1, np.zeros(1), [_arena_scene(cfg).SerializeToString()])
+    steps = np.arange(n, dtype=np.int64)
+    step = pw.varints(steps, key=0x08)  # field 1 (step) of every lfo message: none at step 0
 
-    def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        self._w.add_metadata(name, data)
+    k = len(library)
+    mids = [msg.Controller(index=j, name=library[j], expert_choice=e, policy=policy).SerializeToString()
+            for j in range(k) for e in range(k)]
+    groups.append(("/lfo/controller", _RANK["/lfo/controller"], steps, [
+        step, pw.Var.lookup(mids, rec.controller.astype(np.int64) * k + rec.expert_choice.astype(np.int64)),
+        pw.packed_doubles(pw.tag(msg.Controller, "e_act"), rec.e_act.reshape(n, -1))]))
 
-    def write_message(self, topic: str, message, log_time: int, publish_time: int) -> None:
-        channel = self._channels.get(topic)
-        if channel is None:
-            kind = type(message).DESCRIPTOR.full_name
-            if kind not in self._schemas:
-                self._schemas[kind] = register_schema(self._w, type(message))
-            channel = self._channels[topic] = self._w.register_channel(
-                topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=self._schemas[kind])
-        self._w.add_message(channel_id=channel, log_time=log_time, data=message.SerializeToString(),
-                            publish_time=publish_time)
+    flags = [msg.Team(barrier_intervened=bool(i & 1), qp_infeasible=bool(i & 2)).SerializeToString() for i in range(4)]
+    groups.append(("/lfo/team", _RANK["/lfo/team"], steps, [
+        step, pw.packed_doubles(pw.tag(msg.Team, "pose"), rec.pose.reshape(n, -1)),
+        pw.Var.lookup(flags, rec.barrier_intervened.astype(np.int64) + 2 * rec.qp_infeasible.astype(np.int64))]))
 
-    def finish(self) -> None:
-        self._w.finish()
+    modes, code = np.unique(rec.intruder_mode.astype(np.int64).reshape(n, -1), axis=0, return_inverse=True)
+    groups.append(("/lfo/intruders", _RANK["/lfo/intruders"], steps, [
+        step, pw.packed_doubles(pw.tag(msg.Intruders, "position"), rec.intruder_pos.reshape(n, -1)),
+        pw.Var.lookup([msg.Intruders(mode=m.tolist()).SerializeToString() for m in modes], code.reshape(-1))]))
+
+    groups.append(("/lfo/observation", _RANK["/lfo/observation"], steps, [
+        step, pw.packed_doubles(pw.tag(msg.Observation, "z"), rec.z.reshape(n, -1)),
+        pw.packed_doubles(pw.tag(msg.Observation, "e_hat"), rec.e_hat.reshape(n, -1))]))
+
+    ns = steps.astype(np.uint64) * np.uint64(dt_ns)
+    seconds = pw.varints(ns // np.uint64(1_000_000_000), key=0x08)
+    nanos = pw.varints(ns % np.uint64(1_000_000_000), key=0x10)
+    stamp_length = seconds.length + nanos.length
+    stamp = [pw.const(b"\x0a", n), stamp_length.astype(np.uint8)[:, None], seconds, nanos]  # field 1, < 128 bytes
+    half = rec.pose[:, :, 2] / 2
+    robots = np.stack([rec.pose[:, :, 0], rec.pose[:, :, 1], np.sin(half), np.cos(half)], axis=2).reshape(n, -1)
+    poses, bodies = _defender_templates(cfg)
+    groups.append(("/defenders", _RANK["/defenders"], steps, stamp + [poses.fill(robots)]))
+
+    shown = steps[::scene_every]
+    colour = np.array([[c.r, c.g, c.b] for c in _MODE_COLOURS])[rec.intruder_mode[shown].astype(np.int64)]
+    intruders = np.concatenate([rec.intruder_pos[shown], colour], axis=2).reshape(len(shown), -1)
+    texts = [label(int(j)) if label is not None else f"{policy}: {library[int(rec.controller[j])]}" for j in shown]
+    table = sorted(set(texts))
+    which = {t: i for i, t in enumerate(table)}
+    stamp_at = [seg[shown] if not isinstance(seg, pw.Var) else pw.Var(seg.data[shown], seg.length[shown])
+                for seg in stamp]
+    entity = bytes((pw.tag(SceneUpdate, "entities"),))
+    scene = []
+    for body in (bodies.fill(robots[shown]), _intruder_template(cfg).fill(intruders),
+                 pw.Var.lookup([_controller_entity(cfg, t) for t in table], [which[t] for t in texts])):
+        size = pw.total_length(stamp_at, len(shown)) + pw.seg_length(body)
+        scene += [pw.const(entity, len(shown)), pw.varints(size, omit_zero=False)] + stamp_at + [body]
+    groups.append(("/scene", _RANK["/scene"], shown, scene))
+
+    starts = np.flatnonzero(np.diff(rec.episode)) + 1
+    first = np.concatenate([[0], starts]).astype(np.int64) if n else np.zeros(0, np.int64)
+    one_each("/lfo/episode", _RANK["/lfo/episode"], first,
+             [msg.Episode(step=int(j), episode=int(rec.episode[j])).SerializeToString() for j in first])
+    for kind, at in (("start", rec.attack_start), ("end", np.where(rec.attack_end >= 0, rec.attack_end, n))):
+        one_each("/lfo/attack", _RANK[kind], at, [
+            msg.AttackEvent(step=int(at[a]), attack=a, intruder=int(rec.attack_intruder[a]),
+                            episode=int(rec.attack_episode[a]),
+                            kind="initiated" if kind == "start" else OUTCOMES[int(rec.attack_outcome[a])])
+            .SerializeToString() for a in range(len(at))])
+
+    records, chans, when, rank, seq = [], [], [], [], []
+    for topic, r, at, segments in groups:
+        rows = len(at)
+        log = at.astype(np.uint64) * np.uint64(dt_ns)
+        head = message_headers(channel[topic], pw.total_length(segments, rows), log)
+        done, idx = pw.assemble([head] + segments, rows)
+        records += done
+        chans.append(np.full(rows, channel[topic], np.int64))
+        when.append(at[idx])
+        rank.append(np.full(rows, r, np.int64))
+        seq.append(idx)
+    chans, when, rank, seq = (np.concatenate(x) for x in (chans, when, rank, seq))
+    order = np.lexsort((seq, rank, when))  # a step's messages in rank order, attacks in attack order
+    return b.finish([records[i] for i in order.tolist()], chans[order], when[order].astype(np.uint64) * np.uint64(dt_ns))
 
 
 def _fail(path: Path, problem: str) -> EpisodeFileError:
@@ -276,12 +325,13 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
     return "" if a == b else prefix.rstrip(".")
 
 
-def check_integrity(path: Path, data: bytes) -> None:
+def check_integrity(path: Path, data: bytes) -> int:
     """Refuse a file unless every byte is as written: both magics, the footer, the
     summary CRC (summary and footer fields), the data-end record and the data-section
     CRC (header, chunks, message indexes, metadata).  The seeking reader checks only
     chunk CRCs, and only non-zero ones: a file written by :func:`encode_mission` always
-    has all three CRCs, so a stored 0 is compared like any other value."""
+    has all three CRCs, so a stored 0 is compared like any other value.  Returns where
+    the data-end record starts (the end of the data section)."""
     view = memoryview(data)
     end = len(data) - len(MAGIC) - _FOOTER.size
     if end < len(MAGIC) + _DATA_END.size or view[:8] != MAGIC or view[-8:] != MAGIC:
@@ -305,6 +355,28 @@ def check_integrity(path: Path, data: bytes) -> None:
         why = " (the file has none: written by an older lfo? re-run simulate)" if data_crc == 0 else ""
         raise _fail(path, f"truncated or corrupted MCAP (data section CRC 0x{data_crc:08x}{why}, "
                           f"computed 0x{crc:08x})")
+    return data_end
+
+
+def _fields(cfg_dims: tuple[int, int]) -> dict[str, list[pw.Field]]:
+    """How :func:`lfo.io.protowire.parse_rows` reads each per-step lfo message (their
+    fields in :mod:`lfo.io.messages`), for n robots and m intruders."""
+    n, m = cfg_dims
+    count = {"e_act": 2 * m, "pose": 3 * n, "position": 2 * m, "mode": m, "z": 2 * n, "e_hat": 2 * m}
+    out = {}
+    for topic in PER_STEP:
+        fields = []
+        for number, (name, kind, repeated) in enumerate(msg.FIELDS[msg.TOPICS[topic].DESCRIPTOR.name], start=1):
+            if kind == msg.FieldType.TYPE_STRING:
+                fields.append(pw.Field(number, name, "string"))
+            elif kind == msg.FieldType.TYPE_DOUBLE:
+                fields.append(pw.Field(number, name, "doubles", count[name]))
+            elif repeated:
+                fields.append(pw.Field(number, name, "bytes", count[name]))
+            else:
+                fields.append(pw.Field(number, name, "varint"))
+        out[topic] = fields
+    return out
 
 
 def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None = None) -> MissionFile:
@@ -312,7 +384,11 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
     when given: ``path`` then only names it).  With ``cfg``, the file must have been
     written under the same params.  Raises :class:`EpisodeFileError` naming the file
     and the problem (truncated or corrupted file, missing channel, other params,
-    inconsistent steps)."""
+    inconsistent steps).
+
+    Every CRC is checked (:func:`check_integrity`; each chunk's in
+    :func:`lfo.io.mcapfile.read_messages`); only lfo's channels are decoded, each in bulk
+    (:func:`lfo.io.protowire.parse_rows`), a message laid out otherwise by protobuf."""
     path = Path(path)
     if data is None:
         if not path.is_file():
@@ -321,37 +397,48 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
             data = path.read_bytes()
         except OSError as exc:
             raise _fail(path, f"cannot read ({exc.strerror})") from exc
-    check_integrity(path, data)
+    data_end = check_integrity(path, data)
     try:
-        with io.BytesIO(data) as fh:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()], validate_crcs=True)
-            summary = reader.get_summary()
-            if summary is None:
-                raise _fail(path, "no summary section: the file is truncated or was not finished")
-            topics = {c.topic for c in summary.channels.values()}
-            for topic in REQUIRED:
-                if topic not in topics:
-                    raise _fail(path, f"missing channel {topic}")
-            meta = {}
-            for m in reader.iter_metadata():
-                if m.name == METADATA:
-                    meta = dict(m.metadata)
-            if not meta:
-                raise _fail(path, f"missing the '{METADATA}' metadata record")
-            if meta.get("schema_version") != msg.SCHEMA_VERSION:
-                raise _fail(path, f"schema version {meta.get('schema_version')!r}, expected {msg.SCHEMA_VERSION!r}")
-            params = json.loads(meta["params"])
-            if cfg is not None and params != cfg.sections(SIMULATION):
-                key = _first_difference(params, cfg.sections(SIMULATION))
-                raise _fail(path, f"written under other params (first difference: {key}); re-run simulate")
-            n = int(meta["n_steps"])
-            n_rob, n_int = params["team"]["n_robots"], params["intruders"]["n_intruders"]
-            arrays = _Arrays(n, n_rob, n_int)
-            for _, channel, _, decoded in reader.iter_decoded_messages(topics=list(REQUIRED)):
-                arrays.add(channel.topic, decoded, path)
+        content = read_messages(data, data_end)
+        by_topic: dict[str, list[int]] = {}
+        for cid, c in content.channels.items():
+            by_topic.setdefault(c.topic, []).append(cid)
+        for topic in REQUIRED:
+            if topic not in by_topic:
+                raise _fail(path, f"missing channel {topic}")
+            expected = msg.TOPICS[topic].DESCRIPTOR.full_name
+            for cid in by_topic[topic]:
+                c = content.channels[cid]
+                if (c.message_encoding, c.schema_encoding, c.schema_name) != ("protobuf", "protobuf", expected):
+                    raise _fail(path, f"channel {topic}: {c.message_encoding or 'no'} messages of schema "
+                                      f"{c.schema_name or 'none'!r}, expected protobuf {expected}")
+        meta = {}
+        for name, values in content.metadata:
+            if name == METADATA:
+                meta = dict(values)
+        if not meta:
+            raise _fail(path, f"missing the '{METADATA}' metadata record")
+        if meta.get("schema_version") != msg.SCHEMA_VERSION:
+            raise _fail(path, f"schema version {meta.get('schema_version')!r}, expected {msg.SCHEMA_VERSION!r}")
+        params = json.loads(meta["params"])
+        if cfg is not None and params != cfg.sections(SIMULATION):
+            key = _first_difference(params, cfg.sections(SIMULATION))
+            raise _fail(path, f"written under other params (first difference: {key}); re-run simulate")
+        n = int(meta["n_steps"])
+        n_rob, n_int = params["team"]["n_robots"], params["intruders"]["n_intruders"]
+        arrays = _Arrays(n, n_rob, n_int)
+        fields = _fields((n_rob, n_int))
+        for topic in REQUIRED:
+            for cid in by_topic[topic]:
+                starts, ends = content.payloads[cid]
+                if topic in fields:
+                    arrays.add_bulk(topic, content.buffer, starts, ends, fields[topic], path)
+                else:
+                    arrays.add_each(topic, content.buffer, starts, ends, path)
     except EpisodeFileError:
         raise
-    except (McapError, struct.error, ValueError, EOFError, KeyError, zstandard.ZstdError, DecodeError) as exc:
+    except (McapFormatError, McapError, struct.error, ValueError, EOFError, KeyError, OverflowError,
+            TypeError, zstandard.ZstdError, DecodeError) as exc:
         raise _fail(path, f"truncated or corrupted MCAP ({type(exc).__name__}: {exc})") from exc
     seed = _seed(path, meta)
     return MissionFile(arrays.record(path, int(meta["mission"]), seed, params["robot"]["dt"]),
@@ -406,6 +493,48 @@ class _Arrays:
         self.e_act = np.zeros((n, n_int, 2))
         self.episodes: list[tuple[int, int]] = []
         self.attacks: dict[int, dict[str, int]] = {}
+
+    def add_each(self, topic: str, buffer: np.ndarray, starts: np.ndarray, ends: np.ndarray, path: Path) -> None:
+        """Messages of ``topic`` parsed one by one by protobuf."""
+        kind = msg.TOPICS[topic]
+        for s, e in zip(starts.tolist(), ends.tolist()):
+            self.add(topic, kind.FromString(buffer[s:e].tobytes()), path)
+
+    def add_bulk(self, topic: str, buffer: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                 fields: list[pw.Field], path: Path) -> None:
+        """Messages of a per-step ``topic``, parsed all at once; those laid out otherwise
+        than protobuf lays them out (or with values out of the bulk path's range) one by one."""
+        v, ok = pw.parse_rows(buffer, starts, ends, fields)
+        small = {"/lfo/controller": ("index", "expert_choice"), "/lfo/team": ("barrier_intervened", "qp_infeasible")}
+        limit = {"index": 127, "expert_choice": 127, "barrier_intervened": 1, "qp_infeasible": 1}
+        for name in small.get(topic, ()):
+            ok &= v[name] <= np.uint64(limit[name])
+        ok &= v["step"] < np.uint64(1 << 32)
+        self.add_each(topic, buffer, starts[~ok], ends[~ok], path)
+        k = v["step"][ok].astype(np.int64)
+        seen = self.seen[topic]
+        late = k >= self.n
+        if late.any():
+            raise _fail(path, f"channel {topic}: unexpected step {int(k[late][0])} (file has {self.n} steps)")
+        counts = np.bincount(k, minlength=self.n)
+        twice = (counts > 1) | ((counts > 0) & seen)
+        if twice.any():
+            raise _fail(path, f"channel {topic}: unexpected step {int(np.flatnonzero(twice)[0])} "
+                              f"(file has {self.n} steps)")
+        seen[k] = True
+        rows = {name: x[ok] for name, x in v.items()}
+        if topic == "/lfo/controller":
+            self.controller[k], self.expert[k] = rows["index"], rows["expert_choice"]
+            self.e_act[k] = rows["e_act"].reshape((-1,) + self.e_act.shape[1:])
+        elif topic == "/lfo/team":
+            self.pose[k] = rows["pose"].reshape((-1,) + self.pose.shape[1:])
+            self.intervened[k], self.infeasible[k] = rows["barrier_intervened"] != 0, rows["qp_infeasible"] != 0
+        elif topic == "/lfo/intruders":
+            self.e[k] = rows["position"].reshape((-1,) + self.e.shape[1:])
+            self.mode[k] = rows["mode"]
+        elif topic == "/lfo/observation":
+            self.z[k] = rows["z"].reshape((-1,) + self.z.shape[1:])
+            self.e_hat[k] = rows["e_hat"].reshape((-1,) + self.e_hat.shape[1:])
 
     def add(self, topic: str, m, path: Path) -> None:
         k = m.step

@@ -21,7 +21,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 SCHEMA_VERSION = "2"  # 2: Controller.e_act (the acting team's own view)
 
-_F = descriptor_pb2.FieldDescriptorProto
+_F = FieldType = descriptor_pb2.FieldDescriptorProto
 _FIELDS = {
     "Controller": [("step", _F.TYPE_UINT32, False), ("index", _F.TYPE_UINT32, False),
                    ("name", _F.TYPE_STRING, False), ("expert_choice", _F.TYPE_UINT32, False),
@@ -59,6 +59,9 @@ Intruders = _CLASSES["Intruders"]
 Observation = _CLASSES["Observation"]
 AttackEvent = _CLASSES["AttackEvent"]
 Episode = _CLASSES["Episode"]
+
+#: message -> its fields, (name, protobuf type, repeated) in field-number order from 1
+FIELDS = _FIELDS
 
 TOPICS = {"/lfo/controller": Controller, "/lfo/team": Team, "/lfo/intruders": Intruders,
           "/lfo/observation": Observation, "/lfo/attack": AttackEvent, "/lfo/episode": Episode}
