@@ -1,0 +1,174 @@
+"""The episode files' writer and reader (lfo/io/episodes.py, mcapfile.py, protowire.py)
+against 983cde5's, which built protobuf objects and used mcap's Writer and reader
+(tests/mcap_reference.py): the same messages, the same decoded record; every CRC
+written and checked; the same bytes for the same record; the documented channels."""
+import io
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from google.protobuf import message_factory
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
+from google.protobuf.descriptor_pool import DescriptorPool
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+
+from lfo import config
+from lfo.io import messages as msg
+from lfo.io import protowire as pw
+from lfo.io.episodes import CHANNELS, EpisodeFileError, encode_mission, read_mission
+from lfo.world.expert import Expert
+from lfo.world.mission import EVALUATION, run_mission
+
+from . import mcap_reference as ref
+
+
+@pytest.fixture(scope="module")
+def mission(tiny_cfg):
+    cfg = config.replace(tiny_cfg, **{"noise.dropout_rate": 0.2})
+    rec = run_mission(cfg, 0, Expert(cfg))
+    assert np.isnan(rec.z).any() and len(rec.attack_start)
+    return cfg, rec
+
+
+def _records_equal(a, b):
+    for name, x, y in zip(a._fields, a, b):
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape, name
+            assert x.tobytes() == y.tobytes(), name  # bit for bit (NaN included)
+        else:
+            assert x == y, name
+
+
+_CLASSES = {}  # schema name -> message class, from the first file that carries it
+
+
+def _messages(data: bytes):
+    """(topic, log time, publish time, message) of every message, in file order, each
+    decoded by protobuf with the schema a file carries (mcap's own reader)."""
+    out = []
+    for schema, channel, m in make_reader(io.BytesIO(data)).iter_messages(log_time_order=False):
+        if schema.name not in _CLASSES:
+            pool = DescriptorPool()
+            for fd in FileDescriptorSet.FromString(schema.data).file:
+                pool.Add(fd)
+            _CLASSES[schema.name] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+        out.append((channel.topic, m.log_time, m.publish_time, _CLASSES[schema.name].FromString(m.data)))
+    return out
+
+
+@pytest.mark.parametrize("label", [None, "evaluation"])
+def test_the_same_messages_and_record_as_the_reference(mission, label):
+    cfg, rec = mission
+    lib = ("a", "b", "c", "d", "e")
+    text = (lambda k: f"F: {lib[rec.expert_choice[k]]} x") if label else None
+    new = encode_mission(rec, cfg, "expert", 2, text)
+    old = ref.encode_mission(rec, cfg, "expert", 2, text)
+    got, want = _messages(new), _messages(old)
+    assert [m[:3] for m in got] == [m[:3] for m in want]  # topics and times, in the same order
+    for g, w in zip(got, want):
+        assert g[3] == w[3], g[0]  # field by field (a 0.0 written out reads as the 0.0 left out)
+    _records_equal(read_mission("new.mcap", cfg, new).record, rec)
+    _records_equal(read_mission("new.mcap", cfg, new).record, ref.read_mission("old.mcap", cfg, old).record)
+    _records_equal(read_mission("old.mcap", cfg, old).record, rec)  # the new reader reads the old files
+
+
+def test_same_record_same_bytes(mission):
+    cfg, rec = mission
+    a = encode_mission(rec, cfg, "expert", 3)
+    assert encode_mission(rec, cfg, "expert", 3) == a
+    other = run_mission(cfg, 1, Expert(cfg), EVALUATION)
+    assert encode_mission(other, cfg, "expert", 3) != a
+
+
+def test_topics_and_schemas(mission):
+    cfg, rec = mission
+    data = encode_mission(rec, cfg)
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    channels = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    assert {t: s.name for t, s in channels.items()} == {
+        "/arena": "foxglove.SceneUpdate", "/scene": "foxglove.SceneUpdate", "/defenders": "foxglove.PosesInFrame",
+        "/lfo/controller": "lfo.v1.Controller", "/lfo/team": "lfo.v1.Team", "/lfo/intruders": "lfo.v1.Intruders",
+        "/lfo/observation": "lfo.v1.Observation", "/lfo/attack": "lfo.v1.AttackEvent", "/lfo/episode": "lfo.v1.Episode"}
+    assert [t for t, _ in CHANNELS] == list(channels)
+    assert all(c.message_encoding == "protobuf" and channels[c.topic].encoding == "protobuf"
+               for c in summary.channels.values())
+    for topic, kind in CHANNELS:  # the official descriptors, as mcap_protobuf registers them
+        fds = FileDescriptorSet.FromString(channels[topic].data)
+        assert kind.DESCRIPTOR.file.name in [f.name for f in fds.file]
+    assert summary.statistics.message_count == sum(summary.statistics.channel_message_counts.values())
+    assert summary.statistics.channel_message_counts[next(c.id for c in summary.channels.values()
+                                                          if c.topic == "/lfo/team")] == len(rec.t)
+
+
+def _top_records(data):
+    out, pos = [], 8
+    while pos < len(data) - 8:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        out.append((pos, opcode, length))
+        pos += 9 + length
+    return out
+
+
+def test_every_crc_is_written_and_mcaps_stream_reader_agrees(mission):
+    cfg, rec = mission
+    data = encode_mission(rec, cfg)
+    records = list(StreamReader(io.BytesIO(data), validate_crcs=True, emit_chunks=True).records)
+    chunks = [r for r in records if type(r).__name__ == "Chunk"]
+    assert chunks and all(c.uncompressed_crc != 0 and c.compression == "zstd" for c in chunks)
+    assert next(r for r in records if type(r).__name__ == "DataEnd").data_section_crc != 0
+    assert next(r for r in records if type(r).__name__ == "Footer").summary_crc != 0
+
+
+def test_a_chunk_crc_that_disagrees_is_refused(mission, tmp_path):
+    """The chunk's own CRC is checked, even when the data-section CRC (recomputed here)
+    agrees: a byte flipped inside a chunk by a writer that then 'fixed' the file."""
+    cfg, rec = mission
+    data = bytearray(encode_mission(rec, cfg))
+    pos = next(p for p, op, _ in _top_records(data) if op == 0x06)
+    data[pos + 9 + 24] ^= 0x01  # the chunk's uncompressed_crc field
+    end = next(p for p, op, _ in _top_records(data) if op == 0x0F)
+    struct.pack_into("<I", data, end + 9, zlib.crc32(bytes(data[:end])))
+    bad = tmp_path / "bad.mcap"
+    with pytest.raises(EpisodeFileError, match=r"bad.mcap: truncated or corrupted MCAP .*CRC") as err:
+        read_mission(bad, cfg, bytes(data))
+    assert "\n" not in str(err.value)
+    flipped = bytearray(encode_mission(rec, cfg))
+    flipped[pos + 100] ^= 0x01  # inside the compressed records: the data-section CRC catches it
+    with pytest.raises(EpisodeFileError, match=r"bad.mcap: truncated or corrupted MCAP"):
+        read_mission(bad, cfg, bytes(flipped))
+
+
+def test_bulk_parsing_agrees_with_protobuf_and_hands_back_the_odd_rows():
+    rng = np.random.default_rng(3)
+    rows = []
+    for k in range(300):
+        m = msg.Team(step=k * 97, pose=rng.normal(size=6).tolist(), barrier_intervened=bool(k % 3 == 0),
+                     qp_infeasible=bool(k % 5 == 0))
+        rows.append(m.SerializeToString())
+    rows[7] = rows[7] + msg.Team(step=1).SerializeToString()  # a repeated field: protobuf's last one wins
+    rows[8] = rows[8][:-3]  # cut short
+    rows[9] = b"\x12\x30" + b"\x00" * 48 + b"\x08\x05"  # fields out of order
+    buf = np.frombuffer(b"".join(rows), np.uint8)
+    ends = np.cumsum([len(r) for r in rows])
+    fields = [pw.Field(1, "step", "varint"), pw.Field(2, "pose", "doubles", 6),
+              pw.Field(3, "barrier_intervened", "varint"), pw.Field(4, "qp_infeasible", "varint")]
+    v, ok = pw.parse_rows(buf, ends - [len(r) for r in rows], ends, fields)
+    assert not ok[7] and not ok[8] and not ok[9] and ok.sum() == 297
+    for k in np.flatnonzero(ok):
+        m = msg.Team.FromString(rows[k])
+        assert int(v["step"][k]) == m.step and v["pose"][k].tolist() == list(m.pose)
+        assert bool(v["barrier_intervened"][k]) == m.barrier_intervened
+        assert bool(v["qp_infeasible"][k]) == m.qp_infeasible
+
+
+def test_varints_and_templates_are_protobufs():
+    values = np.array([0, 1, 127, 128, 300, 16383, 16384, 2 ** 21, 2 ** 32 - 1], np.uint64)
+    var = pw.varints(values, key=0x08)
+    for x, row, n in zip(values.tolist(), var.data, var.length):
+        assert row[:n].tobytes() == msg.Episode(step=x).SerializeToString()  # field 1; nothing for 0
+    t = pw.Template(msg.Observation(step=3, z=[pw.sentinel(0), 1.0], e_hat=[pw.sentinel(1)]), 2)
+    filled = t.fill(np.array([[0.0, -2.5], [np.pi, 1e-300]]))
+    assert msg.Observation.FromString(filled[0].tobytes()) == msg.Observation(step=3, z=[0.0, 1.0], e_hat=[-2.5])
+    assert msg.Observation.FromString(filled[1].tobytes()) == msg.Observation(step=3, z=[np.pi, 1.0], e_hat=[1e-300])
