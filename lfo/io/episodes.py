@@ -6,10 +6,13 @@ Foxglove channels: ``/arena`` (foxglove.SceneUpdate once: regions B, r_r, r_R, r
 the walls), ``/scene`` (foxglove.SceneUpdate every ``scene_every`` steps: robot
 bodies and headings, intruders coloured by mode with their capture discs, the
 controller's name), ``/defenders`` (foxglove.PosesInFrame every step).
+
+Written and read a whole mission at a time (:mod:`lfo.io.protowire` for the messages,
+:mod:`lfo.io.mcapfile` for the file: every CRC written and checked); the layout and the
+measured speed: docs/data.md (The episode files).
 """
 from __future__ import annotations
 
-import io
 import json
 import struct
 import zlib
