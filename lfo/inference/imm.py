@@ -44,9 +44,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import linalg, safety
+from . import fused, linalg, safety
 from ..config import Barrier
 from ..world.controllers import Library
+from ..world.robot import pair_indices
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -157,11 +158,15 @@ def _moments(w: np.ndarray, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, n
 
 
 def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
-             combined_covariance: bool = True) -> IMMStep:
+             combined_covariance: bool = True, kernel: str | None = None) -> IMMStep:
     """One IMM cycle: mix, predict with e_hat(k-1), update with z(k).
 
     z: [B, n] (a row of NaN = missing frame), e_hat: [B, n_intruders, 2] (the
-    environment during the predicted step)."""
+    environment during the predicted step).  ``kernel``: "fused" (compiled,
+    :mod:`lfo.inference.fused`) or "numpy" (this module's batched numpy); default
+    ``$LFO_IMM_KERNEL``, else fused if numba is importable."""
+    if fused.resolve_kernel(kernel) == "fused" and _diagonal(model):
+        return _fused_step(state, z, e_hat, model, combined_covariance)
     lib, dt = model.library, model.dt
     B, M, n = state.x.shape
     # 1. mixing (log domain)
@@ -217,10 +222,49 @@ def imm_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
     return IMMStep(IMMState(x_new, P_new, log_mu), log_cbar, log_lik, x_hat, P_hat, filter_status)
 
 
+def _diagonal(model: IMMModel) -> bool:
+    """The fused kernel takes diagonal Q and R (make_model's); others run the numpy path."""
+    return all(np.count_nonzero(m - np.diag(np.diagonal(m))) == 0 for m in (model.Q, model.R))
+
+
+def _fused_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
+                combined_covariance: bool) -> IMMStep:
+    """imm_step through the compiled kernels (:mod:`lfo.inference.fused`): the same
+    algebra, the modes' fields from the library's bank (compiled for the built-in
+    controllers, :func:`fused.bank`)."""
+    lib = model.library
+    B, M, n = state.x.shape
+    log_cbar, x0, P0 = np.empty((B, M)), np.empty((B, M, n)), np.empty((B, M, n, n))
+    fused.mix(model.log_pi, state.log_mu, np.ascontiguousarray(state.x), np.ascontiguousarray(state.P),
+              log_cbar, x0, P0)
+    u, J = fused.bank(lib, x0, np.ascontiguousarray(e_hat, dtype=float))
+    bar = model.barrier
+    if bar is not None:
+        ii, jj = pair_indices(lib.n)
+        ii, jj = np.ascontiguousarray(ii, np.int64), np.ascontiguousarray(jj, np.int64)
+        gamma, recovery, r2 = float(bar.gamma), float(bar.recovery_rate), float(bar.safety_radius ** 2)
+    else:
+        ii = jj = np.zeros(0, np.int64)
+        gamma = recovery = r2 = 0.0
+    x_new, P_new = np.empty((B, M, n)), np.empty((B, M, n, n))
+    log_mu, log_lik, x_hat = np.empty((B, M)), np.empty((B, M)), np.empty((B, n))
+    P_hat = np.empty((B, n, n)) if combined_covariance else np.empty((B, 0, 0))
+    status = np.empty((B, M), np.int8)
+    ok = fused.update(x0, P0, u, J, np.ascontiguousarray(z, dtype=float), float(model.dt),
+                      np.diagonal(model.Q).copy(), np.diagonal(model.R).copy(), bar is not None, ii, jj,
+                      gamma, recovery, r2, combined_covariance, x_new, P_new, log_mu, log_cbar, log_lik, x_hat,
+                      P_hat, status)
+    if not ok:
+        raise np.linalg.LinAlgError("Matrix is not positive definite (an IMM innovation covariance)")
+    return IMMStep(IMMState(x_new, P_new, log_mu), log_cbar, log_lik, x_hat, P_hat, status)
+
+
 def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarray | None = None,
-               keep_covariance: bool = True) -> IMMResult:
+               keep_covariance: bool = True, kernel: str | None = None) -> IMMResult:
     """Run the IMM over whole sequences.  z: [B, T, n] (row 0 must be observed),
-    e_hat: [B, T, n_intruders, 2].  The step into k uses e_hat(k-1)."""
+    e_hat: [B, T, n_intruders, 2].  The step into k uses e_hat(k-1).  ``kernel``: as
+    :func:`imm_step`'s."""
+    kernel = fused.resolve_kernel(kernel)
     B, T, n = z.shape
     M = model.log_pi.shape[0]
     if np.isnan(z[:, 0]).any():
@@ -238,7 +282,7 @@ def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarra
     if keep_covariance:
         P_hat[:, 0] = model.R
     for k in range(1, T):
-        step = imm_step(state, z[:, k], e_hat[:, k - 1], model, keep_covariance)
+        step = imm_step(state, z[:, k], e_hat[:, k - 1], model, keep_covariance, kernel)
         state = step.state
         mu[:, k] = np.exp(state.log_mu)
         log_lik[:, k] = step.log_lik
@@ -342,14 +386,14 @@ class Labels(NamedTuple):
 
 
 def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterations: int = 0,
-                   lengths: np.ndarray | None = None) -> Labels:
+                   lengths: np.ndarray | None = None, kernel: str | None = None) -> Labels:
     """Filter, smooth and decode sequences z [B, T, n], e_hat [B, T, n_intruders, 2].
 
     One missing frame is appended, so that the one-step-lag posterior (mu after
     z(k+1)) exists for every k (the last one: the one-step prediction).  With
     ``em_iterations`` > 0, Pi is re-estimated by Baum-Welch on the IMM's per-mode
     likelihoods and the IMM re-run.  ``lengths`` [B]: valid steps per sequence
-    (z after them must be NaN; e_hat finite)."""
+    (z after them must be NaN; e_hat finite).  ``kernel``: as :func:`imm_step`'s."""
     B, T, n = z.shape
     M = model.log_pi.shape[0]
     z_ext = np.concatenate([z, np.full((B, 1, n), np.nan)], axis=1)
@@ -357,10 +401,10 @@ def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterati
     mask = np.ones((B, T), bool) if lengths is None else np.arange(T)[None] < np.asarray(lengths)[:, None]
     log_prior = np.full(M, -np.log(M))
     for _ in range(em_iterations):
-        res = imm_filter(z_ext, e_ext, model, keep_covariance=False)
+        res = imm_filter(z_ext, e_ext, model, keep_covariance=False, kernel=kernel)
         pi = em_transition(res.log_lik[:, 1:], model.log_pi, log_prior, mask)
         model = model._replace(log_pi=np.log(pi))
-    res = imm_filter(z_ext, e_ext, model, keep_covariance=False)
+    res = imm_filter(z_ext, e_ext, model, keep_covariance=False, kernel=kernel)
     emis = res.log_lik[:, 1:]  # emission of controller(k) = likelihood of z(k+1)
     post = forward_backward(emis, model.log_pi, log_prior)
     online, lagged = res.mu[:, :T], res.mu[:, 1:]

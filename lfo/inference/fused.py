@@ -1,0 +1,749 @@
+"""The IMM step fused into compiled kernels (numba), beside the plain numpy path of
+:mod:`lfo.inference.imm` and :mod:`lfo.inference.safety`, which stays the reference and
+the fallback (docs/inference.md, "The fused IMM step").
+
+The same algebra, written per episode and mode as loops over the 10 states instead of
+batched numpy calls (a step of 25 episodes x 5 modes costs numpy several hundred calls
+of a few microseconds each, on arrays of 10 x 10):
+
+* :func:`mix`: the log-domain mixing and the mixture moments (IMM step 1);
+* :func:`update`: per mode, the safety filter (the pair rows' QP, solved by the same
+  dual active-set method with the same pivot rules and tolerances as
+  :func:`lfo.inference.safety.project`, and its Jacobian on the final active set), the
+  EKF prediction, the update (Cholesky, Joseph form) and the log-likelihood; then the
+  mode probabilities and the combined estimate (steps 2-4);
+* :func:`builtin_bank`: sat(f_j) and its Jacobian for the built-in controllers (their
+  fields compiled from their parameters); a library with any other controller (a
+  user's module, a subclass that overrides a field) keeps the numpy ``Library.bank``
+  and the compiled filter algebra around it (:func:`compiled_bank_spec` decides).
+
+The results equal the numpy path's to rounding (sums in another order; tested to
+1e-12 on real missions and against filterpy), not byte for byte.  The kernels are
+deterministic (no threads, no fast-math) and compiled once per machine into numba's
+cache (``__pycache__`` beside this file, or numba's user-wide cache where that is not
+writable; ``NUMBA_CACHE_DIR`` moves it): the cache holds machine code only, never
+results.
+
+Which path runs: ``kernel`` arguments of :func:`lfo.inference.imm.imm_filter` and
+:func:`lfo.inference.imm.label_sequence` ("fused" or "numpy"), default from
+``$LFO_IMM_KERNEL`` (same values), else "fused" when numba is importable.
+"""
+from __future__ import annotations
+
+import math
+import os
+import weakref
+from typing import NamedTuple
+
+import numpy as np
+
+try:  # numba is a dependency, but the numpy path must work without it
+    import numba
+except ImportError:  # pragma: no cover - exercised by LFO_IMM_KERNEL=numpy in the tests
+    numba = None
+
+#: environment variable choosing the IMM's kernels: "fused" or "numpy"
+KERNEL_ENV = "LFO_IMM_KERNEL"
+KERNELS = ("fused", "numpy")
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+SOLVED, INFEASIBLE, NOT_CONVERGED = 0, 1, 2
+FILTER_UNTOUCHED = -1
+
+
+def available() -> bool:
+    return numba is not None
+
+
+def resolve_kernel(kernel: str | None) -> str:
+    """The kernel to run: the argument, else ``$LFO_IMM_KERNEL``, else fused if numba is
+    importable.  Asking for "fused" without numba is an error, not a silent fallback."""
+    k = kernel if kernel is not None else (os.environ.get(KERNEL_ENV, "").strip() or None)
+    if k is None:
+        return "fused" if available() else "numpy"
+    if k not in KERNELS:
+        raise ValueError(f"IMM kernel must be one of {KERNELS}, got {k!r} (argument or ${KERNEL_ENV})")
+    if k == "fused" and not available():
+        raise ValueError(f"the fused IMM kernel needs numba (pip install numba), or set {KERNEL_ENV}=numpy")
+    return k
+
+
+def _jit(fn):
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn) if numba is not None else fn
+
+
+# ------------------------------------------------------------------- small algebra
+@_jit
+def _solve_inplace(G, R, k, ncol):
+    """Solve G[:k, :k] X = R[:k, :ncol] by Gaussian elimination with partial pivoting
+    (G and R overwritten, X left in R)."""
+    for c in range(k):
+        piv, best = c, abs(G[c, c])
+        for r in range(c + 1, k):
+            if abs(G[r, c]) > best:
+                piv, best = r, abs(G[r, c])
+        if piv != c:
+            for q in range(k):
+                G[c, q], G[piv, q] = G[piv, q], G[c, q]
+            for q in range(ncol):
+                R[c, q], R[piv, q] = R[piv, q], R[c, q]
+        d = G[c, c]
+        for r in range(c + 1, k):
+            f = G[r, c] / d
+            if f != 0.0:
+                for q in range(c + 1, k):
+                    G[r, q] -= f * G[c, q]
+                for q in range(ncol):
+                    R[r, q] -= f * R[c, q]
+    for c in range(k - 1, -1, -1):
+        d = G[c, c]
+        for q in range(ncol):
+            s = R[c, q]
+            for r in range(c + 1, k):
+                s -= G[c, r] * R[r, q]
+            R[c, q] = s / d
+
+
+@_jit
+def _violations(A, b, u, out):
+    m, n = A.shape
+    for p in range(m):
+        s = 0.0
+        for q in range(n):
+            s += A[p, q] * u[q]
+        out[p] = (s - b[p]) / (1.0 + abs(b[p]))
+
+
+# ------------------------------------------------------------------ safety filter
+@_jit
+def _pair_rows(x, ii, jj, gamma, recovery, r2, A, b, diff, slope):
+    """The pair rows at the stacked SI points x [2N] (lfo.inference.safety.pair_rows)."""
+    m = ii.shape[0]
+    A[:, :] = 0.0
+    for p in range(m):
+        i, j = ii[p], jj[p]
+        dx, dy = x[2 * i] - x[2 * j], x[2 * i + 1] - x[2 * j + 1]
+        diff[p, 0], diff[p, 1] = dx, dy
+        h = (dx * dx + dy * dy) - r2
+        if h >= 0.0:
+            b[p] = gamma * h ** 3.0
+            slope[p] = 3.0 * gamma * h * h
+        else:
+            b[p] = recovery * h
+            slope[p] = recovery
+        A[p, 2 * i], A[p, 2 * i + 1] = -2.0 * dx, -2.0 * dy
+        A[p, 2 * j], A[p, 2 * j + 1] = 2.0 * dx, 2.0 * dy
+
+
+@_jit
+def _select(A, b, u, W, s):
+    """The most violated inactive row (scaled), or -1 if none breaks by more than 1e-12."""
+    _violations(A, b, u, s)
+    best, worst = -np.inf, -1
+    for p in range(A.shape[0]):
+        if not W[p] and s[p] > best:
+            best, worst = s[p], p
+    return worst if best > 1e-12 else -1
+
+
+@_jit
+def _project(u0, A, b, u, lam, W, work):
+    """min ||u - u0||^2 s.t. A u <= b for one problem: lfo.inference.safety.project's
+    method, pivot rules and tolerances (u, lam, W written; returns the status)."""
+    m, n = A.shape
+    s, r, z, act = work[0], work[1], work[2], np.empty(m, np.int64)
+    G, R = np.empty((m, m)), np.empty((m, 1))
+    for q in range(n):
+        u[q] = u0[q]
+    lam[:] = 0.0
+    W[:] = False
+    pending, status = -1, -1
+    for _ in range(4 * m + 8):
+        if pending < 0:
+            pending = _select(A, b, u, W, s)
+            if pending < 0:
+                status = SOLVED
+                break
+        # r = (A_W A_W^T)^-1 A_W a_p on the active rows, 0 elsewhere; z = a_p - A_W^T r
+        k = 0
+        for p in range(m):
+            r[p] = 0.0
+            if W[p]:
+                act[k] = p
+                k += 1
+        for c in range(k):
+            pc = act[c]
+            for d in range(k):
+                pd, acc = act[d], 0.0
+                for q in range(n):
+                    acc += A[pc, q] * A[pd, q]
+                G[c, d] = acc
+            acc = 0.0
+            for q in range(n):
+                acc += A[pc, q] * A[pending, q]
+            R[c, 0] = acc
+        if k:
+            _solve_inplace(G, R, k, 1)
+        for c in range(k):
+            r[act[c]] = R[c, 0]
+        zz, aa, sp = 0.0, 0.0, 0.0
+        for q in range(n):
+            acc = A[pending, q]
+            for c in range(k):
+                acc -= A[act[c], q] * r[act[c]]
+            z[q] = acc
+            zz += acc * A[pending, q]
+            aa += A[pending, q] * A[pending, q]
+            sp += A[pending, q] * u[q]
+        sp -= b[pending]
+        t1 = sp / zz if zz > 1e-12 * aa else np.inf
+        t2, drop = np.inf, 0
+        for p in range(m):
+            if W[p] and r[p] > 1e-14:
+                ratio = lam[p] / r[p]
+                if ratio < t2:
+                    t2, drop = ratio, p
+        t = min(t1, t2)
+        bad = not np.isfinite(t)
+        if bad:
+            t = 0.0
+        for q in range(n):
+            u[q] -= t * z[q]
+        for p in range(m):
+            lam[p] -= t * r[p]
+        lam[pending] += t
+        if bad:
+            status = INFEASIBLE
+            u[:] = 0.0
+            break
+        if t1 <= t2:
+            W[pending] = True
+            pending = -1
+        else:
+            W[drop] = False
+            lam[drop] = 0.0
+    if status < 0:  # out of steps: solved if nothing is left violated, else not converged
+        status = SOLVED if pending < 0 and _select(A, b, u, W, s) < 0 else NOT_CONVERGED
+    if status == SOLVED:
+        _violations(A, b, u, s)
+        worst = -np.inf
+        for p in range(m):
+            worst = max(worst, s[p])
+        if worst > 1e-9:
+            status = NOT_CONVERGED
+    for p in range(m):
+        lam[p] = max(lam[p], 0.0) if W[p] else 0.0
+    return status
+
+
+@_jit
+def _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, Jout):
+    """du*/dx on the final active set (lfo.inference.safety._solution_jacobian)."""
+    m, n = A.shape
+    N = n // 2
+    Lap = np.zeros((N, N))
+    for p in range(m):
+        Lap[ii[p], jj[p]] = -lam[p]
+        Lap[jj[p], ii[p]] = -lam[p]
+    for i in range(N):
+        acc = 0.0
+        for k in range(N):
+            acc -= Lap[i, k]
+        Lap[i, i] = acc
+    # JmD = J0 - D1, D1 = -2 (L (x) I2)
+    for a in range(n):
+        for c in range(n):
+            Jout[a, c] = J0[a, c] + (2.0 * Lap[a // 2, c // 2] if a % 2 == c % 2 else 0.0)
+    act = np.empty(m, np.int64)
+    k = 0
+    for p in range(m):
+        if W[p]:
+            act[k] = p
+            k += 1
+    if k == 0:
+        return
+    G, Y = np.empty((k, k)), np.empty((k, n))
+    for c in range(k):
+        pc = act[c]
+        for d in range(k):
+            pd, acc = act[d], 0.0
+            for q in range(n):
+                acc += A[pc, q] * A[pd, q]
+            G[c, d] = acc
+        for q in range(n):
+            acc = 0.0
+            for t in range(n):
+                acc += A[pc, t] * Jout[t, q]
+            Y[c, q] = acc
+        i, j = ii[pc], jj[pc]
+        for a in range(2):
+            w = -2.0 * (u[2 * i + a] - u[2 * j + a]) - 2.0 * slope[pc] * diff[pc, a]
+            Y[c, 2 * i + a] += w
+            Y[c, 2 * j + a] -= w
+    _solve_inplace(G, Y, k, n)
+    for t in range(n):
+        for q in range(n):
+            acc = 0.0
+            for c in range(k):
+                acc += A[act[c], t] * Y[c, q]
+            Jout[t, q] -= acc
+
+
+@_jit
+def _safety_filter(u0, J0, x, ii, jj, gamma, recovery, r2, u, J, A, b, diff, slope, lam, W, work):
+    """u*, du*/dx of one mode's prediction; returns FILTER_UNTOUCHED or the QP's status."""
+    n = u0.shape[0]
+    _pair_rows(x, ii, jj, gamma, recovery, r2, A, b, diff, slope)
+    s = work[0]
+    _violations(A, b, u0, s)
+    unsafe = False
+    for p in range(A.shape[0]):
+        if s[p] > 1e-12:
+            unsafe = True
+    if not unsafe:
+        for a in range(n):
+            u[a] = u0[a]
+            for c in range(n):
+                J[a, c] = J0[a, c]
+        return FILTER_UNTOUCHED
+    status = _project(u0, A, b, u, lam, W, work)
+    _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, J)
+    return status
+
+
+# ------------------------------------------------------------------------ the IMM
+@_jit
+def _moments(w, x, P, mean, cov, o, c):
+    """Mixture moments of lfo.inference.imm._moments for weights w [J, M] (cov skipped if
+    it has no rows): about the components' mean o, no cancellation."""
+    M, n = x.shape
+    for q in range(n):
+        acc = 0.0
+        for i in range(M):
+            acc += x[i, q]
+        o[q] = acc / M
+    for i in range(M):
+        for q in range(n):
+            c[i, q] = x[i, q] - o[q]
+    for j in range(w.shape[0]):
+        for q in range(n):
+            acc = 0.0
+            for i in range(M):
+                acc += w[j, i] * x[i, q]
+            mean[j, q] = acc
+        if cov.shape[0] == 0:
+            continue
+        for q in range(n):
+            cov[j, q, :] = 0.0
+            for i in range(M):
+                f, g = w[j, i], c[i, q]
+                for t in range(n):
+                    cov[j, q, t] += f * (P[i, q, t] + g * c[i, t])
+            dq = mean[j, q] - o[q]
+            for t in range(n):
+                cov[j, q, t] -= dq * (mean[j, t] - o[t])
+
+
+@_jit
+def mix(log_pi, log_mu, x, P, log_cbar, x0, P0):
+    """IMM step 1 for every episode: log cbar [B, M], mixed x0 [B, M, n], P0 [B, M, n, n]."""
+    B, M, n = x.shape
+    a, om = np.empty((M, M)), np.empty((M, M))
+    o, c = np.empty(n), np.empty((M, n))
+    for e in range(B):
+        for j in range(M):
+            mx = -np.inf
+            for i in range(M):
+                a[i, j] = log_pi[i, j] + log_mu[e, i]
+                mx = max(mx, a[i, j])
+            if not np.isfinite(mx):
+                mx = 0.0
+            acc = 0.0
+            for i in range(M):
+                acc += math.exp(a[i, j] - mx)
+            lc = math.log(acc) + mx if acc > 0.0 else -np.inf
+            log_cbar[e, j] = lc
+            for i in range(M):
+                om[j, i] = math.exp(a[i, j] - lc)  # omega transposed: [j, i]
+        _moments(om, x[e], P[e], x0[e], P0[e], o, c)
+
+
+@_jit
+def _ekf(x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
+    """EKF prediction x0 + dt u, F = I + dt J, P^- = F P0 F^T + diag(q), and (if seen)
+    the update with z and R = diag(r): the numpy path's Cholesky, L^-1 by forward
+    substitution, Joseph form, symmetric results formed from their lower triangle.
+    Each sum runs in the order of its index and the loops over independent outputs
+    (they vectorise).  Returns the log-likelihood (0 unseen), or nan if S is not
+    positive definite.  F, T, L, Li, V, K: scratch [n, n]."""
+    n = x0.shape[0]
+    for a in range(n):  # F^T, kept in K
+        for c in range(n):
+            K[c, a] = (1.0 if a == c else 0.0) + dt * J[a, c]
+    for a in range(n):  # T = F P0 (F[a, t] = K[t, a])
+        T[a, :] = 0.0
+        for t in range(n):
+            f = K[t, a]
+            for c in range(n):
+                T[a, c] += f * P0[t, c]
+    for a in range(n):  # P^- = T F^T + Q, lower triangle, mirrored
+        xo[a] = x0[a] + dt * u[a]
+        Po[a, :a + 1] = 0.0
+        for t in range(n):
+            f = T[a, t]
+            for c in range(a + 1):
+                Po[a, c] += f * K[t, c]
+        Po[a, a] += q[a]
+        for c in range(a):
+            Po[c, a] = Po[a, c]
+    if not seen:
+        return 0.0
+    # S = P^- + R = L L^T
+    for a in range(n):
+        for c in range(a + 1):
+            acc = Po[a, c] + (r[a] if a == c else 0.0)
+            for t in range(c):
+                acc -= L[a, t] * L[c, t]
+            if a == c:
+                if not acc > 0.0:
+                    return np.nan
+                L[a, a] = math.sqrt(acc)
+            else:
+                L[a, c] = acc / L[c, c]
+    # L^-1, row by row: X[i, :] = (e_i - L[i, :i] X[:i, :]) / L[i, i] (lower triangle only)
+    for a in range(n):
+        Li[a, :] = 0.0
+        for t in range(a):
+            f = L[a, t]
+            for c in range(t + 1):
+                Li[a, c] -= f * Li[t, c]
+        Li[a, a] += 1.0
+        d = L[a, a]
+        for c in range(a + 1):
+            Li[a, c] /= d
+    chi2, logdet = 0.0, 0.0
+    for a in range(n):  # y = z - x^-, kept in F's first row
+        F[0, a] = z[a] - xo[a]
+    for a in range(n):
+        acc = 0.0
+        for t in range(a + 1):
+            acc += Li[a, t] * F[0, t]
+        chi2 += acc * acc
+        logdet += math.log(L[a, a])
+    ll = -0.5 * (chi2 + 2.0 * logdet + n * LOG_2PI)
+    for a in range(n):  # V = L^-1 P^-
+        V[a, :] = 0.0
+        for t in range(a + 1):
+            f = Li[a, t]
+            for c in range(n):
+                V[a, c] += f * Po[t, c]
+    for a in range(n):  # K^T = L^-T V (kept in K: K[t, a] is K_at)
+        K[a, :] = 0.0
+        for t in range(a, n):
+            f = Li[t, a]
+            for c in range(n):
+                K[a, c] += f * V[t, c]
+    for t in range(n):  # x = x^- + K y
+        f = F[0, t]
+        for c in range(n):
+            xo[c] += K[t, c] * f
+    # Joseph form (I - K) P^- (I - K)^T + K R K^T = T + (K R - T) K^T with T = (I - K) P^-
+    for a in range(n):
+        for c in range(n):
+            T[a, c] = Po[a, c]
+        for t in range(n):
+            f = K[t, a]
+            for c in range(n):
+                T[a, c] -= f * Po[t, c]
+        for c in range(n):
+            V[a, c] = K[c, a] * r[c] - T[a, c]
+    for a in range(n):  # lower triangle, mirrored
+        for c in range(a + 1):
+            L[a, c] = T[a, c]
+        for t in range(n):
+            f = V[a, t]
+            for c in range(a + 1):
+                L[a, c] += f * K[t, c]
+    for a in range(n):
+        for c in range(a + 1):
+            Po[a, c] = L[a, c]
+            Po[c, a] = L[a, c]
+    return ll
+
+
+@_jit
+def update(x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery, r2, combined,
+           x_new, P_new, log_mu, log_cbar, log_lik, x_hat, P_hat, status):
+    """IMM steps 2-4 for every episode: per mode the safety filter (if ``filtered``), the
+    EKF prediction and update; the mode probabilities and the combined estimate.
+    u [B, M, n], J [B, M, n, n] are the modes' sat(f_j) and Jacobians at x0; q_diag, r_diag
+    the diagonals of Q and R (the kernel's models have diagonal ones).  Returns
+    False if some innovation covariance was not positive definite."""
+    B, M, n = x0.shape
+    m = ii.shape[0]
+    us, Js = np.empty(n), np.empty((n, n))
+    A, b, diff, slope = np.empty((m, n)), np.empty(m), np.empty((m, 2)), np.empty(m)
+    lam, W, work = np.empty(m), np.empty(m, np.bool_), np.empty((3, max(m, n)))
+    F, T, L, Li, V, K = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), \
+        np.empty((n, n)), np.empty((n, n))
+    post, mu = np.empty(M), np.empty((1, M))
+    o, c, cov0 = np.empty(n), np.empty((M, n)), np.empty((0, n, n))
+    ok = True
+    for e in range(B):
+        seen = True
+        for q in range(n):
+            if np.isnan(z[e, q]):
+                seen = False
+        for j in range(M):
+            if filtered:
+                status[e, j] = _safety_filter(u[e, j], J[e, j], x0[e, j], ii, jj, gamma, recovery, r2,
+                                              us, Js, A, b, diff, slope, lam, W, work)
+                uj, Jj = us, Js
+            else:
+                status[e, j] = FILTER_UNTOUCHED
+                uj, Jj = u[e, j], J[e, j]
+            ll = _ekf(x0[e, j], P0[e, j], uj, Jj, z[e], seen, dt, q_diag, r_diag, x_new[e, j], P_new[e, j],
+                      F, T, L, Li, V, K)
+            if np.isnan(ll):
+                ok = False
+            log_lik[e, j] = ll
+        mx = -np.inf
+        for j in range(M):
+            post[j] = log_lik[e, j] + log_cbar[e, j]
+            mx = max(mx, post[j])
+        if not np.isfinite(mx):
+            mx = 0.0
+        acc = 0.0
+        for j in range(M):
+            acc += math.exp(post[j] - mx)
+        lse = math.log(acc) + mx if acc > 0.0 else -np.inf
+        for j in range(M):
+            log_mu[e, j] = post[j] - lse
+            mu[0, j] = math.exp(log_mu[e, j])
+        if combined:
+            _moments(mu, x_new[e], P_new[e], x_hat[e:e + 1], P_hat[e:e + 1], o, c)
+        else:
+            _moments(mu, x_new[e], P_new[e], x_hat[e:e + 1], cov0, o, c)
+    return ok
+
+
+# ------------------------------------------------------------------------ the bank
+#: goal rules of the built-in formations, as the compiled bank knows them
+GOAL_NEAREST, GOAL_CENTROID, GOAL_STAR, GOAL_WEDGE = 0, 1, 2, 3
+KIND_CYCLIC_PURSUIT, KIND_FORMATION = 0, 1
+
+
+class BankSpec(NamedTuple):
+    """The built-in controllers' fields as the compiled bank evaluates them."""
+
+    kind: np.ndarray  # [M] KIND_*
+    goal: np.ndarray  # [M] GOAL_* (formations)
+    adjacency: np.ndarray  # [M, N, N]
+    delta: np.ndarray  # [M, N, N]
+    gains: np.ndarray  # [M, 2] formation_gain, goal_gain
+    blocking: np.ndarray  # [3] r_r, r_R, r_block (star, wedge)
+    pursuit: np.ndarray  # [4] r_cp, pursuit_gain, radius_gain, centre_gain
+    leader: int
+    si_speed_max: float
+
+
+_SPECS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def compiled_bank_spec(lib) -> BankSpec | None:
+    """The compiled bank's description of ``lib``, or None when some controller is not
+    exactly a built-in one (a user's module, a subclass): then the numpy bank runs."""
+    if lib in _SPECS:
+        return _SPECS[lib]
+    from ..world.controllers import circle, cyclic_pursuit, leader_follower, star, wedge
+    goals = {leader_follower.LeaderFollower: GOAL_NEAREST, circle.Circle: GOAL_CENTROID, star.Star: GOAL_STAR,
+             wedge.Wedge: GOAL_WEDGE}
+    M, N = len(lib), lib.n
+    kind, goal = np.zeros(M, np.int64), np.zeros(M, np.int64)
+    adjacency, delta, gains = np.zeros((M, N, N)), np.zeros((M, N, N)), np.zeros((M, 2))
+    blocking, pursuit, spec = np.zeros(3), np.zeros(4), None
+    ok = True
+    for j, c in enumerate(lib.controllers):
+        if type(c) is cyclic_pursuit.CyclicPursuit:
+            kind[j] = KIND_CYCLIC_PURSUIT
+            pursuit[:] = c.r_cp, c.pursuit_gain, c.radius_gain, c.centre_gain
+        elif type(c) in goals:
+            kind[j], goal[j] = KIND_FORMATION, goals[type(c)]
+            adjacency[j], delta[j], gains[j] = c.adjacency, c.delta, (c.formation_gain, c.goal_gain)
+            if goal[j] in (GOAL_STAR, GOAL_WEDGE):
+                blocking[:] = c.r_r, c.r_R, c.r_block
+        else:
+            ok = False
+    blocks = {(c.r_r, c.r_R, c.r_block) for c in lib.controllers if type(c) in (star.Star, wedge.Wedge)}
+    if ok and len(blocks) <= 1 and sum(type(c) is cyclic_pursuit.CyclicPursuit for c in lib.controllers) <= 1:
+        spec = BankSpec(kind, goal, adjacency, delta, gains, blocking, pursuit, int(lib.leader),
+                        float(lib.si_speed_max))
+    _SPECS[lib] = spec
+    return spec
+
+
+def bank(lib, x0: np.ndarray, e_hat: np.ndarray, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Every mode's sat(f_j) [B, M, n] and Jacobian [B, M, n, n] at the mixed means x0
+    [B, M, n], contiguous: compiled for a library of built-in controllers
+    (``compiled``), else the library's numpy ``bank``."""
+    B, M, n = x0.shape
+    spec = compiled_bank_spec(lib) if compiled else None
+    if spec is None:
+        u, J = lib.bank(x0.reshape(B, M, n // 2, 2), e_hat)
+        return np.ascontiguousarray(u.reshape(B, M, n)), np.ascontiguousarray(J.reshape(B, M, n, n))
+    u, J = np.empty((B, M, n)), np.empty((B, M, n, n))
+    _builtin_bank(np.ascontiguousarray(x0), np.ascontiguousarray(e_hat, dtype=float), spec.kind, spec.goal,
+                  spec.adjacency, spec.delta, spec.gains, spec.blocking, spec.pursuit, spec.leader,
+                  spec.si_speed_max, u, J)
+    return u, J
+
+
+@_jit
+def _clip(vx, vy, limit):
+    s = min(1.0, limit / max(math.hypot(vx, vy), 1e-300))
+    return vx * s, vy * s
+
+
+@_jit
+def _goal(rule, x, e, leader, blocking):
+    """The leader's goal of a built-in formation (the controllers' goal methods)."""
+    N, I = x.shape[0] // 2, e.shape[0]
+    if rule == GOAL_CENTROID:
+        sx, sy = 0.0, 0.0
+        for i in range(N):
+            sx += x[2 * i]
+            sy += x[2 * i + 1]
+        return x[2 * leader] - sx / N, x[2 * leader + 1] - sy / N
+    if I == 0:
+        return 0.0, 0.0
+    if rule == GOAL_NEAREST:
+        best, k = np.inf, 0
+        for m in range(I):
+            d2 = e[m, 0] ** 2 + e[m, 1] ** 2
+            if d2 < best:
+                best, k = d2, m
+        return e[k, 0], e[k, 1]
+    r_r2, r_R2, r_block = blocking[0] ** 2, blocking[1] ** 2, blocking[2]
+    anyfar = False
+    for m in range(I):
+        if e[m, 0] ** 2 + e[m, 1] ** 2 > r_r2:
+            anyfar = True
+    best, k, n_in, sx, sy = np.inf, 0, 0, 0.0, 0.0
+    for m in range(I):
+        d2 = e[m, 0] ** 2 + e[m, 1] ** 2
+        if d2 > r_r2 or not anyfar:  # seen
+            if d2 < best:
+                best, k = d2, m
+            if d2 <= r_R2:
+                n_in += 1
+                sx += e[m, 0]
+                sy += e[m, 1]
+    if rule == GOAL_WEDGE and n_in > 0:
+        return _clip(sx / n_in, sy / n_in, r_block)
+    return _clip(e[k, 0], e[k, 1], r_block)
+
+
+@_jit
+def _builtin_bank(x0, e, kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax, u_out, J_out):
+    B, M, n = x0.shape
+    N = n // 2
+    r_cp, k_p, k_r, k_c = pursuit[0], pursuit[1], pursuit[2], pursuit[3]
+    rot = k_p * np.exp(-1j * np.pi / N)
+    cr, ci = math.cos(-np.pi / N), math.sin(-np.pi / N)
+    ph = np.empty((N, 2, 2))  # R(2 pi i / N)
+    omega = np.empty(N, np.complex128)
+    for i in range(N):
+        omega[i] = np.exp(2j * np.pi * i / N)
+        a = 2 * np.pi * i / N
+        ph[i, 0, 0], ph[i, 0, 1], ph[i, 1, 0], ph[i, 1, 1] = math.cos(a), -math.sin(a), math.sin(a), math.cos(a)
+    q = np.empty(N, np.complex128)
+    left = np.empty((N, 2, 2))
+    for b in range(B):
+        for j in range(M):
+            x, u, J = x0[b, j], u_out[b, j], J_out[b, j]
+            J[:, :] = 0.0
+            if kind[j] == KIND_CYCLIC_PURSUIT:
+                mq, c1 = 0.0 + 0.0j, 0.0 + 0.0j
+                for i in range(N):
+                    q[i] = x[2 * i] + 1j * x[2 * i + 1]
+                    mq += q[i]
+                    c1 += q[i] * np.conj(omega[i])
+                mq, c1 = mq / N, c1 / N
+                amp = k_r * (r_cp ** 2 - (c1.real ** 2 + c1.imag ** 2))
+                for i in range(N):
+                    w = rot * (q[(i + 1) % N] - q[i]) - k_c * mq + amp * c1 * omega[i]
+                    u[2 * i], u[2 * i + 1] = w.real, w.imag
+                # Jacobian: linear part, then R(2 pi i/N) g'(c1) R(-2 pi m/N) / N
+                c1x, c1y = 0.0, 0.0
+                for i in range(N):
+                    c1x += ph[i, 0, 0] * x[2 * i] + ph[i, 1, 0] * x[2 * i + 1]
+                    c1y += ph[i, 0, 1] * x[2 * i] + ph[i, 1, 1] * x[2 * i + 1]
+                c1x, c1y = c1x / N, c1y / N
+                r2 = c1x ** 2 + c1y ** 2
+                g00 = k_r * ((r_cp ** 2 - r2) - 2.0 * c1x * c1x)
+                g01 = k_r * (-2.0 * c1x * c1y)
+                g11 = k_r * ((r_cp ** 2 - r2) - 2.0 * c1y * c1y)
+                for i in range(N):
+                    for a in range(2):
+                        left[i, a, 0] = (ph[i, a, 0] * g00 + ph[i, a, 1] * g01) / N
+                        left[i, a, 1] = (ph[i, a, 0] * g01 + ph[i, a, 1] * g11) / N
+                for i in range(N):
+                    s = (i + 1) % N
+                    for a in range(2):
+                        for d in range(2):
+                            rad = k_p * (cr if a == d else (-ci if a == 0 else ci))
+                            J[2 * i + a, 2 * s + d] += rad
+                            J[2 * i + a, 2 * i + d] -= rad
+                            for m in range(N):
+                                J[2 * i + a, 2 * m + d] -= (k_c / N) * (1.0 if a == d else 0.0)
+                for i in range(N):
+                    for a in range(2):
+                        for m in range(N):
+                            for d in range(2):
+                                J[2 * i + a, 2 * m + d] += left[i, a, 0] * ph[m, d, 0] + left[i, a, 1] * ph[m, d, 1]
+            else:
+                kf, kg = gains[j, 0], gains[j, 1]
+                A, D = adjacency[j], delta[j]
+                for i in range(N):
+                    ux, uy = 0.0, 0.0
+                    bxx, bxy, byy = 0.0, 0.0, 0.0
+                    for k in range(N):
+                        dx, dy = x[2 * k] - x[2 * i], x[2 * k + 1] - x[2 * i + 1]
+                        W = A[i, k] * (dx * dx + dy * dy - D[i, k] ** 2)
+                        ux += W * dx
+                        uy += W * dy
+                        sk = (dx * dx + dy * dy) - D[i, k] ** 2
+                        c = kf * A[i, k]
+                        pxx, pxy, pyy = c * (sk + 2.0 * dx * dx), c * (2.0 * dx * dy), c * (sk + 2.0 * dy * dy)
+                        if k != i:
+                            J[2 * i, 2 * k], J[2 * i, 2 * k + 1] = pxx, pxy
+                            J[2 * i + 1, 2 * k], J[2 * i + 1, 2 * k + 1] = pxy, pyy
+                        bxx += pxx
+                        bxy += pxy
+                        byy += pyy
+                    J[2 * i, 2 * i], J[2 * i, 2 * i + 1] = -bxx, -bxy
+                    J[2 * i + 1, 2 * i], J[2 * i + 1, 2 * i + 1] = -bxy, -byy
+                    u[2 * i], u[2 * i + 1] = kf * ux, kf * uy
+                gx, gy = _goal(goal[j], x, e[b], leader, blocking)
+                u[2 * leader] += kg * (gx - x[2 * leader])
+                u[2 * leader + 1] += kg * (gy - x[2 * leader + 1])
+                J[2 * leader, 2 * leader] -= kg
+                J[2 * leader + 1, 2 * leader + 1] -= kg
+                if goal[j] == GOAL_CENTROID:
+                    J[2 * leader, 2 * leader] += kg
+                    J[2 * leader + 1, 2 * leader + 1] += kg
+                    for m in range(N):
+                        J[2 * leader, 2 * m] -= kg / N
+                        J[2 * leader + 1, 2 * m + 1] -= kg / N
+            # sat(): each robot's velocity clipped to smax, and its Jacobian rows
+            for i in range(N):
+                vx, vy = u[2 * i], u[2 * i + 1]
+                norm = math.sqrt(vx * vx + vy * vy)
+                if norm > smax:
+                    inv = 1.0 / max(norm, 1e-300)
+                    hx, hy, sc = vx * inv, vy * inv, smax * inv
+                    s00, s01, s11 = sc * (1.0 - hx * hx), sc * (-hx * hy), sc * (1.0 - hy * hy)
+                    for c in range(n):
+                        r0, r1 = J[2 * i, c], J[2 * i + 1, c]
+                        J[2 * i, c], J[2 * i + 1, c] = s00 * r0 + s01 * r1, s01 * r0 + s11 * r1
+                    u[2 * i], u[2 * i + 1] = vx * sc, vy * sc
