@@ -128,6 +128,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -194,6 +195,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -262,6 +264,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -327,6 +330,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -393,6 +397,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py

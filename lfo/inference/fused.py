@@ -553,9 +553,12 @@ _SPECS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 def compiled_bank_spec(lib) -> BankSpec | None:
     """The compiled bank's description of ``lib``, or None when some controller is not
     exactly a built-in one (a user's module, a subclass): then the numpy bank runs."""
+    from ..world.controllers import Library, circle
+    if not isinstance(lib, Library):  # a stand-in with a bank() of its own
+        return None
     if lib in _SPECS:
         return _SPECS[lib]
-    from ..world.controllers import circle, cyclic_pursuit, leader_follower, star, wedge
+    from ..world.controllers import cyclic_pursuit, leader_follower, star, wedge
     goals = {leader_follower.LeaderFollower: GOAL_NEAREST, circle.Circle: GOAL_CENTROID, star.Star: GOAL_STAR,
              wedge.Wedge: GOAL_WEDGE}
     M, N = len(lib), lib.n

@@ -1,0 +1,162 @@
+"""The fused IMM kernels (lfo/inference/fused.py) against the plain numpy path and
+filterpy: random small cases with an asymmetric transition matrix and dropped frames,
+the compiled bank against the library's, the fallbacks."""
+import numpy as np
+import pytest
+
+from lfo import config
+from lfo.inference import fused, imm, safety
+from lfo.inference.labelling import build_model
+from lfo.world.controllers import Library
+from tests.conftest import with_sixth
+from tests.oracle import filterpy_imm
+
+pytestmark = pytest.mark.skipif(not fused.available(), reason="numba is not installed")
+
+
+def _random_case(cfg, seed, B=3, T=80, drop=0.15, spread=0.03):
+    """Teams near a formation with noise, intruders anywhere (inside r_r, in the band,
+    far), frames dropped at random (never the first)."""
+    rng = np.random.default_rng(seed)
+    lib = Library.from_config(cfg)
+    N = lib.n
+    shape = lib.controllers[rng.integers(len(lib))].shape() * rng.uniform(0.5, 0.8)  # compact: barrier on
+    start = rng.uniform(-0.6, 0.6, (B, 1, 1, 2)) + shape[None, None]
+    walk = np.cumsum(rng.normal(0, 0.004, (B, T, N, 2)), axis=1)
+    z = (start + walk + rng.normal(0, spread / 3, (B, T, N, 2))).reshape(B, T, 2 * N)
+    z[:, 1:][rng.uniform(size=(B, T - 1)) < drop] = np.nan
+    e = rng.uniform(-1.3, 1.3, (B, T, cfg.intruders.n_intruders, 2))
+    return z, e
+
+
+def _asymmetric_pi(M, rng):
+    pi = rng.uniform(0.02, 1.0, (M, M)) + np.diag(rng.uniform(2.0, 8.0, M))
+    pi /= pi.sum(axis=1, keepdims=True)
+    assert not np.allclose(pi, pi.T)
+    return pi
+
+
+@pytest.mark.parametrize("motion_model", ["nominal", "safety_filtered"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fused_equals_numpy_on_random_cases(cfg, motion_model, seed):
+    c = config.replace(cfg, **{"imm.motion_model": motion_model})
+    z, e = _random_case(c, seed)
+    pi = _asymmetric_pi(5, np.random.default_rng(seed + 100))
+    model = build_model(c, pi=pi)
+    ref = imm.imm_filter(z, e, model, kernel="numpy")
+    new = imm.imm_filter(z, e, model, kernel="fused")
+    for f in ("mu", "log_cbar", "x_hat", "P_hat"):
+        np.testing.assert_allclose(getattr(new, f), getattr(ref, f), rtol=0, atol=1e-12, err_msg=f)
+    # log Lambda = -(chi2 + ...)/2 with chi2 = |L^-1 (z - x^-)|^2: one ulp of x (2e-16 m) in
+    # an innovation of 1 cm moves chi2 ~ 30 by ~1e-12, so the log-likelihoods agree to
+    # 1e-12 relative to their size (docs/inference.md, "The fused IMM step")
+    np.testing.assert_allclose(new.log_lik, ref.log_lik, rtol=1e-13, atol=1e-12)
+    np.testing.assert_array_equal(new.filter_counts, ref.filter_counts)
+    if motion_model == "safety_filtered":
+        assert new.filter_counts[..., 0].sum() > 0  # the QP ran
+    # and the labels over it (smoothed, Viterbi) are the same
+    a = imm.label_sequence(z, e, model, kernel="numpy")
+    b = imm.label_sequence(z, e, model, kernel="fused")
+    for m in ("online", "lagged", "smoothed", "viterbi"):
+        np.testing.assert_array_equal(getattr(a, m), getattr(b, m))
+
+
+def test_fused_equals_filterpy_with_an_asymmetric_pi_and_dropped_frames(cfg):
+    z, e = _random_case(cfg, 7, B=1, T=60, drop=0.2)
+    model = build_model(cfg, pi=_asymmetric_pi(5, np.random.default_rng(3)))
+    res = imm.imm_filter(z, e, model, kernel="fused")
+    # filterpy, a dropped frame: the prediction alone (each filter's prior, mu = cbar)
+    f = filterpy_imm(model.library, model.dt, np.exp(model.log_pi), model.Q, model.R, z[0, 0], model.barrier)
+    mu_f, x_f = np.empty(res.mu[0].shape), np.empty(res.x_hat[0].shape)
+    mu_f[0], x_f[0] = f.mu, z[0, 0]
+    for k in range(1, z.shape[1]):
+        for m in f.filters:
+            m.e_hat = e[0, k - 1]
+        f.predict()
+        if np.isnan(z[0, k]).any():
+            f.mu = f.cbar.copy()
+            for m in f.filters:
+                m.x, m.P = m.x_prior.copy(), m.P_prior.copy()
+            f._compute_mixing_probabilities()  # what filterpy's update ends with
+            f._compute_state_estimate()
+        else:
+            f.update(z[0, k])
+        mu_f[k], x_f[k] = f.mu, f.x
+    assert np.isnan(z[0]).any(axis=-1).sum() > 5
+    np.testing.assert_allclose(res.mu[0], mu_f, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(res.x_hat[0], x_f, rtol=0, atol=1e-10)
+
+
+def test_compiled_bank_equals_the_librarys(cfg):
+    lib = Library.from_config(cfg)
+    assert fused.compiled_bank_spec(lib) is not None
+    rng = np.random.default_rng(5)
+    B, M, N = 40, len(lib), lib.n
+    x0 = rng.uniform(-1.2, 1.2, (B, M, 2 * N)) * rng.uniform(0.05, 1.0, (B, 1, 1))
+    for radius in (0.3, 0.75, 1.2):  # intruders inside r_r, in the band, outside r_R
+        e = rng.normal(size=(B, cfg.intruders.n_intruders, 2))
+        e *= radius * rng.uniform(0.7, 1.3, (B, e.shape[1], 1)) / np.linalg.norm(e, axis=-1, keepdims=True)
+        u0, J0 = fused.bank(lib, x0, e, compiled=False)
+        u1, J1 = fused.bank(lib, x0, e, compiled=True)
+        np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(J1, J0, rtol=1e-13, atol=1e-12)
+
+
+def test_a_user_controller_keeps_the_numpy_bank_inside_the_fused_filter(cfg):
+    six = with_sixth(cfg)
+    model = build_model(six)
+    assert fused.compiled_bank_spec(model.library) is None
+    z, e = _random_case(six, 11, B=2, T=40)
+    ref = imm.imm_filter(z, e, model, kernel="numpy")
+    new = imm.imm_filter(z, e, model, kernel="fused")
+    np.testing.assert_allclose(new.mu, ref.mu, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(new.x_hat, ref.x_hat, rtol=0, atol=1e-12)
+
+
+def test_projection_kernel_equals_the_numpy_solver(cfg):
+    """The compiled QP and Jacobian against lfo.inference.safety on compact teams (many
+    active rows, both branches of alpha), statuses included."""
+    rng = np.random.default_rng(2)
+    K, N = 300, cfg.team.n_robots
+    p = rng.uniform(-0.2, 0.2, (K, N, 2))
+    u0 = rng.normal(0, 0.15, (K, N, 2))
+    J0 = rng.normal(0, 1.0, (K, N, 2, N, 2))
+    ref = safety.filter_with_jacobian(u0, J0, p, cfg.barrier)
+    from lfo.world.robot import pair_indices
+    ii, jj = (np.ascontiguousarray(a, np.int64) for a in pair_indices(N))
+    m, n = len(ii), 2 * N
+    A, b, diff, slope = np.empty((m, n)), np.empty(m), np.empty((m, 2)), np.empty(m)
+    lam, W, work = np.empty(m), np.empty(m, bool), np.empty((3, max(m, n)))
+    u, J = np.empty(n), np.empty((n, n))
+    bar = cfg.barrier
+    for k in range(K):
+        st = fused._safety_filter(u0[k].reshape(n), J0[k].reshape(n, n), p[k].reshape(n), ii, jj, bar.gamma,
+                                  bar.recovery_rate, bar.safety_radius ** 2, u, J, A, b, diff, slope, lam, W, work)
+        assert st == (ref.status[k] if ref.intervened[k] else fused.FILTER_UNTOUCHED)
+        np.testing.assert_allclose(u, ref.u[k].reshape(n), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J, ref.J[k].reshape(n, n), rtol=1e-10, atol=1e-10)
+    assert ref.intervened.mean() > 0.5
+
+
+def test_kernel_choice(monkeypatch):
+    monkeypatch.delenv(fused.KERNEL_ENV, raising=False)
+    assert fused.resolve_kernel(None) == "fused"
+    assert fused.resolve_kernel("numpy") == "numpy"
+    monkeypatch.setenv(fused.KERNEL_ENV, "numpy")
+    assert fused.resolve_kernel(None) == "numpy"
+    assert fused.resolve_kernel("fused") == "fused"  # the argument wins
+    monkeypatch.setenv(fused.KERNEL_ENV, "fast")
+    with pytest.raises(ValueError, match="LFO_IMM_KERNEL"):
+        fused.resolve_kernel(None)
+
+
+def test_same_bytes_run_to_run(cfg):
+    z, e = _random_case(cfg, 4, B=2, T=50)
+    model = build_model(cfg)
+    a = imm.imm_filter(z, e, model, kernel="fused")
+    b = imm.imm_filter(z, e, model, kernel="fused")
+    # and alone vs in a batch: the kernels loop over episodes independently
+    c = imm.imm_filter(z[1:], e[1:], model, kernel="fused")
+    for f in ("mu", "log_lik", "x_hat", "P_hat"):
+        assert getattr(a, f).tobytes() == getattr(b, f).tobytes()
+        assert getattr(a, f)[1:].tobytes() == getattr(c, f).tobytes()
