@@ -132,6 +132,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -198,6 +199,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -266,6 +268,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -331,6 +334,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
@@ -397,6 +401,7 @@ stages:
       - lfo/evaluation/metrics.py
       - lfo/evaluation/plots.py
       - lfo/inference/__init__.py
+      - lfo/inference/fused.py
       - lfo/inference/imm.py
       - lfo/inference/labelling.py
       - lfo/inference/linalg.py
