@@ -30,8 +30,13 @@ def write_json(path: str | Path, data: Any) -> None:
 def write_timing(path: str | Path, data: dict[str, Any]) -> None:
     """Wall times of a stage run, in a ``*timing.json`` file beside its report: kept
     out of git (.gitignore) and of DVC's metrics, because they differ run to run and the
-    tracked metrics must not; the stage logs them to MLflow as well."""
-    write_json(path, data)
+    tracked metrics must not; the stage logs them to MLflow as well.  Adds the stage
+    process's peak resident memory and the largest of its finished worker processes'
+    (``getrusage``; MiB)."""
+    import resource
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+    workers = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    write_json(path, {**data, "peak_rss_mib": round(own, 1), "peak_worker_rss_mib": round(workers, 1)})
 
 
 def pick(data: dict[str, Any], keys) -> dict[str, Any]:

@@ -20,6 +20,8 @@ Vectorised over leading batch axes.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..config import Config
@@ -88,12 +90,23 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
     n_in_r = (d2 <= r.r_r ** 2).sum(axis=-1)
     n_band = ((d2 > r.r_r ** 2) & (d2 <= r.r_R ** 2)).sum(axis=-1)
     together = gathered(p, cfg.expert.r_gather)
-    out = np.full(np.shape(n_in_r), -1, np.int64)
-    for inner, band, gather, name in reversed(RULES):  # the first matching row wins: paint it last
-        hit = _count_matches(n_in_r, inner) & _count_matches(n_band, band)
-        if gather is not None:
-            hit = hit & (together == gather)
-        out = np.where(hit, index[name], out)
+    code = 6 * np.minimum(n_in_r, 2) + 2 * np.minimum(n_band, 2) + together
+    return _table(tuple(index.items()))[code]
+
+
+@functools.lru_cache(maxsize=8)
+def _table(index: tuple) -> np.ndarray:
+    """RULES as a lookup table: entry 6 a + 2 b + g is the controller of the first row
+    matching a intruders within r_r, b in (r_r, r_R] (0, 1, 2 = two or more) and gathered
+    g; built from RULES by the one-state rule (no second copy of the table)."""
+    idx = dict(index)
+    out = np.empty(18, np.int64)
+    for a in range(3):
+        for b in range(3):
+            for g in (0, 1):
+                out[6 * a + 2 * b + g] = next(idx[name] for inner, band, gather, name in RULES
+                                              if _count_matches(a, inner) and _count_matches(b, band)
+                                              and (gather is None or gather == bool(g)))
     return out
 
 
