@@ -109,6 +109,7 @@ train:                      # the imitator's policy Phi (paper section IV): an M
   hidden: [32, 32]          # units per hidden layer (the paper: two layers of 32)
   activation: tanh          # tanh or relu
   learning_rate: 0.001      # Adam
+  lr_schedule: constant     # constant, or cosine (per step, from learning_rate to 0 over `epochs`)
   batch_size: 512
   epochs: 40                # at most; early stopping on the validation loss
   patience: 4               # epochs without validation-loss improvement before stopping

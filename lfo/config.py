@@ -325,6 +325,7 @@ class Validation:
 
 FEATURES = ("team", "intruders", "intruder_distances", "previous_controller")
 ACTIVATIONS = ("tanh", "relu")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
@@ -333,9 +334,10 @@ class Train:
     sort_intruders: bool  #: order intruders by distance to c_B
     hidden: tuple  #: units per hidden layer
     activation: str  #: tanh or relu
-    learning_rate: float
+    learning_rate: float  #: Adam's (peak) step size
+    lr_schedule: str  #: constant, or cosine: annealed per step from learning_rate to 0 over ``epochs``
     batch_size: int
-    epochs: int
+    epochs: int  #: at most (and the cosine schedule's length)
     patience: int
     validation_fraction: float  #: episodes for early stopping
     test_fraction: float  #: episodes held out for the reported accuracy (never used for a choice)
@@ -350,6 +352,8 @@ class Train:
                     list(self.hidden), "must be a non-empty list of positive integers")
         chk.require(self.activation in ACTIVATIONS, "activation", self.activation, f"must be one of {ACTIVATIONS}")
         chk.positive("learning_rate", self.learning_rate)
+        chk.require(self.lr_schedule in LR_SCHEDULES, "lr_schedule", self.lr_schedule,
+                    f"must be one of {LR_SCHEDULES}")
         for name in ("batch_size", "epochs", "patience"):
             chk.require(getattr(self, name) >= 1, name, getattr(self, name), "must be at least 1")
         chk.require(0.0 < self.validation_fraction < 1.0, "validation_fraction", self.validation_fraction,

@@ -19,6 +19,7 @@ no training state, numpy only.
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
 
@@ -140,15 +141,24 @@ def split_episodes(keys: np.ndarray, validation_fraction: float, test_fraction: 
     return split
 
 
-def _accuracy(model, X, y) -> float:
-    with torch.no_grad():
-        return float((model(X).argmax(1) == y).float().mean())
+def _learning_rate(cfg_train, step: int, total_steps: int) -> float:
+    """The step's Adam step size: ``learning_rate`` throughout (``constant``), or annealed
+    from it to 0 along half a cosine over ``epochs`` whole epochs (``cosine``)."""
+    if cfg_train.lr_schedule == "constant":
+        return cfg_train.learning_rate
+    return cfg_train.learning_rate * 0.5 * (1.0 + math.cos(math.pi * step / total_steps))
 
 
 def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, n_controllers: int,
                  on_epoch=None) -> TrainResult:
     """Fit the MLP on the TRAIN rows of ``split`` (see :func:`split_episodes`),
-    early-stop on the VALIDATION rows; TEST rows are not looked at."""
+    early-stop on the VALIDATION rows; TEST rows are not looked at.
+
+    Every epoch visits the TRAIN rows once in a fresh seeded order, in mini-batches of
+    ``batch_size`` (the rows are gathered in that order once per epoch, then sliced);
+    the step size follows ``lr_schedule``.  The history's train loss and accuracy are
+    running means over the epoch's batches (as each batch was scored before its step),
+    the validation ones are scored after the epoch."""
     torch.manual_seed(cfg_train.seed)
     g = torch.Generator().manual_seed(cfg_train.seed)
     split = np.asarray(split)
@@ -161,28 +171,39 @@ def train_policy(X: np.ndarray, y: np.ndarray, split: np.ndarray, cfg_train, n_c
     Xt, Xv = to_t(Xtr), to_t(X[val_mask])
     yt, yv = torch.as_tensor(ytr, dtype=torch.long), torch.as_tensor(y[val_mask], dtype=torch.long)
     model = make_mlp(X.shape[1], cfg_train.hidden, cfg_train.activation, n_controllers)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg_train.learning_rate)
+    opt = torch.optim.Adam(model.parameters(), lr=_learning_rate(cfg_train, 0, 1))
     loss_fn = nn.CrossEntropyLoss()
     hist: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "train_accuracy": [], "val_accuracy": []}
     best, best_state, best_epoch, bad = np.inf, None, 0, 0
+    bs = cfg_train.batch_size
+    per_epoch = -(-len(Xt) // bs)
+    step = 0
     for epoch in range(cfg_train.epochs):
         model.train()
         perm = torch.randperm(len(Xt), generator=g)
-        total = 0.0
-        for s in range(0, len(Xt), cfg_train.batch_size):
-            idx = perm[s:s + cfg_train.batch_size]
+        Xe, ye = Xt[perm], yt[perm]
+        total, correct = 0.0, 0
+        for s in range(0, len(Xt), bs):
+            xb, yb = Xe[s:s + bs], ye[s:s + bs]
+            for group in opt.param_groups:
+                group["lr"] = _learning_rate(cfg_train, step, cfg_train.epochs * per_epoch)
             opt.zero_grad()
-            loss = loss_fn(model(Xt[idx]), yt[idx])
+            logits = model(xb)
+            loss = loss_fn(logits, yb)
             loss.backward()
             opt.step()
-            total += loss.item() * len(idx)
+            step += 1
+            total += loss.item() * len(yb)
+            correct += int((logits.detach().argmax(1) == yb).sum())
         model.eval()
         with torch.no_grad():
-            vl = float(loss_fn(model(Xv), yv))
+            lv = model(Xv)
+            vl = float(loss_fn(lv, yv))
+            va = float((lv.argmax(1) == yv).float().mean())
         hist["train_loss"].append(total / len(Xt))
         hist["val_loss"].append(vl)
-        hist["train_accuracy"].append(_accuracy(model, Xt, yt))
-        hist["val_accuracy"].append(_accuracy(model, Xv, yv))
+        hist["train_accuracy"].append(correct / len(Xt))
+        hist["val_accuracy"].append(va)
         if on_epoch is not None:
             on_epoch(epoch, hist)
         if vl < best - 1e-6:
