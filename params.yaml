@@ -108,10 +108,13 @@ train:                      # the imitator's policy Phi (paper section IV): an M
   sort_intruders: true      # order intruders by distance to c_B (F is symmetric in them)
   hidden: [32, 32]          # units per hidden layer (the paper: two layers of 32)
   activation: tanh          # tanh or relu
-  learning_rate: 0.001      # Adam
-  lr_schedule: constant     # constant, or cosine (per step, from learning_rate to 0 over `epochs`)
-  batch_size: 512
-  epochs: 40                # at most; early stopping on the validation loss
+  # ~700k training rows at 33 Hz: neighbours are near-duplicates, so big batches lose little
+  # information per step and an epoch costs mostly compute, not torch's per-step overhead;
+  # the peak step size and the schedule were chosen on the validation loss only (docs/learning.md)
+  learning_rate: 0.02       # Adam, the schedule's peak
+  lr_schedule: cosine       # constant, or cosine (per step, from learning_rate to 0 over `epochs`)
+  batch_size: 4096
+  epochs: 20                # at most, and the cosine schedule's length; early stopping on the validation loss
   patience: 4               # epochs without validation-loss improvement before stopping
   validation_fraction: 0.15 # episodes for early stopping (split by episode)
   test_fraction: 0.15       # episodes held out for the reported accuracy, never used for any choice
