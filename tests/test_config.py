@@ -34,6 +34,8 @@ def test_defaults_load(cfg):
     (lambda d: d["barrier"].__setitem__("wall_margin", 0.05), "barrier.wall_margin", "0.05"),
     (lambda d: d["imm"].__setitem__("motion_model", "safety_filterd"), "imm.motion_model", "'safety_filterd'"),
     (lambda d: d["imm"].__setitem__("motion_model", None), "imm.motion_model", None),
+    (lambda d: d["train"].__setitem__("lr_schedule", "cosin"), "train.lr_schedule", "'cosin'"),
+    (lambda d: d["train"].pop("lr_schedule"), "train.lr_schedule", None),
 ])
 def test_bad_params_are_named(mutate, key, value):
     raw = copy.deepcopy(_raw())

@@ -34,6 +34,38 @@ def test_mlp_learns_a_known_rule(cfg):
     assert (pred == y[test]).mean() > 0.99
 
 
+def test_cosine_schedule_anneals_from_the_peak_to_zero(cfg):
+    """lr_schedule cosine: learning_rate at the first step, half of it halfway, 0 after the last
+    (closed form 0.5 lr (1 + cos(pi t / T))); constant: learning_rate at every step."""
+    from lfo.learning.imitator import _learning_rate
+    cos = _train_cfg(cfg, lr_schedule="cosine", learning_rate=0.02)
+    assert [_learning_rate(cos, t, 100) for t in (0, 50, 100)] == pytest.approx([0.02, 0.01, 0.0], abs=1e-15)
+    assert _learning_rate(cos, 25, 100) == pytest.approx(0.01 * (1 + 2 ** -0.5))
+    const = _train_cfg(cfg, lr_schedule="constant", learning_rate=0.003)
+    assert {_learning_rate(const, t, 100) for t in (0, 37, 99)} == {0.003}
+
+
+def test_history_is_one_entry_per_epoch_with_running_train_scores(cfg):
+    """Train loss and accuracy are the epoch's running means over its batches: with one
+    batch per epoch they are the loss and accuracy of the model before that epoch's step."""
+    import torch
+    rng = np.random.default_rng(4)
+    X, y = rng.normal(size=(400, 3)), rng.integers(0, 5, 400)
+    split = np.where(np.arange(400) % 4 == 0, VALIDATION, TRAIN)
+    c = _train_cfg(cfg, epochs=1, batch_size=1000, patience=5)
+    res = train_policy(X, y, split, c, N_CONTROLLERS)
+    assert {k: len(v) for k, v in res.history.items()} == dict.fromkeys(res.history, 1)
+    torch.manual_seed(c.seed)  # the untrained model train_policy starts from
+    from lfo.learning.imitator import make_mlp
+    m0 = make_mlp(3, c.hidden, c.activation, N_CONTROLLERS)
+    tr = split == TRAIN
+    with torch.no_grad():
+        logits = m0(torch.as_tensor((X[tr] - res.mean) / res.std, dtype=torch.float32))
+    assert res.history["train_accuracy"][0] == pytest.approx(float((logits.argmax(1).numpy() == y[tr]).mean()))
+    assert res.history["train_loss"][0] == pytest.approx(
+        float(torch.nn.functional.cross_entropy(logits, torch.as_tensor(y[tr]))), rel=1e-6)
+
+
 def test_split_is_by_episode_into_three_disjoint_sets():
     keys = np.repeat(np.arange(60), 37)
     split = split_episodes(keys, 0.2, 0.15, 3)
