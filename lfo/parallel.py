@@ -103,15 +103,16 @@ def _worker_signals() -> None:
 
 
 #: most missions the engine steps in one batch (a batch's records and MCAP bytes are held together)
-MAX_BATCH = 25
+MAX_BATCH = 32
 
 
 def batches(items: list[T], workers: int | None = None, max_size: int = MAX_BATCH) -> list[list[T]]:
-    """``items`` in contiguous batches, one per worker at least and none larger than
-    ``max_size``, sizes as equal as possible.  The mission engine's results do not depend
-    on the batch a mission runs in (tested), so neither do the outputs."""
+    """``items`` in contiguous batches, as few as a multiple of the workers allows with none
+    larger than ``max_size``, sizes as equal as possible.  The mission engine's results do
+    not depend on the batch a mission runs in (tested), so neither do the outputs."""
     workers = default_workers() if workers is None else max(1, workers)
-    n = min(len(items), max(workers, -(-len(items) // max_size))) if items else 0
+    n = workers * -(-(-(-len(items) // max_size)) // workers)
+    n = min(len(items), n) if items else 0
     bounds = [round(i * len(items) / n) for i in range(n + 1)] if n else [0]
     return [list(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
 

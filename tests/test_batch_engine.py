@@ -52,6 +52,17 @@ def test_a_mission_is_the_same_in_any_batch(short, name):
         _same(rec, other[rec.mission])
 
 
+def test_policies_mixed_in_one_batch_run_as_alone(short):
+    """Evaluate and the scenario check step several policies' runs as one batch
+    (policies.Mixed): each run's record is its record alone, the same mission under two
+    policies included."""
+    made = {name: policies.build(name, short, rate=0.5) for name in ("phi_rand", "held_star", "expert")}
+    runs = [("phi_rand", 0), ("held_star", 0), ("expert", 1), ("phi_rand", 2), ("held_star", 1)]
+    mixed = run_missions(short, [m for _, m in runs], policies.Mixed([made[n] for n, _ in runs]), EVALUATION)
+    for (name, m), rec in zip(runs, mixed):
+        _same(rec, run_mission(short, m, policies.build(name, short, rate=0.5), EVALUATION))
+
+
 def test_a_learned_policy_is_the_same_in_any_batch(short, tmp_path):
     """Phi's logits go through the MLP row by row, so a batch picks what each mission picks
     alone (a (B, F) @ (F, H) product would round differently)."""

@@ -65,19 +65,20 @@ def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], ra
     return policies.build(name, cfg, rate=rate, model=model)
 
 
-def _run(task: tuple[str, list[int]], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float,
+def _run(runs: list[tuple[str, int]], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float,
          record: bool) -> list:
-    """Pure task: one policy on a batch of evaluation missions, stepped together -> each
-    mission's (record, MCAP bytes or None)."""
-    name, missions = task
+    """Pure task: (policy, evaluation mission) runs, stepped together as one batch (each
+    policy on its own rows, :class:`lfo.world.policies.Mixed`) -> each run's (record, MCAP
+    bytes or None)."""
     ecfg = evaluation_config(cfg)
-    policy = make_policy(name, ecfg, models, rate)
+    built = {name: make_policy(name, ecfg, models, rate) for name in dict.fromkeys(n for n, _ in runs)}
+    policy = policies.Mixed([built[name] for name, _ in runs])
     out = []
-    for rec in run_missions(ecfg, missions, policy, EVALUATION):
+    lib = names(ecfg)
+    for (name, _), rec in zip(runs, run_missions(ecfg, [m for _, m in runs], policy, EVALUATION)):
         data = None
         if record:
-            lib = names(ecfg)
-            label = lambda k, rec=rec: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
+            label = lambda k, rec=rec, name=name: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
             data = encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
         out.append((rec, data))
     return out
@@ -118,15 +119,16 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
     if missing:
         raise PolicyFileError(f"evaluate: no policy file given for variant {missing[0]!r}")
     run_names = evaluated()
-    tasks = [(p, b) for p in run_names for b in batches(list(range(cfg.evaluate.n_missions)), workers)]
+    # every (policy, mission) run, policy-major, in batches that mix policies (one engine step
+    # for them all; each run's record is the one it has alone)
+    tasks = batches([(p, m) for p in run_names for m in range(cfg.evaluate.n_missions)], workers)
     summaries: dict[str, list] = {p: [] for p in run_names}
     choices: dict[str, list] = {p: [] for p in run_names}
     kept = None
     ecfg = evaluation_config(cfg)
     run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
-    for (name, batch), results in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate",
-                                                          size=lambda t: len(t[1]))):
-        for mission, (rec, data) in zip(batch, results):
+    for batch, results in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate", size=len)):
+        for (name, mission), (rec, data) in zip(batch, results):
             if data is not None:
                 write_bytes(mission_path(Path(out_dir) / name, mission), data)
             summaries[name].append(summarize(rec, ecfg))

@@ -67,16 +67,25 @@ class Criteria(NamedTuple):
 CRITERIA = Criteria()
 
 
-def _run(missions: list[int], cfg: Config, kind: str, rate: float) -> list:
-    """Pure task: one policy on a batch of missions -> each one's (summary, sojourns)."""
-    return [(summarize(rec, cfg), switching_intervals(rec.controller, cfg.robot.dt)[0])
-            for rec in run_missions(cfg, missions, registry.build(kind, cfg, rate=rate), DEMONSTRATION)]
+def _run(runs: list[tuple[str, int]], cfg: Config, rate: float) -> list:
+    """Pure task: (policy, mission) runs stepped as one batch (each policy on its own rows)
+    -> each run's (summary, sojourns)."""
+    built = {kind: registry.build(kind, cfg, rate=rate) for kind in dict.fromkeys(k for k, _ in runs)}
+    recs = run_missions(cfg, [m for _, m in runs], registry.Mixed([built[k] for k, _ in runs]), DEMONSTRATION)
+    return [(summarize(rec, cfg), switching_intervals(rec.controller, cfg.robot.dt)[0]) for rec in recs]
 
 
-def _runs(cfg: Config, kind: str, rate: float, missions: list[int], workers: int | None) -> list:
-    work = batches(missions, workers)
-    return [r for batch in imap_ordered(partial(_run, cfg=cfg, kind=kind, rate=rate), work, workers,
-                                        desc=kind, size=len) for r in batch]
+def _runs(cfg: Config, kinds: tuple[str, ...], rate: float, missions: list[int], workers: int | None
+          ) -> dict[str, list]:
+    """Every policy of ``kinds`` on every mission, the runs in batches that mix policies."""
+    runs = [(k, m) for k in kinds for m in missions]
+    work = batches(runs, workers)
+    out: dict[str, list] = {k: [] for k in kinds}
+    for batch, results in zip(work, imap_ordered(partial(_run, cfg=cfg, rate=rate), work, workers,
+                                                  desc=" ".join(kinds) if len(kinds) == 1 else "policies", size=len)):
+        for (kind, _), r in zip(batch, results):
+            out[kind].append(r)
+    return out
 
 
 def _policy_report(summaries, expert_summaries, boot_seed: int, samples: int) -> dict[str, Any]:
@@ -101,11 +110,9 @@ def scenario_check(cfg: Config, min_episodes: int = 200, workers: int | None = N
     policies = checked(cfg) if policies is None else policies
     n_missions = -(-min_episodes // cfg.mission.episodes_per_mission)
     missions = list(range(n_missions))
-    runs = {EXPERT: _runs(cfg, EXPERT, 0.0, missions, workers)}
+    runs = _runs(cfg, (EXPERT,), 0.0, missions, workers)
     rate = fit_switch_rate(np.concatenate([iv for _, iv in runs[EXPERT]]))
-    for kind in policies:
-        if kind != EXPERT:
-            runs[kind] = _runs(cfg, kind, rate, missions, workers)
+    runs.update(_runs(cfg, tuple(k for k in policies if k != EXPERT), rate, missions, workers))
     expert = [s for s, _ in runs[EXPERT]]
     reps = {kind: _policy_report([s for s, _ in r], expert, cfg.seed, bootstrap_samples) for kind, r in runs.items()}
     rep = {"seed": cfg.seed, "missions": n_missions, "random_switch_rate": rate, "policies": reps}

@@ -184,6 +184,31 @@ class FixedPolicy:
         return np.full(len(inp.previous), self.controller, np.int64)
 
 
+class Mixed:
+    """Several policies in one batch: row i of the batch runs ``per_row[i]`` (the same
+    object for the rows that share a policy).  Each policy is called on its own rows, with
+    their slots and streams, so each mission runs as it would in a batch of its policy
+    alone (the engine's results do not depend on the batch)."""
+
+    name = "mixed"
+
+    def __init__(self, per_row: Sequence[Policy]):
+        self.per_row = list(per_row)
+        groups: dict[int, list[int]] = {}
+        for i, pol in enumerate(self.per_row):
+            groups.setdefault(id(pol), []).append(i)
+        self._groups = [(self.per_row[ix[0]], np.array(ix)) for ix in groups.values()]
+
+    def __call__(self, inp, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        out = np.empty(len(inp.rows), np.int64)
+        for pol, slots in self._groups:
+            sel = np.flatnonzero(np.isin(inp.rows, slots))
+            if len(sel):
+                sub = PolicyInput(inp.step, inp.p[sel], inp.e_hat[sel], inp.previous[sel], inp.rows[sel])
+                out[sel] = pol(sub, [rngs[i] for i in sel.tolist()])
+        return out
+
+
 def switching_intervals(controller: np.ndarray, dt: float) -> tuple[np.ndarray, int]:
     """Complete sojourn times [s] of a controller sequence, and the number of steps of
     the censored first and last sojourns (excluded from the intervals)."""
