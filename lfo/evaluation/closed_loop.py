@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -65,22 +65,33 @@ def make_policy(name: str, cfg: Config, models: dict[str, tuple[str, bytes]], ra
     return policies.build(name, cfg, rate=rate, model=model)
 
 
+class RunResult(NamedTuple):
+    """What evaluate keeps of one (policy, mission) run: the workers send only this back."""
+
+    summary: Any  # lfo.world.mission.MissionSummary
+    expert_choice: np.ndarray  # [time] int64, F's choice in each state
+    controller: np.ndarray  # [time] int64, the policy's
+    interventions: int  # steps the barrier changed the command
+    mcap: bytes | None  # the run's episode file (None: not recorded)
+    record: Any  # the whole MissionRecord for the run asked for (the animation), else None
+
+
 def _run(runs: list[tuple[str, int]], cfg: Config, models: dict[str, tuple[str, bytes]], rate: float,
-         record: bool) -> list:
+         record: bool, keep: tuple[str, int] | None = None) -> list[RunResult]:
     """Pure task: (policy, evaluation mission) runs, stepped together as one batch (each
-    policy on its own rows, :class:`lfo.world.policies.Mixed`) -> each run's (record, MCAP
-    bytes or None)."""
+    policy on its own rows, :class:`lfo.world.policies.Mixed`) -> each run's result."""
     ecfg = evaluation_config(cfg)
     built = {name: make_policy(name, ecfg, models, rate) for name in dict.fromkeys(n for n, _ in runs)}
     policy = policies.Mixed([built[name] for name, _ in runs])
     out = []
     lib = names(ecfg)
-    for (name, _), rec in zip(runs, run_missions(ecfg, [m for _, m in runs], policy, EVALUATION)):
+    for (name, mission), rec in zip(runs, run_missions(ecfg, [m for _, m in runs], policy, EVALUATION)):
         data = None
         if record:
             label = lambda k, rec=rec, name=name: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
             data = encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
-        out.append((rec, data))
+        out.append(RunResult(summarize(rec, ecfg), rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
+                             int(rec.barrier_intervened.sum()), data, rec if keep == (name, mission) else None))
     return out
 
 
@@ -125,17 +136,15 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
     summaries: dict[str, list] = {p: [] for p in run_names}
     choices: dict[str, list] = {p: [] for p in run_names}
     kept = None
-    ecfg = evaluation_config(cfg)
-    run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None)
+    run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None, keep=keep)
     for batch, results in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate", size=len)):
-        for (name, mission), (rec, data) in zip(batch, results):
-            if data is not None:
-                write_bytes(mission_path(Path(out_dir) / name, mission), data)
-            summaries[name].append(summarize(rec, ecfg))
-            choices[name].append((rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
-                                  int(rec.barrier_intervened.sum())))
-            if keep == (name, mission):
-                kept = rec
+        for (name, mission), res in zip(batch, results):
+            if res.mcap is not None:
+                write_bytes(mission_path(Path(out_dir) / name, mission), res.mcap)
+            summaries[name].append(res.summary)
+            choices[name].append((res.expert_choice, res.controller, res.interventions))
+            if res.record is not None:
+                kept = res.record
     ev = cfg.evaluate
     out: dict[str, Any] = {"episodes_per_policy": ev.n_missions * ev.episodes_per_mission,
                            "missions_per_policy": ev.n_missions, "bootstrap_samples": ev.bootstrap_samples,

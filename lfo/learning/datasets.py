@@ -56,8 +56,10 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}: expected one of {VARIANTS}")
     n, m = layout.n_robots, layout.n_intruders
-    obs = read_checked(observations, observation_columns(n, m))
-    tru = read_checked(truth, truth_columns(n, m))
+    xy = lambda prefix, count: [f"{prefix}_{a}_{i}" for i in range(count) for a in "xy"]  # noqa: E731
+    key_cols = ["mission", "step"]  # schemas are checked whole; only the columns used are read
+    obs = read_checked(observations, observation_columns(n, m), key_cols + ["episode"] + xy("e_hat", m))
+    tru = read_checked(truth, truth_columns(n, m), key_cols + ["controller"] + (xy("p", n) if variant == "gt" else []))
     mission = obs.column("mission").to_numpy()
     keys = {"mission": mission, "step": obs.column("step").to_numpy()}
     _aligned("truth", truth, keys, tru, observations)
@@ -69,7 +71,8 @@ def build_dataset(variant: str, layout: FeatureLayout, observations: str | Path,
     else:
         if labels is None:
             raise ValueError(f"the {variant} variant needs the labels table")
-        lab = read_checked(labels, label_columns(n, layout.controllers))
+        lab = read_checked(labels, label_columns(n, layout.controllers),
+                           key_cols + xy("x_hat", n) + [f"label_{VARIANT_LABELS[variant]}"])
         _aligned("label", labels, keys, lab, observations)
         p, y = xy_columns(lab, "x_hat", n), lab.column(f"label_{VARIANT_LABELS[variant]}").to_numpy().astype(np.int64)
     X = features(layout, p, e_hat, previous_controller(y, mission))

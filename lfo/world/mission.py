@@ -307,8 +307,9 @@ class _Recorder:
         self.k0 = k
 
     def mission(self, b: int, f: str) -> np.ndarray:
+        """Mission b's whole array of field f (its blocks released: asked for once)."""
         dtype, shape = self.fields[f]
-        parts = self.parts[f][b]
+        parts, self.parts[f][b] = self.parts[f][b], []
         return np.concatenate(parts) if parts else np.zeros((0,) + shape, dtype)
 
 
@@ -453,10 +454,10 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
     out = []
     for b in range(B):
         a = np.array(attacks[b], np.int64).reshape(-1, 5)
-        L = len(rec.mission(b, "controller"))
+        controller = rec.mission(b, "controller")
         out.append(MissionRecord(
-            mission=missions[b], seed=seeds[b], t=np.arange(L) * dt,
-            episode=rec.mission(b, "episode"), pose=rec.mission(b, "pose"), controller=rec.mission(b, "controller"),
+            mission=missions[b], seed=seeds[b], t=np.arange(len(controller)) * dt,
+            episode=rec.mission(b, "episode"), pose=rec.mission(b, "pose"), controller=controller,
             expert_choice=rec.mission(b, "expert"), intruder_pos=rec.mission(b, "e"),
             intruder_mode=rec.mission(b, "mode"), z=rec.mission(b, "z"), e_hat=rec.mission(b, "e_hat"),
             e_act=rec.mission(b, "e_act"), barrier_intervened=rec.mission(b, "intervened"),
