@@ -104,13 +104,18 @@ def _worker_signals() -> None:
 
 #: most missions the engine steps in one batch (a batch's records and MCAP bytes are held together)
 MAX_BATCH = 32
+#: ... on a Dask cluster, whose size is not known here: smaller batches, more tasks to spread
+DASK_BATCH = 8
 
 
 def batches(items: list[T], workers: int | None = None, max_size: int = MAX_BATCH) -> list[list[T]]:
     """``items`` in contiguous batches, as few as a multiple of the workers allows with none
-    larger than ``max_size``, sizes as equal as possible.  The mission engine's results do
-    not depend on the batch a mission runs in (tested), so neither do the outputs."""
+    larger than ``max_size`` (``DASK_BATCH`` on a Dask cluster), sizes as equal as possible.
+    The mission engine's results do not depend on the batch a mission runs in (tested), so
+    neither do the outputs."""
     workers = default_workers() if workers is None else max(1, workers)
+    if os.environ.get(SCHEDULER_ENV, "").strip():
+        max_size = min(max_size, DASK_BATCH)
     n = workers * -(-(-(-len(items) // max_size)) // workers)
     n = min(len(items), n) if items else 0
     bounds = [round(i * len(items) / n) for i in range(n + 1)] if n else [0]

@@ -167,3 +167,24 @@ def test_noise_drawn_ahead_is_the_step_by_step_noise():
     for k in range(3 * _Draws.BLOCK + 5):
         step = np.stack([g.normal(0.0, 0.01, (5, 2)) for g in seq])
         assert np.array_equal(draws.at("z", k, np.arange(2), True), step)
+
+
+@pytest.mark.parametrize("n,workers", [(0, 2), (1, 4), (5, 8), (12, 2), (50, 2), (60, 2), (61, 3), (200, 1)])
+def test_batches_partition_the_runs_in_order(n, workers, monkeypatch):
+    """Contiguous, in order, none above the cap, at least one per worker while there are
+    runs enough, and a number of batches that is a multiple of the workers when the cap
+    allows; on a Dask cluster (size unknown) the cap is smaller."""
+    from lfo.parallel import DASK_BATCH, MAX_BATCH, SCHEDULER_ENV, batches
+    monkeypatch.delenv(SCHEDULER_ENV, raising=False)
+    items = list(range(n))
+    got = batches(items, workers)
+    assert [x for b in got for x in b] == items and all(b for b in got)
+    assert all(len(b) <= MAX_BATCH for b in got)
+    k = len(got)
+    assert k >= min(n, workers)  # every worker busy while there are runs enough
+    if n >= workers:  # whole rounds of the workers, and no round more than the cap needs
+        assert k % workers == 0 or k == n
+        assert k == n or (k - workers) * MAX_BATCH < n
+    assert max(map(len, got), default=0) - min(map(len, got), default=0) <= 1
+    monkeypatch.setenv(SCHEDULER_ENV, "tcp://127.0.0.1:1")
+    assert all(len(b) <= DASK_BATCH for b in batches(items, workers))
