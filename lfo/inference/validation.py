@@ -109,32 +109,45 @@ def _score(cfg: Config, seq: Sequences, sigma_z: float | None = None) -> tuple[d
     return scores, lab
 
 
+def _setting(task: tuple[str, float, float | None], cfg: Config) -> dict[str, Any]:
+    """Pure task: one setting of the experiment -- its sequences, stepped as one batch, and
+    their scores (the timeline setting with each motion model, and its first sequence's
+    labels for the figure)."""
+    kind, min_sojourn_s, sigma_z = task
+    v = cfg.validation
+    sigma = cfg.noise.sigma_z if sigma_z is None else sigma_z
+    out = _batch(list(range(v.n_sequences)), cfg, v.duration_s, min_sojourn_s, v.switch_rate, sigma)
+    seq = Sequences(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), np.stack([o[2] for o in out]))
+    if kind != "timeline":
+        return _score(cfg, seq, sigma_z=sigma_z)[0]
+    res: dict[str, Any] = {"models": {}, "labels": {}, "truth": seq.controller[0]}
+    for mm in MOTION_MODELS:
+        scores, lab = _score(config.replace(cfg, **{"imm.motion_model": mm}), seq)
+        res["models"][mm] = {
+            "min_sojourn_s": min_sojourn_s, **scores,
+            **{f"per_controller_{m}": accuracy_report(seq.controller, getattr(lab, m), controller_names(cfg))["per_controller"]
+               for m in ("online", "smoothed")}}
+        res["labels"][mm] = (lab.online[0], lab.smoothed[0])
+    return res
+
+
 def validate(cfg: Config, workers: int | None = None) -> dict[str, Any]:
     """The fig. 4 experiment: the timeline setting scored with the configured motion
     model (``timeline``) and with each of the two (``timeline_motion_models``, the same
-    sequences), then the sweeps with the configured model."""
+    sequences), then the sweeps with the configured model.  Each setting is one task (its
+    sequences one batch of the mission engine, then the IMM), the settings in parallel."""
     v = cfg.validation
-    out: dict[str, Any] = {}
-    seq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, None, workers)
-    out["timeline_motion_models"], labels = {}, {}
-    for mm in MOTION_MODELS:
-        scores, labels[mm] = _score(config.replace(cfg, **{"imm.motion_model": mm}), seq)
-        out["timeline_motion_models"][mm] = {
-            "min_sojourn_s": v.min_sojourn_s, **scores,
-            **{f"per_controller_{m}": accuracy_report(seq.controller, getattr(labels[mm], m), controller_names(cfg))["per_controller"]
-               for m in ("online", "smoothed")}}
+    tasks = ([("timeline", v.min_sojourn_s, None)] + [("sojourn", s, None) for s in v.sweep_min_sojourn_s]
+             + [("sigma_z", v.min_sojourn_s, sz) for sz in v.sweep_sigma_z])
+    results = list(imap_ordered(partial(_setting, cfg=cfg), tasks, workers, desc="validate", unit="setting"))
+    timeline = results[0]
     mine = cfg.imm.motion_model
     other = next(m for m in MOTION_MODELS if m != mine)
-    out["timeline"] = out["timeline_motion_models"][mine]
-    out["_timeline_arrays"] = {"truth": seq.controller[0], f"{mine}: online MAP": labels[mine].online[0],
-                               f"{mine}: smoothed": labels[mine].smoothed[0],
-                               f"{other}: online MAP": labels[other].online[0]}
-    out["sweep_min_sojourn"] = []
-    for s in v.sweep_min_sojourn_s:
-        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, s, v.switch_rate, None, workers)
-        out["sweep_min_sojourn"].append({"min_sojourn_s": s, **_score(cfg, sq)[0]})
-    out["sweep_sigma_z"] = []
-    for sz in v.sweep_sigma_z:
-        sq = switching_sequences(cfg, v.n_sequences, v.duration_s, v.min_sojourn_s, v.switch_rate, sz, workers)
-        out["sweep_sigma_z"].append({"sigma_z": sz, **_score(cfg, sq, sigma_z=sz)[0]})
+    out: dict[str, Any] = {"timeline_motion_models": timeline["models"], "timeline": timeline["models"][mine]}
+    out["_timeline_arrays"] = {"truth": timeline["truth"], f"{mine}: online MAP": timeline["labels"][mine][0],
+                               f"{mine}: smoothed": timeline["labels"][mine][1],
+                               f"{other}: online MAP": timeline["labels"][other][0]}
+    out["sweep_min_sojourn"] = [{"min_sojourn_s": sojourn, **r}
+                                for (kind, sojourn, _sz), r in zip(tasks, results) if kind == "sojourn"]
+    out["sweep_sigma_z"] = [{"sigma_z": sz, **r} for (kind, _sojourn, sz), r in zip(tasks, results) if kind == "sigma_z"]
     return out
