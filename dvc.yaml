@@ -39,6 +39,7 @@ stages:
       - lfo/world/demonstrations.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -98,6 +99,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -162,6 +164,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -230,6 +233,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -303,6 +307,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -369,6 +374,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -436,6 +442,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py
@@ -513,6 +520,7 @@ stages:
       - lfo/world/controllers/wedge.py
       - lfo/world/expert.py
       - lfo/world/intruders.py
+      - lfo/world/kernels.py
       - lfo/world/mission.py
       - lfo/world/policies.py
       - lfo/world/robot.py

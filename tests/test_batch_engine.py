@@ -188,3 +188,23 @@ def test_batches_partition_the_runs_in_order(n, workers, monkeypatch):
     assert max(map(len, got), default=0) - min(map(len, got), default=0) <= 1
     monkeypatch.setenv(SCHEDULER_ENV, "tcp://127.0.0.1:1")
     assert all(len(b) <= DASK_BATCH for b in batches(items, workers))
+
+
+def test_the_compiled_kernels_equal_the_numpy_path(cfg, monkeypatch):
+    """lfo.world.kernels (numba) and the numpy batched path give the same bits: the wheel
+    projection and row check, and the unicycle step, on tight and spread-out teams."""
+    from lfo.world import kernels
+    rng = np.random.default_rng(6)
+    b, r, a = cfg.barrier, cfg.robot, cfg.arena
+    for spread in (1.0, 0.5, 0.25):
+        pose, u = _random_states(rng, 400, spread=spread)
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+        fast = projected_nominal_batch(u, pose, b, a, r), drive(pose, u, r)
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+        slow = projected_nominal_batch(u, pose, b, a, r), drive(pose, u, r)
+        assert np.array_equal(fast[0][0], slow[0][0]) and np.array_equal(fast[0][1], slow[0][1])
+        assert np.array_equal(fast[1], slow[1])
+        assert 0 < fast[0][1].sum() < len(pose)  # both outcomes of the row check
+    monkeypatch.setenv(kernels.KERNEL_ENV, "fast")
+    with pytest.raises(ValueError, match="LFO_ENGINE_KERNEL"):
+        kernels.enabled()

@@ -16,6 +16,17 @@ import quadprog
 
 from ..config import Arena, Barrier, Robot
 
+try:  # the engine's compiled kernels (numba); the Robotarium runtime carries no such module
+    from . import kernels as _kernels
+except ImportError:  # pragma: no cover - numba absent, or the exported runtime: numpy
+    _kernels = None
+
+
+def _compiled() -> bool:
+    """Whether the batched paths run :mod:`lfo.world.kernels` (numba present and
+    ``$LFO_ENGINE_KERNEL`` not "numpy"); both paths are tested equal bit for bit."""
+    return _kernels is not None and _kernels.enabled()
+
 #: Barrier QP status codes.
 QP_OK, QP_INFEASIBLE = 0, 1
 
@@ -93,6 +104,11 @@ def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
             th = th + turn * (right - left)
             out.append((x + v * c, y + v * s, math.pi - (math.pi - th) % (2.0 * math.pi)))
         return np.array(out)
+    if pose.ndim == 3 and _compiled():
+        out = np.empty(pose.shape)
+        _kernels.drive(np.ascontiguousarray(pose, float), np.ascontiguousarray(u, float), r, kw, step, turn,
+                       float(lim), out)
+        return out
     th = pose[..., 2]
     c, s = np.cos(th), np.sin(th)
     ux, uy = u[..., 0], u[..., 1]
@@ -354,6 +370,12 @@ def projected_nominal_batch(u: np.ndarray, pose: np.ndarray, barrier: Barrier, a
     k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
     kk, wg = 1.0 + k * k, barrier.wall_gamma
     x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
+    if pose.ndim == 3 and _compiled():
+        U, safe = np.empty(u.shape), np.empty(len(pose), bool)
+        _kernels.projected_nominal(np.ascontiguousarray(u, float), np.ascontiguousarray(pose, float), k, cap, kk,
+                                   wg, x1, x0, y1, y0, d, barrier.safety_radius ** 2, barrier.gamma,
+                                   barrier.recovery_rate, U, safe)
+        return U, safe
     x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
     c, s = np.cos(th), np.sin(th)
     ux, uy = u[..., 0], u[..., 1]
