@@ -20,14 +20,15 @@ A reference from before issue 24's layout (e.g. fd3e1e0) runs its own flat ``lfo
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reference import reference_tree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = "983cde5"  # the last commit before issue 25: the per-mission engine it is measured against
@@ -124,16 +125,6 @@ def measure_rps(params: Path, episodes: int, steps: int) -> dict | None:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def reference_tree(commit: str, into: Path) -> Path:
-    """``lfo/`` of ``commit`` extracted into ``into`` (from git, not the working tree)."""
-    data = subprocess.run(["git", "archive", "--format=tar", commit, "lfo"], cwd=ROOT, capture_output=True)
-    if data.returncode != 0:
-        raise SystemExit(f"bench_engine: git archive {commit}: {data.stderr.decode().strip()}")
-    with tarfile.open(fileobj=io.BytesIO(data.stdout)) as tar:
-        tar.extractall(into, filter="data")
-    return into
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reference", default=REFERENCE, help="the commit whose engine is the baseline")
@@ -145,7 +136,8 @@ def main() -> None:
     args = ap.parse_args()
     params = Path(args.params).resolve()
     with tempfile.TemporaryDirectory() as tmp:
-        ref = measure(reference_tree(args.reference, Path(tmp)), params, args.missions, args.episodes, args.repeats)
+        tree = reference_tree(args.reference, Path(tmp), params)
+        ref = measure(tree, tree / "params.yaml", args.missions, args.episodes, args.repeats)
     now = measure(ROOT, params, args.missions, args.episodes, args.repeats)
     rps = measure_rps(params, args.episodes, args.rps_steps)
     if ref["steps"] != now["steps"]:

@@ -15,14 +15,15 @@ this tree's (max abs differences printed).
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reference import reference_tree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = "983cde5"  # the last commit before the fused IMM step (issue 25 item 3)
@@ -88,22 +89,13 @@ def _pinned_env(pythonpath: Path) -> dict[str, str]:
     return env
 
 
-def measure(tree: Path, out: Path, args, kernel: str) -> dict:
-    cmd = [sys.executable, "-c", MEASURE, str(Path(args.params).resolve()), str(out), str(args.batch),
+def measure(tree: Path, out: Path, args, kernel: str, params: Path | None = None) -> dict:
+    cmd = [sys.executable, "-c", MEASURE, str(Path(params or args.params).resolve()), str(out), str(args.batch),
            str(args.steps), str(args.label_steps), str(Path(args.observations).resolve()), kernel]
     r = subprocess.run(cmd, env=_pinned_env(tree), capture_output=True, text=True, cwd=tree)  # tree first on sys.path
     if r.returncode != 0:
         raise SystemExit(f"bench_imm: the run with lfo from {tree} failed:\n{r.stderr[-3000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])
-
-
-def reference_tree(commit: str, into: Path) -> Path:
-    data = subprocess.run(["git", "archive", "--format=tar", commit, "lfo"], cwd=ROOT, capture_output=True)
-    if data.returncode != 0:
-        raise SystemExit(f"bench_imm: git archive {commit}: {data.stderr.decode().strip()}")
-    with tarfile.open(fileobj=io.BytesIO(data.stdout)) as tar:
-        tar.extractall(into, filter="data")
-    return into
 
 
 def filterpy_rates(args) -> dict:
@@ -146,7 +138,8 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        ref = measure(reference_tree(args.reference, tmp / "ref"), tmp / "ref.npz", args, "-")
+        tree = reference_tree(args.reference, tmp / "ref", Path(args.params))
+        ref = measure(tree, tmp / "ref.npz", args, "-", tree / "params.yaml")
         fused = measure(ROOT, tmp / "fused.npz", args, "fused")
         plain = measure(ROOT, tmp / "numpy.npz", args, "numpy")
         fp = filterpy_rates(args)

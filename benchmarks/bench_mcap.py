@@ -20,7 +20,8 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_engine import ROOT, _pinned_env, reference_tree  # noqa: E402
+from bench_engine import ROOT, _pinned_env  # noqa: E402
+from reference import reference_tree  # noqa: E402
 
 REFERENCE = "983cde5"
 
@@ -72,7 +73,8 @@ def main() -> None:
     args = ap.parse_args()
     params = Path(args.params).resolve()
     with tempfile.TemporaryDirectory() as tmp:
-        ref = measure(reference_tree(args.reference, Path(tmp)), params, args.episodes, args.repeats)
+        tree = reference_tree(args.reference, Path(tmp), params)
+        ref = measure(tree, tree / "params.yaml", args.episodes, args.repeats)
     now = measure(ROOT, params, args.episodes, args.repeats)
     if ref["steps"] != now["steps"]:
         print(f"note: the two sides ran different step counts ({ref['steps']} vs {now['steps']})")

@@ -69,7 +69,14 @@ def resolve_kernel(kernel: str | None) -> str:
 
 
 def _jit(fn):
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn) if numba is not None else fn
+    """numba.njit with the on-disk cache where there is somewhere to write it; in a read-only
+    install with no writable cache (numba: "no locator available") it compiles in memory."""
+    if numba is None:
+        return fn
+    try:
+        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    except RuntimeError:
+        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
 
 
 # ------------------------------------------------------------------- small algebra

@@ -8,7 +8,8 @@ numpy's and Python's are here), so each team's result is bit for bit the numpy p
 (tested on random states, ``tests/test_batch_engine.py``).  The numpy functions stay the
 reference and the path wherever numba is absent (the exported Robotarium runtime does not
 carry this module) or ``$LFO_ENGINE_KERNEL=numpy``.  Compiled once per machine into numba's
-cache (``__pycache__`` beside this file): machine code only, never results.
+cache (``__pycache__`` beside this file, else numba's user-wide cache, else none: a
+read-only install compiles in memory): machine code only, never results.
 """
 from __future__ import annotations
 
@@ -30,7 +31,13 @@ def enabled() -> bool:
     return value != "numpy"
 
 
-_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+def _jit(fn):
+    """numba.njit with the on-disk cache where there is somewhere to write it; in a read-only
+    install with no writable cache (numba: "no locator available") it compiles in memory."""
+    try:
+        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    except RuntimeError:
+        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
 
 
 @_jit

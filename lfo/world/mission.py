@@ -317,7 +317,8 @@ def run(cfg: Config, rs: dict[str, np.random.Generator], policy: Policy, backend
         own_view: bool, max_steps: int, episodes: int | None, seed: tuple = (), mission: int = 0,
         library: Library | None = None, on_step: Callable[[int], None] | None = None) -> MissionRecord:
     """One mission on a single-team ``backend`` (a Robotarium experiment, a test's robot
-    model): :func:`run_batch` with a batch of one."""
+    model): :func:`run_batch` with a batch of one.  ``on_step(n)`` after each step with the
+    mission-steps it advanced (1 here; before issue 25 it was passed the step count k)."""
     return run_batch(cfg, [rs], policy, _OneTeam(backend), own_view=own_view, max_steps=max_steps,
                      episodes=episodes, seeds=[seed], missions=[mission], library=library,
                      on_step=on_step)[0]

@@ -188,7 +188,9 @@ class Mixed:
     """Several policies in one batch: row i of the batch runs ``per_row[i]`` (the same
     object for the rows that share a policy).  Each policy is called on its own rows, with
     their slots and streams, so each mission runs as it would in a batch of its policy
-    alone (the engine's results do not depend on the batch)."""
+    alone (the engine's results do not depend on the batch).  The slots a policy sees are
+    the whole batch's (``PolicyInput.rows``), not 0..n-1: a policy keeping per-mission state
+    keys it by slot (as :class:`lfo.inference.validation.ScheduledSwitching` does)."""
 
     name = "mixed"
 
