@@ -115,6 +115,13 @@ def test_saved_policy_reloads_to_identical_predictions(cfg, tmp_path):
     np.testing.assert_array_equal(again.predict(p, e), pol.predict(p, e))
 
 
+def test_choosing_in_chunks_is_the_whole_tables_argmax(cfg, tmp_path):
+    path, res, X, p, e = _tiny_policy(cfg, tmp_path)
+    pol = MLPPolicy(path, layout_from_config(cfg))
+    np.testing.assert_array_equal(pol.choose(X, chunk=7), pol.logits(X).argmax(-1))
+    assert pol.choose(X[:0]).shape == (0,)
+
+
 def test_policy_for_another_layout_is_refused(cfg, tmp_path):
     path, *_ = _tiny_policy(cfg, tmp_path)
     other = FeatureLayout(("team", "intruders", "previous_controller"), True, 5, 3)

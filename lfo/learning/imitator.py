@@ -249,6 +249,12 @@ class MLPPolicy:
     def logits(self, X: np.ndarray) -> np.ndarray:
         return mlp_logits(X, self.mean, self.std, self._layers, self.activation)
 
+    def choose(self, X: np.ndarray, chunk: int = 65536) -> np.ndarray:
+        """argmax of the logits of feature rows ``X`` [row, F], ``chunk`` rows at a time (a
+        whole table's hidden layers would take several hundred MB; the same bits, tested)."""
+        return np.concatenate([self.logits(X[i:i + chunk]).argmax(-1) for i in range(0, len(X), chunk)]
+                              or [np.zeros(0, np.int64)])
+
     def predict(self, p: np.ndarray, e_hat: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
         return self.logits(features(self.layout, p, e_hat, previous)).argmax(-1)
 

@@ -53,7 +53,7 @@ def run(args) -> int:
         policy_file = Path(args.out) / catalog.POLICY_FILE
         save_policy(policy_file, res, layout, cfg.train, variant)
         pol = MLPPolicy(policy_file, layout)
-        pred = pol.logits(ds.X).argmax(-1)
+        pred = pol.choose(ds.X)
         report = {"variant": variant, "policy": by_variant(variant).label, "rows": int(len(ds.y)),
                   "epochs_run": len(res.history["val_loss"]), "best_epoch": res.best_epoch,
                   "history": res.history, "features": list(layout.features),
