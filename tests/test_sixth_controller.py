@@ -73,6 +73,7 @@ def test_six_controllers_through_the_pipeline(tmp_path):
     from lfo.learning.imitator import MLPPolicy, layout_from_config
 
     env = copy_repository(tmp_path, {"controllers": SIXTH})
+    env["LFO_TRACKING"] = "0"  # what this checks is the library through the stages (tracking: test_pipeline_e2e)
     _run(["python", "tests/fix_dvc_deps.py"], tmp_path, env)  # the library's own module becomes a code dep
     assert all("tests/rendezvous.py" in [d for d in s["deps"]] for s in
                __import__("yaml").safe_load((tmp_path / "dvc.yaml").read_text())["stages"].values())
