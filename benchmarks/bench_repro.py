@@ -7,7 +7,8 @@ side with the ratio.  The two runs go one after the other (2 cores: never togeth
     python benchmarks/bench_repro.py [--reference 983cde5] [--no-reference]
 
 Targets (issue 25, 2 cores): full repro <= 180 s, no-op <= 1.5 s, simulate + extract <= 30 s,
-each train stage <= 20 s, evaluate <= 45 s, no stage above 2 GiB.
+each train stage <= 20 s, evaluate <= 45 s, no stage above 2 GiB.  A fresh clone's repro
+includes compiling the numba kernels into its own cache.
 """
 from __future__ import annotations
 
@@ -36,6 +37,9 @@ def _timings(repo: Path) -> dict[str, dict]:
 def run(commit: str, into: Path) -> dict:
     env = dict(os.environ, LFO_TRACKING=os.environ.get("LFO_TRACKING", "1"))
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    # the clone's own lfo, not the one this environment has installed (an editable install of
+    # another checkout would otherwise run in both clones' stages)
+    env["PYTHONPATH"] = str(into)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
     subprocess.run(["git", "clone", "-q", str(ROOT), str(into)], check=True)
