@@ -1,6 +1,9 @@
 """The episode files' encoder and reader as they were at 983cde5 (lfo/io/episodes.py then,
 verbatim but for its imports): protobuf message objects and mcap's Writer and reader,
-the independent reference that tests/test_mcap_format.py holds lfo/io/episodes.py to."""
+the independent reference that tests/test_mcap_format.py holds lfo/io/episodes.py to.
+Only the wire-level parts are kept here (the scene builder, the encoder and its writer, the
+integrity check and the reader); the helpers lfo/io/episodes.py still has unchanged (the
+file's metadata and errors, the arena scene, the record's assembly) are imported from it."""
 from __future__ import annotations
 
 import io
@@ -8,14 +11,11 @@ import json
 import struct
 import zlib
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import numpy as np
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
-from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
-from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
@@ -26,7 +26,6 @@ from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 import zstandard
 from google.protobuf.message import DecodeError
-from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -39,12 +38,11 @@ from mcap_protobuf.schema import register_schema
 from lfo import __version__
 from lfo.config import SIMULATION, Config
 from lfo.world.controllers import names
-from lfo.errors import LfoError
-from lfo.world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
-from lfo.world.mission import DEMONSTRATION, EVALUATION, IMM_VALIDATION, MissionRecord
+from lfo.world.intruders import OUTCOMES
+from lfo.world.mission import MissionRecord
 from lfo.io import messages as msg
-from lfo.io.atomic import write_bytes
-from lfo.io.catalog import MISSION_GLOB, mission_path
+from lfo.io.episodes import (ORIGIN, EpisodeFileError, MissionFile, _Arrays, _arena_scene, _fail,
+                             _first_difference, _ns, _seed, _stamp, params_json)
 
 FRAME = "arena"
 METADATA = "lfo"
@@ -54,54 +52,25 @@ _MODE_COLOURS = [Color(r=0.95, g=0.8, b=0.1, a=1), Color(r=0.9, g=0.1, b=0.1, a=
                  Color(r=0.5, g=0.5, b=0.5, a=1)]  # loiter, attack, retreat
 
 
-#: the purpose index of a mission's seed (``SeedSequence(seed, spawn_key=(purpose, mission))``)
-PURPOSES = {DEMONSTRATION: "demonstration", EVALUATION: "evaluation", IMM_VALIDATION: "validation"}
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, summary_crc
 _DATA_END = struct.Struct("<BQI")  # opcode, length, data_section_crc
 
 
-class EpisodeFileError(LfoError):
-    """A recorded mission file cannot be used; the message names the file and the problem."""
 
 
-class MissionFile(NamedTuple):
-    record: MissionRecord
-    policy: str
-    meta: dict[str, Any]
 
 
-def _ns(step: int, dt: float) -> int:
-    return int(step) * int(round(dt * 1e9))
 
 
-def _stamp(ns: int) -> Timestamp:
-    return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
 
 
 def _yaw(theta: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=float(np.sin(theta / 2)), w=float(np.cos(theta / 2)))
 
 
-def _circle(radius: float, colour: Color, n: int = 96) -> LinePrimitive:
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return LinePrimitive(type=LinePrimitive.LINE_LOOP, thickness=0.01, color=colour,
-                         points=[Point3(x=float(radius * np.cos(t)), y=float(radius * np.sin(t)), z=0.0)
-                                 for t in a])
 
 
-def _arena_scene(cfg: Config) -> SceneUpdate:
-    a, r = cfg.arena, cfg.regions
-    walls = LinePrimitive(type=LinePrimitive.LINE_LOOP, thickness=0.02, color=Color(r=0.2, g=0.2, b=0.2, a=1),
-                          points=[Point3(x=a.x_min, y=a.y_min), Point3(x=a.x_max, y=a.y_min),
-                                  Point3(x=a.x_max, y=a.y_max), Point3(x=a.x_min, y=a.y_max)])
-    lines = [walls, _circle(r.r_B, Color(r=0.05, g=0.15, b=0.6, a=1)),
-             _circle(r.r_r, Color(r=0.2, g=0.4, b=0.85, a=1)), _circle(r.r_R, Color(r=0.5, g=0.7, b=1.0, a=1)),
-             _circle(r.r_S, Color(r=0.6, g=0.6, b=0.6, a=0.6))]
-    disc = CylinderPrimitive(pose=Pose(position=Vector3(z=-0.002), orientation=Quaternion(w=1)),
-                             size=Vector3(x=2 * r.r_B, y=2 * r.r_B, z=0.002), color=Color(r=0.05, g=0.15, b=0.6, a=0.5))
-    return SceneUpdate(entities=[SceneEntity(timestamp=_stamp(0), frame_id=FRAME, id="regions",
-                                             frame_locked=True, lines=lines, cylinders=[disc])])
 
 
 def _scene(cfg: Config, rec: MissionRecord, k: int, ns: int, label: str) -> SceneUpdate:
@@ -132,39 +101,14 @@ def _scene(cfg: Config, rec: MissionRecord, k: int, ns: int, label: str) -> Scen
         SceneEntity(timestamp=st, frame_id=FRAME, id="controller", texts=[text])])
 
 
-def params_json(cfg: Config) -> str:
-    """The simulation params (:data:`lfo.config.SIMULATION`) as canonical JSON."""
-    return json.dumps(cfg.sections(SIMULATION), sort_keys=True)
 
 
-def remove_stale_missions(folder: str | Path, n_missions: int) -> None:
-    """Make ``folder`` (a folder of missions) if need be and remove its mission files
-    beyond the first ``n_missions`` (left by a run with more)."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    wanted = {mission_path(folder, m).name for m in range(n_missions)}
-    for stale in folder.glob(MISSION_GLOB):
-        if stale.name not in wanted:
-            stale.unlink()
 
 
-def write_mission(path: str | Path, rec: MissionRecord, cfg: Config, policy: str = "expert",
-                  scene_every: int = 3, label=None, origin: dict[str, str] | None = None) -> None:
-    """Write one mission atomically (see :func:`encode_mission`)."""
-    write_bytes(path, encode_mission(rec, cfg, policy, scene_every, label, origin))
 
 
-#: name of the optional metadata record saying where a mission was recorded (e.g. the Robotarium)
-ORIGIN = "lfo_origin"
 
 
-def read_origin(path: str | Path) -> dict[str, str]:
-    """The :data:`ORIGIN` metadata record of an episode MCAP ({} for lfo's own runs)."""
-    with open(path, "rb") as fh:
-        for m in make_reader(fh).iter_metadata():
-            if m.name == ORIGIN:
-                return dict(m.metadata)
-    return {}
 
 
 def encode_mission(rec: MissionRecord, cfg: Config, policy: str = "expert", scene_every: int = 3,
@@ -254,20 +198,8 @@ class _Writer:
         self._w.finish()
 
 
-def _fail(path: Path, problem: str) -> EpisodeFileError:
-    return EpisodeFileError(f"{path}: {problem}")
 
 
-def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for key in sorted(set(a) | set(b)):
-            if key not in a or key not in b:
-                return f"{prefix}{key}"
-            diff = _first_difference(a[key], b[key], f"{prefix}{key}.")
-            if diff:
-                return diff
-        return ""
-    return "" if a == b else prefix.rstrip(".")
 
 
 def check_integrity(path: Path, data: bytes) -> None:
@@ -352,101 +284,7 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
                        meta["policy"], meta)
 
 
-def _seed(path: Path, meta: dict[str, str]) -> tuple[int, int, int]:
-    try:
-        seed = json.loads(meta.get("seed", ""))
-        mission = int(meta["mission"])
-    except (ValueError, KeyError) as exc:
-        raise _fail(path, f"metadata seed = {meta.get('seed')!r}, mission = {meta.get('mission')!r}: "
-                          f"not a seed and a mission number") from exc
-    if not (isinstance(seed, list) and len(seed) == 3 and all(type(v) is int for v in seed)):
-        raise _fail(path, f"metadata seed = {meta['seed']!r}: expected [entropy, purpose, mission]")
-    if seed[2] != mission:
-        raise _fail(path, f"metadata mission = {mission} but seed = {seed}: the file is inconsistent")
-    return tuple(seed)
 
 
-def check_identity(path: str | Path, mf: MissionFile, cfg: Config, mission: int,
-                   purpose: int = DEMONSTRATION, policy: str = "expert") -> None:
-    """Refuse a file recorded for another place: another policy (an evaluation
-    recording), another purpose's seeds, another mission than its name says, another
-    root seed.  ``mf.record.seed`` is ``(entropy, purpose, mission)``."""
-    entropy, got_purpose, got_mission = mf.record.seed
-    if mf.policy != policy:
-        raise _fail(Path(path), f"policy = {mf.policy!r}, expected {policy!r} "
-                                f"(an evaluation recording is no {PURPOSES[purpose]})")
-    if got_purpose != purpose:
-        raise _fail(Path(path), f"seed purpose = {got_purpose} ({PURPOSES.get(got_purpose, 'unknown')}), "
-                                f"expected {purpose} ({PURPOSES[purpose]})")
-    if got_mission != mission:
-        raise _fail(Path(path), f"mission = {got_mission}, but the file name says mission {mission}")
-    if entropy != cfg.seed:
-        raise _fail(Path(path), f"seed entropy = {entropy}, but params seed = {cfg.seed}")
 
 
-class _Arrays:
-    def __init__(self, n: int, n_rob: int, n_int: int):
-        self.n = n
-        self.seen = {t: np.zeros(n, bool) for t in PER_STEP}
-        self.controller = np.zeros(n, np.int8)
-        self.expert = np.zeros(n, np.int8)
-        self.pose = np.zeros((n, n_rob, 3))
-        self.intervened = np.zeros(n, bool)
-        self.infeasible = np.zeros(n, bool)
-        self.e = np.zeros((n, n_int, 2))
-        self.mode = np.zeros((n, n_int), np.int8)
-        self.z = np.zeros((n, n_rob, 2))
-        self.e_hat = np.zeros((n, n_int, 2))
-        self.e_act = np.zeros((n, n_int, 2))
-        self.episodes: list[tuple[int, int]] = []
-        self.attacks: dict[int, dict[str, int]] = {}
-
-    def add(self, topic: str, m, path: Path) -> None:
-        k = m.step
-        if topic in self.seen:
-            if k >= self.n or self.seen[topic][k]:
-                raise _fail(path, f"channel {topic}: unexpected step {k} (file has {self.n} steps)")
-            self.seen[topic][k] = True
-        if topic == "/lfo/controller":
-            self.controller[k], self.expert[k] = m.index, m.expert_choice
-            self.e_act[k] = np.asarray(m.e_act).reshape(self.e_act.shape[1:])
-        elif topic == "/lfo/team":
-            self.pose[k] = np.asarray(m.pose).reshape(self.pose.shape[1:])
-            self.intervened[k], self.infeasible[k] = m.barrier_intervened, m.qp_infeasible
-        elif topic == "/lfo/intruders":
-            self.e[k] = np.asarray(m.position).reshape(self.e.shape[1:])
-            self.mode[k] = np.asarray(m.mode)
-        elif topic == "/lfo/observation":
-            self.z[k] = np.asarray(m.z).reshape(self.z.shape[1:])
-            self.e_hat[k] = np.asarray(m.e_hat).reshape(self.e_hat.shape[1:])
-        elif topic == "/lfo/episode":
-            self.episodes.append((k, m.episode))
-        elif topic == "/lfo/attack":
-            a = self.attacks.setdefault(m.attack, {"intruder": m.intruder, "episode": m.episode})
-            if m.kind == "initiated":
-                a["start"] = k
-            else:
-                a["end"], a["outcome"] = k, OUTCOMES.index(m.kind)
-
-    def record(self, path: Path, mission: int, seed: tuple, dt: float) -> MissionRecord:
-        for topic, seen in self.seen.items():
-            if not seen.all():
-                raise _fail(path, f"channel {topic}: {int((~seen).sum())} of {self.n} steps missing")
-        episode = np.zeros(self.n, np.int32)
-        for k, e in sorted(self.episodes):
-            episode[k:] = e
-        idx = sorted(self.attacks)
-        if idx != list(range(len(idx))) or any("start" not in self.attacks[a] or "outcome" not in self.attacks[a]
-                                                for a in idx):
-            raise _fail(path, "channel /lfo/attack: incomplete attack log")
-        att = [self.attacks[a] for a in idx]
-        return MissionRecord(
-            mission=mission, seed=seed, t=np.arange(self.n) * dt, episode=episode, pose=self.pose,
-            controller=self.controller, expert_choice=self.expert, intruder_pos=self.e,
-            intruder_mode=self.mode, z=self.z, e_hat=self.e_hat, e_act=self.e_act, barrier_intervened=self.intervened,
-            qp_infeasible=self.infeasible,
-            attack_start=np.array([a["start"] for a in att], np.int64),
-            attack_intruder=np.array([a["intruder"] for a in att], np.int64),
-            attack_end=np.array([-1 if a["outcome"] == CENSORED else a["end"] for a in att], np.int64),
-            attack_outcome=np.array([a["outcome"] for a in att], np.int8),
-            attack_episode=np.array([a["episode"] for a in att], np.int64))
