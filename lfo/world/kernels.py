@@ -5,9 +5,11 @@ Each kernel is the one-team plain-float path of :mod:`lfo.world.robot` written a
 over the teams: the same floating-point operations in the same order (no fast-math, so no
 contraction into fused multiply-adds; ``math.cos``/``math.sin`` are the C library's, as
 numpy's and Python's are here), so each team's result is bit for bit the numpy path's
-(tested on random states, ``tests/test_batch_engine.py``).  The numpy functions stay the
-reference and the path wherever numba is absent (the exported Robotarium runtime does not
-carry this module) or ``$LFO_ENGINE_KERNEL=numpy``.  Compiled once per machine into numba's
+(tested on random states, ``tests/test_batch_engine.py``).  The one-team plain-float
+functions of :mod:`lfo.world.robot` stay the reference and the path wherever numba is
+absent (the exported Robotarium runtime does not carry this module) or
+``$LFO_ENGINE_KERNEL=numpy`` (then team by team for the row check; numpy's batched
+unicycle step).  Compiled once per machine into numba's
 cache (``__pycache__`` beside this file, else numba's user-wide cache, else none: a
 read-only install compiles in memory): machine code only, never results.
 """

@@ -363,50 +363,20 @@ def projected_nominal_batch(u: np.ndarray, pose: np.ndarray, barrier: Barrier, a
                             robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_projected_nominal` over a batch of teams: ``u [team, robot, 2]`` and
     ``pose [team, robot, 3]`` -> (the wheel-projected command [team, robot, 2], whether it
-    satisfies every pair and wall row [team]).  The same floating-point operations in the
-    same order, element by element, so each team's result is bit for bit the one-team
-    path's, whatever the batch (tested)."""
-    d = robot.projection_distance
-    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
-    kk, wg = 1.0 + k * k, barrier.wall_gamma
-    x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
-    if pose.ndim == 3 and _compiled():
+    satisfies every pair and wall row [team]).  The compiled kernel
+    (:func:`lfo.world.kernels.projected_nominal`: the one-team arithmetic, line for line) or,
+    without it, :func:`_projected_nominal` team by team: bit for bit the same (tested)."""
+    if _compiled():
+        d = robot.projection_distance
+        k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+        x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
         U, safe = np.empty(u.shape), np.empty(len(pose), bool)
-        _kernels.projected_nominal(np.ascontiguousarray(u, float), np.ascontiguousarray(pose, float), k, cap, kk,
-                                   wg, x1, x0, y1, y0, d, barrier.safety_radius ** 2, barrier.gamma,
-                                   barrier.recovery_rate, U, safe)
+        _kernels.projected_nominal(np.ascontiguousarray(u, float), np.ascontiguousarray(pose, float), k, cap,
+                                   1.0 + k * k, barrier.wall_gamma, x1, x0, y1, y0, d, barrier.safety_radius ** 2,
+                                   barrier.gamma, barrier.recovery_rate, U, safe)
         return U, safe
-    x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
-    c, s = np.cos(th), np.sin(th)
-    ux, uy = u[..., 0], u[..., 1]
-    v, lat = c * ux + s * uy, c * uy - s * ux
-    ax, ay = np.abs(v), np.abs(lat)
-    out = ax + k * ay > cap  # outside the wheels' rhombus: onto its edge or a vertex
-    if out.any():
-        t = (ax + k * ay - cap) / kk
-        ex, ey = ax - t, ay - k * t
-        below_y, below_x = ey < 0.0, ex < 0.0
-        ex, ey = (np.where(below_y, cap, np.where(below_x, 0.0, ex)),
-                  np.where(below_y, 0.0, np.where(below_x, cap / k, ey)))
-        pv, pl = np.copysign(ex, v), np.copysign(ey, lat)
-        ux, uy = np.where(out, c * pv - s * pl, ux), np.where(out, s * pv + c * pl, uy)
-        v = np.where(out, pv, v)
-    U = np.stack([ux, uy], -1)
-    vx, vy = v * c, v * s  # the centre's velocity v h against the wall it heads for
-    gx = np.where(vx > 0.0, x1 - x, x - x0)
-    gy = np.where(vy > 0.0, y1 - y, y - y0)
-    with np.errstate(invalid="ignore", over="ignore"):
-        safe = ((vx == 0.0) | ((gx > 0.0) & (np.abs(vx) <= wg * gx * gx * gx))) \
-            & ((vy == 0.0) | ((gy > 0.0) & (np.abs(vy) <= wg * gy * gy * gy)))
-    safe = safe.all(axis=-1)
-    lay = _layout(pose.shape[-2])
-    px, py = x + d * c, y + d * s
-    dx, dy = px[..., lay.ii] - px[..., lay.jj], py[..., lay.ii] - py[..., lay.jj]  # [team, pair]
-    h = dx * dx + dy * dy - barrier.safety_radius ** 2
-    lhs = -2.0 * (dx * (ux[..., lay.ii] - ux[..., lay.jj]) + dy * (uy[..., lay.ii] - uy[..., lay.jj]))
-    g, kr = barrier.gamma, barrier.recovery_rate
-    rhs = np.where(h >= 0.0, g * h * h * h, kr * h)
-    return U, safe & ~(lhs > rhs).any(axis=-1)
+    teams = [_projected_nominal(u[t], pose[t], barrier, arena, robot) for t in range(len(pose))]
+    return np.array([t[0] for t in teams], float).reshape(u.shape), np.array([t[1] for t in teams], bool)
 
 
 class BatchBarrier(NamedTuple):
