@@ -154,6 +154,25 @@ def _select(A, b, u, W, s):
 
 
 @_jit
+def _active_gram(A, W, act, G):
+    """The active rows ``act[:k]`` (those of ``W``, in order) and their Gram matrix
+    ``G[:k, :k] = A_act A_act^T``; returns k."""
+    k = 0
+    for p in range(A.shape[0]):
+        if W[p]:
+            act[k] = p
+            k += 1
+    for c in range(k):
+        pc = act[c]
+        for d in range(k):
+            pd, acc = act[d], 0.0
+            for q in range(A.shape[1]):
+                acc += A[pc, q] * A[pd, q]
+            G[c, d] = acc
+    return k
+
+
+@_jit
 def _project(u0, A, b, u, lam, W, work):
     """min ||u - u0||^2 s.t. A u <= b for one problem: lfo.inference.safety.project's
     method, pivot rules and tolerances (u, lam, W written; returns the status)."""
@@ -172,20 +191,11 @@ def _project(u0, A, b, u, lam, W, work):
                 status = SOLVED
                 break
         # r = (A_W A_W^T)^-1 A_W a_p on the active rows, 0 elsewhere; z = a_p - A_W^T r
-        k = 0
         for p in range(m):
             r[p] = 0.0
-            if W[p]:
-                act[k] = p
-                k += 1
+        k = _active_gram(A, W, act, G)
         for c in range(k):
-            pc = act[c]
-            for d in range(k):
-                pd, acc = act[d], 0.0
-                for q in range(n):
-                    acc += A[pc, q] * A[pd, q]
-                G[c, d] = acc
-            acc = 0.0
+            pc, acc = act[c], 0.0
             for q in range(n):
                 acc += A[pc, q] * A[pending, q]
             R[c, 0] = acc
@@ -261,22 +271,13 @@ def _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, Jout):
     for a in range(n):
         for c in range(n):
             Jout[a, c] = J0[a, c] + (2.0 * Lap[a // 2, c // 2] if a % 2 == c % 2 else 0.0)
-    act = np.empty(m, np.int64)
-    k = 0
-    for p in range(m):
-        if W[p]:
-            act[k] = p
-            k += 1
+    act, G = np.empty(m, np.int64), np.empty((m, m))
+    k = _active_gram(A, W, act, G)
     if k == 0:
         return
-    G, Y = np.empty((k, k)), np.empty((k, n))
+    Y = np.empty((k, n))
     for c in range(k):
         pc = act[c]
-        for d in range(k):
-            pd, acc = act[d], 0.0
-            for q in range(n):
-                acc += A[pc, q] * A[pd, q]
-            G[c, d] = acc
         for q in range(n):
             acc = 0.0
             for t in range(n):
