@@ -59,23 +59,14 @@ def expert_indices(cfg: Config) -> dict[str, int]:
 
 
 def _one_state(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str, int]) -> int:
-    """F for one state [robot, 2], [intruder, 2] in plain Python: the same comparisons as the
-    vectorised path (squared distances against squared radii), so the same choice."""
+    """F for one state [robot, 2], [intruder, 2]: the vectorised path's counts and gathered
+    test in plain Python (numpy's per-call cost dominates at this size), then its table."""
     r = cfg.regions
     d2 = (e_hat[:, 0] ** 2 + e_hat[:, 1] ** 2).tolist()
     n_in_r = sum(x <= r.r_r ** 2 for x in d2)
     n_band = sum(r.r_r ** 2 < x <= r.r_R ** 2 for x in d2)
-    together = None
-    for inner, band, gather, name in RULES:
-        if not (_count_matches(n_in_r, inner) and _count_matches(n_band, band)):
-            continue
-        if gather is not None:
-            if together is None:
-                together = bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= cfg.expert.r_gather ** 2).all())
-            if together != gather:
-                continue
-        return index[name]
-    raise AssertionError("the rule table covers every state")
+    together = bool(((p[:, 0] ** 2 + p[:, 1] ** 2) <= cfg.expert.r_gather ** 2).all())
+    return int(_table(tuple(index.items()))[6 * min(n_in_r, 2) + 2 * min(n_band, 2) + together])
 
 
 def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str, int] | None = None) -> np.ndarray:
@@ -83,7 +74,7 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
     the library's name -> index map (looked up from cfg when not given)."""
     index = expert_indices(cfg) if index is None else index
     r = cfg.regions
-    if p.ndim == 2 or (p.ndim == 3 and len(p) == 1):  # one state: the first matching row, plain floats
+    if p.ndim == 2 or (p.ndim == 3 and len(p) == 1):  # one state: plain floats
         one = _one_state(p.reshape(-1, 2), e_hat.reshape(-1, 2), cfg, index)
         return np.int64(one) if p.ndim == 2 else np.array([one], np.int64)
     d2 = e_hat[..., 0] ** 2 + e_hat[..., 1] ** 2  # squared distances against squared radii
@@ -98,7 +89,7 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
 def _table(index: tuple) -> np.ndarray:
     """RULES as a lookup table: entry 6 a + 2 b + g is the controller of the first row
     matching a intruders within r_r, b in (r_r, r_R] (0, 1, 2 = two or more) and gathered
-    g; built from RULES by the one-state rule (no second copy of the table)."""
+    g; built from RULES by its first-matching-row rule (no second copy of the table)."""
     idx = dict(index)
     out = np.empty(18, np.int64)
     for a in range(3):
