@@ -22,6 +22,7 @@ from lfo.world.expert import Expert
 from lfo.world.mission import EVALUATION, run_mission
 
 from . import mcap_reference as ref
+from .test_mcap_integrity import _records
 
 
 @pytest.fixture(scope="module")
@@ -102,15 +103,6 @@ def test_topics_and_schemas(mission):
                                                           if c.topic == "/lfo/team")] == len(rec.t)
 
 
-def _top_records(data):
-    out, pos = [], 8
-    while pos < len(data) - 8:
-        opcode, length = struct.unpack_from("<BQ", data, pos)
-        out.append((pos, opcode, length))
-        pos += 9 + length
-    return out
-
-
 def test_every_crc_is_written_and_mcaps_stream_reader_agrees(mission):
     cfg, rec = mission
     data = encode_mission(rec, cfg)
@@ -126,9 +118,9 @@ def test_a_chunk_crc_that_disagrees_is_refused(mission, tmp_path):
     agrees: a byte flipped inside a chunk by a writer that then 'fixed' the file."""
     cfg, rec = mission
     data = bytearray(encode_mission(rec, cfg))
-    pos = next(p for p, op, _ in _top_records(data) if op == 0x06)
+    pos = next(p for p, op, _ in _records(data) if op == 0x06)
     data[pos + 9 + 24] ^= 0x01  # the chunk's uncompressed_crc field
-    end = next(p for p, op, _ in _top_records(data) if op == 0x0F)
+    end = next(p for p, op, _ in _records(data) if op == 0x0F)
     struct.pack_into("<I", data, end + 9, zlib.crc32(bytes(data[:end])))
     bad = tmp_path / "bad.mcap"
     with pytest.raises(EpisodeFileError, match=r"bad.mcap: truncated or corrupted MCAP .*CRC") as err:
