@@ -107,17 +107,64 @@ def _start(cfg, lib, j, rng):
     if c.aligned_start:  # a wide formation: laid along the arena's long side
         ang = rng.choice([0.0, np.pi]) + rng.uniform(-0.3, 0.3)
     rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    t = c.shape() @ rot.T
+    return _first_safe(cfg, c.shape() @ rot.T, rng)
+
+
+def _safe_and_inside(cfg, pose: np.ndarray) -> np.ndarray:
+    """[candidate] SI points the safety radius apart and centres inside the walls' limits;
+    ``pose`` [candidate, robot, 3]."""
     a, m = cfg.arena, cfg.barrier.wall_margin
-    while True:  # a safe start: SI points the safety radius apart, centres inside the walls' limits
-        xy = t - t.mean(0) + rng.uniform(-0.5, 0.5, 2) + rng.uniform(-NEAR, NEAR, t.shape)
-        pose = np.concatenate([xy, rng.uniform(-np.pi, np.pi, (len(xy), 1))], axis=1)
-        p = projected_points(pose, cfg.robot.projection_distance)
-        apart = (np.linalg.norm(p[:, None] - p[None], axis=-1) + 9 * np.eye(len(p))).min() >= cfg.barrier.safety_radius
-        inside = (np.all(np.abs(xy[:, 0] - (a.x_min + a.x_max) / 2) <= (a.x_max - a.x_min) / 2 - m)
-                  and np.all(np.abs(xy[:, 1] - (a.y_min + a.y_max) / 2) <= (a.y_max - a.y_min) / 2 - m))
-        if apart and inside:
-            return pose
+    xy, n = pose[..., :2], pose.shape[-2]
+    p = projected_points(pose, cfg.robot.projection_distance)
+    gap = (np.linalg.norm(p[:, :, None] - p[:, None], axis=-1) + 9 * np.eye(n)).min(axis=(1, 2))
+    inside = (np.all(np.abs(xy[..., 0] - (a.x_min + a.x_max) / 2) <= (a.x_max - a.x_min) / 2 - m, axis=-1)
+              & np.all(np.abs(xy[..., 1] - (a.y_min + a.y_max) / 2) <= (a.y_max - a.y_min) / 2 - m, axis=-1))
+    return (gap >= cfg.barrier.safety_radius) & inside
+
+
+def _first_safe(cfg, t: np.ndarray, rng, block: int = 4096) -> np.ndarray:
+    """A safe start near the formation ``t`` by rejection: the first draw that passes of the
+    loop ``xy = t - mean + U(-0.5, 0.5, 2) + U(-NEAR, NEAR, t.shape); theta = U(-pi, pi, n)``.
+    Drawn ``block`` candidates at a time from the same stream of doubles (Generator.uniform is
+    low + (high - low) * random()), so it returns exactly the loop's start
+    (test_the_block_sampler_is_the_rejection_loop); one at a time, the 8-robot rendezvous
+    ring took ~180k tries per start (27 s of the suite)."""
+    n = len(t)
+    base = t - t.mean(0)
+    while True:
+        u = rng.random((block, 3 * n + 2))
+        shift = -0.5 + (0.5 - -0.5) * u[:, :2]
+        jitter = -NEAR + (NEAR - -NEAR) * u[:, 2:2 + 2 * n].reshape(block, n, 2)
+        theta = -np.pi + (np.pi - -np.pi) * u[:, 2 + 2 * n:]
+        pose = np.concatenate([base + shift[:, None] + jitter, theta[..., None]], axis=-1)
+        ok = np.flatnonzero(_safe_and_inside(cfg, pose))
+        if ok.size:
+            return pose[ok[0]]
+
+
+def test_the_block_sampler_is_the_rejection_loop(cfg):
+    """_first_safe returns, bit for bit, what the one-candidate-at-a-time loop returns (blocks
+    of 7, so that most starts cross a block boundary)."""
+    lib = World(cfg).library
+    for c in lib.controllers:
+        t = c.shape()
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            tries = 0
+            while True:  # the loop, one candidate at a time
+                tries += 1
+                xy = t - t.mean(0) + rng.uniform(-0.5, 0.5, 2) + rng.uniform(-NEAR, NEAR, t.shape)
+                pose = np.concatenate([xy, rng.uniform(-np.pi, np.pi, (len(xy), 1))], axis=1)
+                q = projected_points(pose, cfg.robot.projection_distance)
+                a, m = cfg.arena, cfg.barrier.wall_margin
+                apart = ((np.linalg.norm(q[:, None] - q[None], axis=-1) + 9 * np.eye(len(q))).min()
+                         >= cfg.barrier.safety_radius)
+                inside = (np.all(np.abs(xy[:, 0] - (a.x_min + a.x_max) / 2) <= (a.x_max - a.x_min) / 2 - m)
+                          and np.all(np.abs(xy[:, 1] - (a.y_min + a.y_max) / 2) <= (a.y_max - a.y_min) / 2 - m))
+                if apart and inside:
+                    break
+            got = _first_safe(cfg, t, np.random.default_rng(seed), block=7)
+            assert got.tobytes() == pose.tobytes(), (c.name, seed, tries)
 
 
 @pytest.mark.parametrize("cfg, j", CASES)
