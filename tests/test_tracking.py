@@ -109,3 +109,83 @@ def test_every_shipped_sweep_column_logs_as_an_mlflow_metric(store):
     _, runs = _runs(store)
     logged = {k for r in runs for k in r.data.metrics}
     assert "online MAP paper" in logged and not any("(" in k for k in logged)
+
+
+def test_the_stage_never_imports_mlflow_and_a_failed_stage_is_a_failed_run(store):
+    """The tracking agent keeps the run: the stage process (here a child running two stage
+    blocks) never imports MLflow; a block that raises raises its own error and leaves a
+    FAILED run, a block that ends leaves a FINISHED one with what it logged."""
+    import sys
+    code = """
+import sys
+from lfo.pipeline import tracking
+with tracking.stage_run("extract", {"a": 1}) as t:
+    t.log_metrics({"rows": 7, "nested": {"x": 0.5}})
+    t.log_metrics({"loss": 0.25}, step=3)
+try:
+    with tracking.stage_run("label", {}) as t:
+        raise ValueError("the stage's own error")
+except ValueError as exc:
+    print("raised:", exc)
+print("mlflow imported:", "mlflow" in sys.modules)
+"""
+    out = subprocess.run([sys.executable, "-c", code], cwd=store, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "raised: the stage's own error" in out.stdout and "mlflow imported: False" in out.stdout
+    import mlflow
+    _, runs = _runs(store)
+    by_stage = {r.data.tags["stage"]: r for r in runs}
+    assert {s: r.info.status for s, r in by_stage.items()} == {"extract": "FINISHED", "label": "FAILED"}
+    assert by_stage["extract"].data.metrics == {"rows": 7.0, "nested.x": 0.5, "loss": 0.25}
+    assert by_stage["extract"].data.params == {"a": "1"}
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{store / 'mlflow.db'}")
+    (loss,) = client.get_metric_history(by_stage["extract"].info.run_id, "loss")
+    assert loss.step == 3
+
+
+def test_a_store_that_cannot_be_opened_is_one_error_naming_it(store, monkeypatch):
+    from lfo.errors import LfoError
+    (store / "afile").write_text("")
+    uri = f"sqlite:///{store / 'afile' / 'mlflow.db'}"  # a store inside a file: no folder can be made
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    with pytest.raises(LfoError) as err:
+        with tracking.stage_run("extract", {}) as t:
+            t.log_metrics({"rows": 1})
+    msg = str(err.value)
+    assert uri in msg and "LFO_TRACKING=0" in msg and "\n" not in msg
+
+
+def test_a_killed_stage_leaves_no_agent_and_a_killed_run(store):
+    """SIGKILL of the stage: its agent sees its stdin end, marks the run KILLED and exits."""
+    import signal
+    import sys
+    import time
+    code = """
+import os, time
+from lfo.pipeline import tracking
+with tracking.stage_run("simulate", {}) as t:
+    print(t.proc.pid, flush=True)
+    t.log_metrics({"started": 1})
+    time.sleep(600)
+"""
+    stage = subprocess.Popen([sys.executable, "-c", code], cwd=store, stdout=subprocess.PIPE, text=True)
+    agent = int(stage.stdout.readline())
+    import mlflow
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{store / 'mlflow.db'}")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # until the agent has the run and the metric
+        exp = client.get_experiment_by_name(tracking.EXPERIMENT) if (store / "mlflow.db").exists() else None
+        runs = client.search_runs([exp.experiment_id]) if exp else []
+        if runs and runs[0].data.metrics:
+            break
+        time.sleep(0.2)
+    assert runs and runs[0].info.status == "RUNNING"
+    stage.send_signal(signal.SIGKILL)
+    stage.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and os.path.exists(f"/proc/{agent}") and \
+            open(f"/proc/{agent}/stat").read().split()[2] != "Z":
+        time.sleep(0.1)
+    assert not os.path.exists(f"/proc/{agent}") or open(f"/proc/{agent}/stat").read().split()[2] == "Z"
+    (run,) = client.search_runs([exp.experiment_id])
+    assert run.info.status == "KILLED"

@@ -102,12 +102,16 @@ def numeric(d: Mapping[str, Any]) -> dict[str, float]:
 
 
 class _Off:
+    on = False
+
     def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None: ...
     def log_artifact(self, path: str | Path) -> None: ...
     def log_pyfunc(self, *args, **kwargs) -> None: ...
 
 
 class _Run:
+    on = True
+
     def __init__(self, mlflow, tags: Mapping[str, str]):
         self.mlflow, self.tags = mlflow, dict(tags)
 
@@ -189,22 +193,140 @@ def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mappin
 
 @contextlib.contextmanager
 def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = catalog.PARAMS) -> Iterator[Any]:
-    """An MLflow run for one stage execution, with ``params`` logged flattened."""
+    """An MLflow run for one stage execution, with ``params`` logged flattened.
+
+    The run is kept by a tracking agent: a child process (``python -m lfo.pipeline.tracking``)
+    started here, which imports MLflow, opens the store and starts the run while the stage
+    computes (about 4 s of imports and store set-up that the stage no longer waits for), then
+    does what the stage's tracker asks, in order, and ends the run when the stage leaves this
+    block: FINISHED, or FAILED when the block raised.  The stage process itself never imports
+    MLflow, so nothing but its own threads runs when it forks its workers.  A failure of the
+    agent (a store it cannot open, a write it cannot do) is raised here, at the block's end,
+    as one :class:`~lfo.errors.LfoError` naming the tracking URI."""
     if os.environ.get("LFO_TRACKING", "1") == "0":
         yield _Off()
         return
-    import mlflow
+    agent = _Agent(stage, params_flat(params), str(params_path))
+    try:
+        yield agent
+    except BaseException:
+        agent.end("FAILED", raise_error=False)  # the stage's own error is the one to see
+        raise
+    agent.end("FINISHED")
 
-    root, _ = _open_store(mlflow)
-    tags = {"stage": stage, "git_commit": git_commit(root),
-            "pipeline": pipeline_id(root, root / Path(params_path).name)}
-    for env, tag in (("DVC_EXP_NAME", "dvc_exp"), ("DVC_EXP_BASELINE_REV", "dvc_baseline")):
-        if os.environ.get(env):
-            tags[tag] = os.environ[env]
-    tags["experiment"] = experiment_label(root)
-    with mlflow.start_run(run_name=f"{stage}@{tags['experiment']}", tags=tags):
-        items = list(params_flat(params).items())
+
+class _Agent:
+    """The stage's side of the tracking agent: each call one JSON line on the agent's stdin."""
+
+    on = True
+
+    def __init__(self, stage: str, params: Mapping[str, str], params_path: str):
+        import subprocess
+        import sys
+        self.uri = tracking_uri()
+        self.proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, encoding="utf-8")
+        self._send({"stage": stage, "params": dict(params), "params_path": params_path})
+
+    def _send(self, message: Mapping[str, Any]) -> None:
+        import json
+        try:
+            self.proc.stdin.write(json.dumps(message) + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, ValueError):  # the agent ended early: end() reports why
+            pass
+
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
+        self._send({"op": "log_metrics", "metrics": numeric(metrics), "step": step})
+
+    def log_artifact(self, path: str | Path) -> None:
+        self._send({"op": "log_artifact", "path": str(Path(path).resolve())})
+
+    def log_pyfunc(self, name: str, code: str | Path, artifacts: Mapping[str, str], inputs, outputs,
+                   example, pip_requirements, code_paths=()) -> None:
+        """See :meth:`_Run.log_pyfunc`; ``example`` a DataFrame of floats."""
+        self._send({"op": "log_pyfunc", "name": name, "code": str(Path(code).resolve()),
+                    "artifacts": {k: str(Path(v).resolve()) for k, v in artifacts.items()},
+                    "inputs": [list(x) for x in inputs], "outputs": [list(x) for x in outputs],
+                    "example": {"columns": list(example.columns), "data": example.to_numpy().tolist()},
+                    "pip_requirements": list(pip_requirements),
+                    "code_paths": [str(Path(p).resolve()) for p in code_paths]})
+
+    def end(self, status: str, raise_error: bool = True) -> None:
+        self._send({"op": "end", "status": status})
+        try:
+            self.proc.stdin.close()
+        except (BrokenPipeError, ValueError):
+            pass
+        reply = self.proc.stdout.read().strip()
+        code = self.proc.wait()
+        if (code != 0 or reply != "ok") and raise_error:
+            from ..errors import LfoError
+            raise LfoError(f"MLflow tracking at {self.uri}: {reply or f'the tracking agent exited with {code}'} "
+                           "(LFO_TRACKING=0 runs a stage without tracking; DVC still records it)")
+
+
+def _agent_main() -> int:
+    """The tracking agent (see :func:`stage_run`): the first line on stdin names the run, each
+    further line is one tracker call; prints ``ok`` or the one-line error on its stdout when
+    stdin ends.  Stops (SIGINT, SIGTERM) are the stage's to handle: the agent ignores them and
+    ends the run when the stage says so, or as KILLED when the stage vanished without a word."""
+    import json
+    import signal
+    import sys
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    reply = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)  # MLflow's own prints ("Registered model ...") go with the stage's log
+    sys.stdout = sys.stderr
+    status, error = "KILLED", None
+    try:
+        spec = json.loads(sys.stdin.readline())
+        import mlflow
+        root, _ = _open_store(mlflow)
+        tags = {"stage": spec["stage"], "git_commit": git_commit(root),
+                "pipeline": pipeline_id(root, root / Path(spec["params_path"]).name)}
+        for env, tag in (("DVC_EXP_NAME", "dvc_exp"), ("DVC_EXP_BASELINE_REV", "dvc_baseline")):
+            if os.environ.get(env):
+                tags[tag] = os.environ[env]
+        tags["experiment"] = experiment_label(root)
+        mlflow.start_run(run_name=f"{spec['stage']}@{tags['experiment']}", tags=tags)
+        items = list(spec["params"].items())
         for i in range(0, len(items), 100):  # mlflow's batch limit
             mlflow.log_params(dict(items[i:i + 100]))
-        yield _Run(mlflow, {k: tags[k] for k in ("stage", "experiment", "git_commit", "pipeline", "dvc_exp")
+        run = _Run(mlflow, {k: tags[k] for k in ("stage", "experiment", "git_commit", "pipeline", "dvc_exp")
                             if k in tags})
+        for line in sys.stdin:
+            cmd = json.loads(line)
+            op = cmd.pop("op")
+            if op == "end":
+                status = cmd["status"]
+                break
+            if op == "log_metrics":
+                mlflow.log_metrics(cmd["metrics"], step=cmd["step"])
+            elif op == "log_artifact":
+                run.log_artifact(cmd["path"])
+            elif op == "log_pyfunc":
+                import pandas as pd
+                ex = cmd.pop("example")
+                run.log_pyfunc(example=pd.DataFrame(ex["data"], columns=ex["columns"], dtype="float64"), **cmd)
+    except Exception as exc:  # noqa: BLE001 - reported to the stage, which raises it
+        status, error = "FAILED", f"{type(exc).__name__}: {exc}".splitlines()[0]
+    finally:
+        if "mlflow" in sys.modules and sys.modules["mlflow"].active_run() is not None:
+            try:
+                sys.modules["mlflow"].end_run(status)
+            except Exception as exc:  # noqa: BLE001
+                error = error or f"{type(exc).__name__}: {exc}".splitlines()[0]
+        for _ in sys.stdin:  # whatever the stage still sends
+            pass
+    try:
+        reply.write("ok\n" if error is None else error + "\n")
+        reply.flush()
+    except BrokenPipeError:  # the stage is gone (killed): nobody to tell
+        pass
+    return 0 if error is None else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(_agent_main())
