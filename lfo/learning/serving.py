@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-try:  # the class must subclass PythonModel when MLflow loads it; lfo itself needs no mlflow here
-    from mlflow.pyfunc import PythonModel
-except ImportError:  # pragma: no cover
+if __package__:  # lfo's module (mlp_logits, log): no MLflow import, which costs ~2 s a process
     PythonModel = object
+else:  # MLflow's model code: the model must subclass PythonModel when MLflow loads it
+    from mlflow.pyfunc import PythonModel
 
 
 def _policy_file():
@@ -57,15 +57,15 @@ def mlp_logits(X: np.ndarray, mean: np.ndarray, std: np.ndarray, layers, activat
 def log(tracker, path: str | Path, example, name: str) -> None:
     """Log the policy file ``path`` through ``tracker`` (:mod:`lfo.pipeline.tracking`) as
     the pyfunc model ``name``, registered; ``example``: a few raw feature rows."""
-    if getattr(tracker, "mlflow", None) is None:  # tracking off (LFO_TRACKING=0)
+    if not tracker.on:  # tracking off (LFO_TRACKING=0)
         return
-    import mlflow
+    from importlib.metadata import version
     policy_file = _policy_file()
     columns = policy_file.read_policy(path).meta["columns"]
     tracker.log_pyfunc(name, Path(__file__), {"policy": str(path)}, [("double", c) for c in columns],
                        [("string", "controller"), ("long", "controller_index")],
                        pd.DataFrame(np.asarray(example, np.float64), columns=list(columns)),
-                       [f"numpy=={np.__version__}", f"pandas=={pd.__version__}", f"mlflow=={mlflow.__version__}"],
+                       [f"numpy=={np.__version__}", f"pandas=={pd.__version__}", f"mlflow=={version('mlflow')}"],
                        code_paths=[policy_file.__file__])
 
 
