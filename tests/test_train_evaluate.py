@@ -201,3 +201,17 @@ def test_evaluate_arithmetic_for_a_constant_policy(cfg, tmp_path, monkeypatch):
     f = out["policies"]["expert"]
     assert out["vs_expert"]["phi_gt"]["difference"] == pytest.approx(pol["mission_performance"]
                                                                      - f["mission_performance"], abs=1e-15)
+
+
+def test_train_stage_sets_torch_deterministic_and_one_thread():
+    """The train stage's torch set-up is torch's own deterministic mode (checked by torch's
+    own query, in a fresh interpreter), on one thread."""
+    import subprocess
+    import sys
+    code = ("import torch; from lfo.pipeline.commands.train import deterministic_torch; "
+            "assert not torch.are_deterministic_algorithms_enabled(); deterministic_torch(torch); "
+            "print(torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled(), "
+            "torch.get_num_threads())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["True", "False", "1"]

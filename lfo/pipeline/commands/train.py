@@ -31,8 +31,7 @@ def run(args) -> int:
     args.out = args.out or str(catalog.model_dir(args.variant))
     args.report = args.report or str(catalog.train_report(args.variant))
     args.curve = args.curve or str(catalog.train_curve(args.variant))
-    torch.set_num_threads(1)  # same bytes run to run on one machine (not across CPU types)
-    torch.use_deterministic_algorithms(True)
+    deterministic_torch(torch)
     variant = args.variant
     sections = ("team", "intruders", "train") + (("imm",) if variant != "gt" else ())
     with stage_run(f"train_{variant}", {"variant": variant, **cfg.sections(sections)}, args.params) as tracker:
@@ -91,6 +90,15 @@ def run(args) -> int:
           f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
           f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")
     return 0
+
+
+def deterministic_torch(torch) -> None:
+    """One thread (the same bytes run to run on one machine, not across CPU types) and
+    deterministic algorithms for every eager op: what ``torch.use_deterministic_algorithms(True)``
+    sets, without the import of torch._inductor (1.4 s a stage) that it makes only to set the
+    compiler's flag too; lfo never compiles a model."""
+    torch.set_num_threads(1)
+    torch._C._set_deterministic_algorithms(True, warn_only=False)
 
 
 def add_arguments(p) -> None:
