@@ -89,3 +89,39 @@ def test_bootstrap_is_deterministic_and_seeded():
     assert a != mission_bootstrap(TH, DEC, 5000, seed=8)
     with pytest.raises(ValueError, match="same missions"):
         paired_bootstrap(TH, DEC, TH[:3], DEC[:3])
+
+
+def test_tost_power_is_the_chance_the_interval_lies_inside_the_margin():
+    """Against brute force: draw the estimate, build its 95% interval, count inclusions."""
+    from lfo.evaluation.sizing import Z95, tost_power
+    rng = np.random.default_rng(5)
+    for se, delta in ((0.008, 0.0), (0.008, 0.01), (0.012, -0.005), (0.02, 0.0)):
+        d = rng.normal(delta, se, 400_000)
+        inside = np.mean((d - Z95 * se >= -0.03) & (d + Z95 * se <= 0.03))
+        assert tost_power(se, 0.03, delta) == pytest.approx(inside, abs=0.003), (se, delta)
+    assert tost_power(0.016, 0.03) == 0.0  # z se above the margin: no interval fits
+
+
+def test_missions_needed_is_the_smallest_count_with_the_power():
+    import math
+
+    from lfo.evaluation.sizing import PairedSpread, missions_needed, tost_power
+    s = PairedSpread(difference=-0.004, se=0.0095, missions=24)
+    for delta in (0.0, s.difference):
+        m = missions_needed(s, 0.03, 0.9, delta)
+        power = [tost_power(s.se * math.sqrt(s.missions / k), 0.03, delta) for k in (m - 1, m)]
+        assert power[0] < 0.9 <= power[1], (delta, m, power)
+
+
+def test_paired_spread_is_the_paired_bootstraps_spread():
+    """On many synthetic missions the paired interval is close to the difference ± 1.96 SE."""
+    from lfo.evaluation.metrics import paired_bootstrap
+    from lfo.evaluation.sizing import paired_spread
+    rng = np.random.default_rng(2)
+    dec = rng.integers(30, 40, 200)
+    base = rng.uniform(0.85, 0.99, 200)
+    th_a, th_b = rng.binomial(dec, base), rng.binomial(dec, np.clip(base - 0.01, 0, 1))
+    s = paired_spread(th_a, dec, th_b, dec)
+    iv = paired_bootstrap(th_a, dec, th_b, dec)
+    assert s.difference == pytest.approx(iv.estimate, abs=1e-15) and s.missions == 200
+    assert (iv.hi - iv.lo) / 2 == pytest.approx(1.96 * s.se, rel=0.05)
