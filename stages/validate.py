@@ -1,7 +1,10 @@
 """DVC stage 'validate': runs `lfo validate` (lfo/pipeline/commands/validate.py) directly, so its DVC deps are that
 command's code, not lfo/pipeline/cli.py's."""
 import sys
+from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's lfo (a queued
+# experiment's copy too), not whichever lfo is installed: the code DVC hashed is the code run
 from lfo.pipeline.commands.validate import main
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 the committed dvc.lock was made by the committed code (issue: stale caches)."""
 import ast
 import hashlib
+import os
 import re
 import subprocess
 from pathlib import Path
@@ -155,3 +156,21 @@ def test_tracked_metrics_hold_no_wall_times():
             path = ROOT / next(iter(entry))
             if path.is_file():
                 assert "seconds" not in path.read_text(), f"{path.relative_to(ROOT)} holds a wall time"
+
+
+def test_stage_scripts_run_their_own_checkouts_lfo(tmp_path):
+    """A stage script imports the lfo beside it (a queued experiment's copy of the
+    repository), not the installed one: else DVC would record this copy's code hashes for a
+    run of another checkout's code."""
+    import shutil
+    import subprocess
+    import sys
+    shutil.copytree(ROOT / "lfo", tmp_path / "lfo", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "stages", tmp_path / "stages", ignore=shutil.ignore_patterns("__pycache__"))
+    init = tmp_path / "lfo" / "__init__.py"
+    init.write_text(init.read_text() + "\nprint('lfo from', __file__)\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    for script in sorted((tmp_path / "stages").glob("*.py")):
+        out = subprocess.run([sys.executable, str(script), "--help"], cwd="/", env=env, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert f"lfo from {init}" in out.stdout, (script.name, out.stdout[:300])
