@@ -140,3 +140,6 @@ evaluate:                   # closed loop: F, Phi_GT, Phi_IMM, Phi_RAND on the s
   animation_every: 6        # steps per GIF frame
   bootstrap_samples: 10000  # mission-level (cluster) bootstrap resamples for the intervals
   bootstrap_seed: 0         # seed of the bootstrap's resampling (deterministic intervals)
+  equivalence_missions: 45  # F and Phi_IMM also on missions 12..44 (not recorded) for the equivalence test:
+                            # 90% TOST power at a true difference 0 (python -m lfo.evaluation.sizing, docs/results.md)
+  equivalence_margin: 0.03  # Phi_IMM ~ F when the paired 95% interval of Phi_IMM - F lies inside +-0.03

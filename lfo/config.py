@@ -387,8 +387,14 @@ class Evaluate:
     animation_every: int  #: steps per GIF frame
     bootstrap_samples: int  #: resamples of the mission-level (cluster) bootstrap
     bootstrap_seed: int  #: seed of the bootstrap's resampling
+    #: missions F and Phi_IMM run for the equivalence test (the first n_missions included)
+    equivalence_missions: int
+    equivalence_margin: float  #: the equivalence margin of Phi_IMM - F (0.03: 3 points)
 
     def _check(self, chk: "_Checker") -> None:
+        chk.require(self.equivalence_missions >= self.n_missions, "equivalence_missions", self.equivalence_missions,
+                    f"must be at least n_missions ({self.n_missions}): they include them")
+        chk.positive("equivalence_margin", self.equivalence_margin)
         chk.require(self.bootstrap_samples >= 100, "bootstrap_samples", self.bootstrap_samples,
                     "must be at least 100")
         chk.require(self.bootstrap_seed >= 0, "bootstrap_seed", self.bootstrap_seed, "must not be negative")

@@ -19,7 +19,7 @@ TINY = {
     "validation": {"n_sequences": 1, "duration_s": 4.0, "sweep_min_sojourn_s": [0.5, 2.0],
                    "sweep_sigma_z": [0.01, 0.02]},
     "train": {"epochs": 2},
-    "evaluate": {"n_missions": 1, "episodes_per_mission": 2, "animation_seconds": 2.0},
+    "evaluate": {"n_missions": 1, "episodes_per_mission": 2, "animation_seconds": 2.0, "equivalence_missions": 2},
 }
 
 

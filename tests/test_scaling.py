@@ -104,7 +104,7 @@ def test_a_team_of_eight_runs_every_stage(tmp_path, cfg):
     three policies and evaluate all five in closed loop, through the stage commands."""
     eight = config.replace(config.for_team(cfg, 8), **{
         "mission.n_missions": 2, "mission.episodes_per_mission": 3, "imm.batch_missions": 1,
-        "train.epochs": 3, "evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2,
+        "train.epochs": 3, "evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2, "evaluate.equivalence_missions": 1,
         "evaluate.animation_seconds": 1.0})
     params = _write_params(eight, tmp_path / "params.yaml")
     d = _stages(params, tmp_path)

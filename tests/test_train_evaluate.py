@@ -144,7 +144,7 @@ def test_wilson_interval_known_values():
 
 
 def test_evaluation_is_deterministic(cfg, tmp_path):
-    small = config.replace(cfg, **{"evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2,
+    small = config.replace(cfg, **{"evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2, "evaluate.equivalence_missions": 1,
                                    "evaluate.animation_mission": 0})
     path, *_ = _tiny_policy(small, tmp_path)
     models = {"gt": str(path), "imm": str(path), "imm_smoothed": str(path)}
@@ -177,7 +177,7 @@ def test_evaluate_arithmetic_for_a_constant_policy(cfg, tmp_path, monkeypatch):
     from lfo.evaluation import closed_loop as ev
     from lfo.io.episodes import read_mission
     from lfo.world.policies import FixedPolicy
-    small = config.replace(cfg, **{"evaluate.n_missions": 2, "evaluate.episodes_per_mission": 3,
+    small = config.replace(cfg, **{"evaluate.n_missions": 2, "evaluate.episodes_per_mission": 3, "evaluate.equivalence_missions": 2,
                                    "evaluate.animation_mission": 0})
     path, *_ = _tiny_policy(small, tmp_path)
     real = ev.make_policy
@@ -215,3 +215,31 @@ def test_train_stage_sets_torch_deterministic_and_one_thread():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["True", "False", "1"]
+
+
+def test_the_equivalence_test_runs_f_and_phi_imm_on_further_missions(cfg, tmp_path):
+    """F and Phi_IMM on equivalence_missions missions: their rates are those of the runs made
+    alone, the difference and verdict follow from its interval, the further missions are not
+    recorded, and the five policies' own figures are those of an evaluation without them."""
+    from lfo.evaluation import closed_loop as ev
+    from lfo.world.mission import EVALUATION, run_missions, summarize
+    small = config.replace(cfg, **{"evaluate.n_missions": 1, "evaluate.episodes_per_mission": 2,
+                                   "evaluate.animation_mission": 0, "evaluate.equivalence_missions": 3})
+    path, *_ = _tiny_policy(small, tmp_path)
+    paths = {"gt": str(path), "imm": str(path), "imm_smoothed": str(path)}
+    out, _ = ev.evaluate(small, paths, 0.4, str(tmp_path / "runs"), workers=1)
+    alone, _ = ev.evaluate(config.replace(small, **{"evaluate.equivalence_missions": 1}), paths, 0.4, None, workers=1)
+    assert out["policies"] == alone["policies"] and out["vs_expert"] == alone["vs_expert"]
+    assert alone["equivalence"]["phi_imm"]["missions"] == 1
+    eq = out["equivalence"]["phi_imm"]
+    assert eq["missions"] == 3 and eq["margin"] == 0.03
+    models = {v: (p, open(p, "rb").read()) for v, p in paths.items()}
+    ecfg = ev.evaluation_config(small)
+    for name, key in (("expert", "expert_rate"), ("phi_imm", "policy_rate")):
+        pol = ev.make_policy(name, ecfg, models, 0.4)
+        s = [summarize(r, ecfg) for r in run_missions(ecfg, [0, 1, 2], pol, EVALUATION)]
+        assert eq[key] == sum(x.thwarted for x in s) / sum(x.thwarted + x.breached for x in s), name
+    assert eq["difference"] == pytest.approx(eq["policy_rate"] - eq["expert_rate"], abs=1e-15)
+    lo, hi = eq["ci95_bootstrap"]
+    assert eq["equivalent"] == (-0.03 < lo and hi < 0.03)
+    assert sorted(p.name for p in (tmp_path / "runs" / "expert").iterdir()) == ["mission_0000.mcap"]

@@ -11,6 +11,11 @@ a mission are not independent).  Every policy is compared with F by the paired
 difference over the same missions, with its bootstrap interval.  Imitation accuracy
 = fraction of instants where the policy's choice equals F's choice in the same state
 (recorded at every step), overall, class-balanced and per controller of F's choice.
+
+The equivalence test of the paper's claim (Phi_IMM comparable to F) runs F and Phi_IMM
+on ``evaluate.equivalence_missions`` missions: the shared ``n_missions`` and further
+evaluation missions after them (counted, not recorded), as many as 90% power of the test
+needs (docs/results.md, :mod:`lfo.evaluation.sizing`).
 """
 from __future__ import annotations
 
@@ -28,7 +33,7 @@ from ..io.policy_file import read_policy_bytes
 from ..world.intruders import BREACHED, THWARTED
 from ..io.atomic import write_bytes
 from ..io.episodes import encode_mission
-from .metrics import accuracy_report, mission_performance, versus_expert
+from .metrics import accuracy_report, mission_performance, paired_bootstrap, thwart_rate, versus_expert
 from ..world.mission import EVALUATION, run_missions, summarize
 from ..parallel import batches, imap_ordered
 from ..world.policies import fit_switch_rate, switching_intervals
@@ -87,7 +92,7 @@ def _run(runs: list[tuple[str, int]], cfg: Config, models: dict[str, tuple[str, 
     lib = names(ecfg)
     for (name, mission), rec in zip(runs, run_missions(ecfg, [m for _, m in runs], policy, EVALUATION)):
         data = None
-        if record:
+        if record and mission < cfg.evaluate.n_missions:  # the equivalence test's further missions: counts only
             label = lambda k, rec=rec, name=name: f"F: {lib[rec.expert_choice[k]]}   {name}: {lib[rec.controller[k]]}"  # noqa
             data = encode_mission(rec, ecfg, name, cfg.recording.scene_every, label)
         out.append(RunResult(summarize(rec, ecfg), rec.expert_choice.astype(np.int64), rec.controller.astype(np.int64),
@@ -113,6 +118,19 @@ def policy_metrics(summaries: list, expert_choice: np.ndarray, used: np.ndarray,
     }
 
 
+def equivalence(policy: list, expert: list, margin: float, samples: int, seed: int) -> dict[str, Any]:
+    """The equivalence test of a policy with F: two one-sided tests at 2.5% each in their
+    interval-inclusion form, i.e. whether the paired 95% interval of policy - F (the
+    mission-level bootstrap over the same missions) lies inside ±margin.  ``policy``,
+    ``expert``: MissionSummary per mission, the same missions in the same order."""
+    th = [np.array([x.thwarted for x in runs], np.int64) for runs in (policy, expert)]
+    dec = [np.array([x.thwarted + x.breached for x in runs], np.int64) for runs in (policy, expert)]
+    d = paired_bootstrap(th[0], dec[0], th[1], dec[1], samples, seed)
+    return {"missions": len(policy), "margin": margin, "difference": d.estimate, "ci95_bootstrap": [d.lo, d.hi],
+            "policy_rate": thwart_rate(th[0], dec[0]), "expert_rate": thwart_rate(th[1], dec[1]),
+            "equivalent": bool(-margin < d.lo and d.hi < margin)}
+
+
 def compare_with_expert(policies: dict[str, dict[str, Any]], samples: int, seed: int) -> dict[str, Any]:
     """Paired difference of each policy's thwart rate minus F's, over the same missions."""
     return {name: versus_expert(pol, policies["expert"], samples, seed)
@@ -130,22 +148,30 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
     if missing:
         raise PolicyFileError(f"evaluate: no policy file given for variant {missing[0]!r}")
     run_names = evaluated()
-    # every (policy, mission) run, policy-major, in batches that mix policies (one engine step
-    # for them all; each run's record is the one it has alone)
-    tasks = batches([(p, m) for p in run_names for m in range(cfg.evaluate.n_missions)], workers)
+    ev = cfg.evaluate
+    tested = policies.entry("phi_imm").name  # the paper's claim: Phi_IMM comparable to F
+    # every (policy, mission) run, policy-major, then F's and Phi_IMM's further missions of the
+    # equivalence test, in batches that mix policies (one engine step for them all; each run's
+    # record is the one it has alone)
+    runs = [(p, m) for p in run_names for m in range(ev.n_missions)]
+    runs += [(p, m) for p in (policies.EXPERT, tested) for m in range(ev.n_missions, ev.equivalence_missions)]
+    tasks = batches(runs, workers)
+    further: dict[str, list] = {policies.EXPERT: [], tested: []}
     summaries: dict[str, list] = {p: [] for p in run_names}
     choices: dict[str, list] = {p: [] for p in run_names}
     kept = None
     run = partial(_run, cfg=cfg, models=models, rate=rate, record=out_dir is not None, keep=keep)
     for batch, results in zip(tasks, imap_ordered(run, tasks, workers, desc="evaluate", size=len)):
         for (name, mission), res in zip(batch, results):
+            if mission >= ev.n_missions:
+                further[name].append(res.summary)
+                continue
             if res.mcap is not None:
                 write_bytes(mission_path(Path(out_dir) / name, mission), res.mcap)
             summaries[name].append(res.summary)
             choices[name].append((res.expert_choice, res.controller, res.interventions))
             if res.record is not None:
                 kept = res.record
-    ev = cfg.evaluate
     out: dict[str, Any] = {"episodes_per_policy": ev.n_missions * ev.episodes_per_mission,
                            "missions_per_policy": ev.n_missions, "bootstrap_samples": ev.bootstrap_samples,
                            "policies": {}}
@@ -160,6 +186,9 @@ def evaluate(cfg: Config, model_paths: dict[str, str], rate: float, out_dir: str
             visible = 0.0
         out["policies"][name]["switch_rate"] = visible
     out["vs_expert"] = compare_with_expert(out["policies"], ev.bootstrap_samples, ev.bootstrap_seed)
+    out["equivalence"] = {tested: equivalence(summaries[tested] + further[tested],
+                                              summaries[policies.EXPERT] + further[policies.EXPERT],
+                                              ev.equivalence_margin, ev.bootstrap_samples, ev.bootstrap_seed)}
     out["switch_rates"] = {"phi_rand_fitted": rate, "phi_rand_visible": out["policies"]["phi_rand"]["switch_rate"],
                            "expert_visible": out["policies"]["expert"]["switch_rate"]}
     return out, kept

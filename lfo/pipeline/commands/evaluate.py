@@ -10,6 +10,7 @@ from ..command import Command, workers
 
 #: the keys of reports/evaluate/metrics.json (DVC metrics); the rest is in detail.json
 HEADLINE = ("episodes_per_policy", "missions_per_policy", "vs_expert", "switch_rates",
+            *(f"equivalence.*.{k}" for k in ("missions", "margin", "difference", "ci95_bootstrap", "equivalent")),
             *(f"policies.*.{k}" for k in ("mission_performance", "thwarted", "breached", "censored", "decided",
                                          "ci95_wilson", "ci95_bootstrap", "imitation_accuracy",
                                          "imitation_balanced_accuracy", "switch_rate", "collisions", "arena_exits",
@@ -65,7 +66,8 @@ def run(args) -> int:
                                 cfg.evaluate.animation_every)
         tracker.log_metrics({"policies": {p: {k: v for k, v in pol[p].items() if k not in ("imitation", "per_mission")}
                                           for p in POLICIES}, "vs_expert": metrics["vs_expert"],
-                             "switch_rates": metrics["switch_rates"], "wall_seconds": seconds})
+                             "equivalence": metrics["equivalence"], "switch_rates": metrics["switch_rates"],
+                             "wall_seconds": seconds})
         for path in (out.metrics, out.detail, out.mission_performance, out.imitation, out.learning_accuracy,
                      out.animation):
             tracker.log_artifact(path)
@@ -76,6 +78,10 @@ def run(args) -> int:
                                                  f"[{vs[p]['ci95_bootstrap'][0]:+.3f}, {vs[p]['ci95_bootstrap'][1]:+.3f}])"
                                                  if p in vs else "") for p in POLICIES)
         + "; imitation " + ", ".join(f"{e.label} {pol[e.name]['imitation_accuracy']:.3f}" for e in learned))
+    for p, eq in metrics["equivalence"].items():
+        print(f"evaluate: equivalence {PRETTY[p]} - F on {eq['missions']} missions {eq['difference']:+.3f} "
+              f"[{eq['ci95_bootstrap'][0]:+.3f}, {eq['ci95_bootstrap'][1]:+.3f}]: "
+              + ("inside" if eq["equivalent"] else "not inside") + f" ±{eq['margin']:g} (TOST, 2 x 2.5%)")
     return 0
 
 
