@@ -125,13 +125,12 @@ def test_projection_kernel_equals_the_numpy_solver(cfg):
     from lfo.world.robot import pair_indices
     ii, jj = (np.ascontiguousarray(a, np.int64) for a in pair_indices(N))
     m, n = len(ii), 2 * N
-    A, b, diff, slope = np.empty((m, n)), np.empty(m), np.empty((m, 2)), np.empty(m)
-    lam, W, work = np.empty(m), np.empty(m, bool), np.empty((3, max(m, n)))
+    qp, dims = fused._qp_scratch(n, m), fused.state_dims(n)
     u, J = np.empty(n), np.empty((n, n))
     bar = cfg.barrier
     for k in range(K):
-        st = fused._safety_filter(u0[k].reshape(n), J0[k].reshape(n, n), p[k].reshape(n), ii, jj, bar.gamma,
-                                  bar.recovery_rate, bar.safety_radius ** 2, u, J, A, b, diff, slope, lam, W, work)
+        st = fused._safety_filter(dims, u0[k].reshape(n), J0[k].reshape(n, n), p[k].reshape(n), ii, jj, bar.gamma,
+                                  bar.recovery_rate, bar.safety_radius ** 2, u, J, qp)
         assert st == (ref.status[k] if ref.intervened[k] else fused.FILTER_UNTOUCHED)
         np.testing.assert_allclose(u, ref.u[k].reshape(n), rtol=0, atol=1e-12)
         np.testing.assert_allclose(J, ref.J[k].reshape(n, n), rtol=1e-10, atol=1e-10)
@@ -160,3 +159,74 @@ def test_same_bytes_run_to_run(cfg):
     for f in ("mu", "log_lik", "x_hat", "P_hat"):
         assert getattr(a, f).tobytes() == getattr(b, f).tobytes()
         assert getattr(a, f)[1:].tobytes() == getattr(c, f).tobytes()
+
+
+def _emissions(rng, B=3, T=120, M=5):
+    """Per-mode log-likelihoods with sojourns (the true mode's a few nats above the
+    others), some all-zero rows (missing frames) and an outlier row."""
+    truth = np.repeat(rng.integers(M, size=(B, T // 10 + 1)), 10, axis=1)[:, :T]
+    ll = rng.normal(-30.0, 2.0, (B, T, M))
+    ll += 4.0 * (np.arange(M)[None, None] == truth[..., None])
+    ll[:, 1::17] = 0.0
+    ll[0, 40] -= 900.0  # every mode far below: exp underflows without the max shift
+    return ll
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("zeros", [False, True])
+def test_compiled_smoothing_and_viterbi_equal_numpys(seed, zeros):
+    """fused.passes / smoothed / viterbi against imm's numpy loops on an asymmetric Pi
+    (with zero entries: log Pi = -inf), a per-episode prior, to 1e-12; Viterbi paths equal."""
+    rng = np.random.default_rng(seed)
+    M = 5
+    pi = _asymmetric_pi(M, rng)
+    if zeros:
+        pi[0, 3] = pi[2, 1] = pi[4, 0] = 0.0
+        pi /= pi.sum(axis=1, keepdims=True)
+    with np.errstate(divide="ignore"):
+        log_pi = np.log(pi)
+    ll = _emissions(rng)
+    prior = np.log(rng.dirichlet(np.ones(M), size=ll.shape[0]))
+    ref = imm.forward_backward(ll, log_pi, prior, kernel="numpy")
+    new = imm.forward_backward(ll, log_pi, prior, kernel="fused")
+    for f in ("filtered", "smoothed", "log_evidence"):
+        np.testing.assert_allclose(getattr(new, f), getattr(ref, f), rtol=1e-14, atol=1e-12, err_msg=f)
+    assert not np.allclose(ref.smoothed, ref.filtered, atol=1e-3)  # smoothing did something
+    path = imm.viterbi(ll, log_pi, prior, kernel="numpy")
+    np.testing.assert_array_equal(imm.viterbi(ll, log_pi, prior, kernel="fused"), path)
+    assert len(np.unique(path)) > 2
+    mask = rng.uniform(size=ll.shape[:2]) > 0.1
+    np.testing.assert_allclose(imm.em_transition(ll, log_pi, prior, mask, kernel="fused"),
+                               imm.em_transition(ll, log_pi, prior, mask, kernel="numpy"), rtol=0, atol=1e-12)
+
+
+def test_compiled_viterbi_breaks_ties_like_numpy():
+    """Equal candidates (a symmetric Pi, equal emissions): both take the lowest mode."""
+    log_pi = np.log(imm.transition_matrix(4, 0.7))
+    ll = np.zeros((2, 30, 4))
+    ll[1, 10:, 2] = ll[1, 10:, 3] = 1.0
+    prior = np.full(4, -np.log(4))
+    path = imm.viterbi(ll, log_pi, prior, kernel="numpy")
+    np.testing.assert_array_equal(imm.viterbi(ll, log_pi, prior, kernel="fused"), path)
+    assert (path[0] == 0).all() and (path[1, 10:] == 2).all()
+
+
+@pytest.mark.parametrize("kernel", ["fused", "numpy"])
+def test_filter_lengths_stop_each_episode(cfg, kernel):
+    """imm_filter(lengths=...): an episode's steps before its length are those of the whole
+    run (the same bytes), after it log_lik and the counts 0, the rest NaN."""
+    z, e = _random_case(cfg, 7, B=3, T=60)
+    model = build_model(cfg)
+    full = imm.imm_filter(z, e, model, keep_covariance=True, kernel=kernel)
+    lengths = np.array([60, 25, 1])
+    short = imm.imm_filter(z, e, model, keep_covariance=True, kernel=kernel, lengths=lengths)
+    for b, T in enumerate(lengths):
+        for f in ("mu", "log_lik", "log_cbar", "x_hat", "P_hat", "filter_counts"):
+            assert getattr(short, f)[b, :T].tobytes() == getattr(full, f)[b, :T].tobytes(), (f, b)
+        assert (short.log_lik[b, T:] == 0).all() and (short.filter_counts[b, T:] == 0).all()
+        for f in ("mu", "log_cbar", "x_hat", "P_hat"):
+            assert np.isnan(getattr(short, f)[b, T:]).all(), f
+    assert full.filter_counts[1, 25:, 0].sum() > 0  # the steps left out had work in them
+    with pytest.raises(ValueError, match="lengths"):
+        imm.imm_filter(z, e, model, kernel=kernel, lengths=np.array([60, 0, 5]))
+

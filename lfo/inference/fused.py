@@ -112,8 +112,8 @@ def _solve_inplace(G, R, k, ncol):
 
 
 @_jit
-def _violations(A, b, u, out):
-    m, n = A.shape
+def _violations(dims, A, b, u, out):
+    m, n = A.shape[0], len(dims)
     for p in range(m):
         s = 0.0
         for q in range(n):
@@ -143,9 +143,9 @@ def _pair_rows(x, ii, jj, gamma, recovery, r2, A, b, diff, slope):
 
 
 @_jit
-def _select(A, b, u, W, s):
+def _select(dims, A, b, u, W, s):
     """The most violated inactive row (scaled), or -1 if none breaks by more than 1e-12."""
-    _violations(A, b, u, s)
+    _violations(dims, A, b, u, s)
     best, worst = -np.inf, -1
     for p in range(A.shape[0]):
         if not W[p] and s[p] > best:
@@ -154,7 +154,7 @@ def _select(A, b, u, W, s):
 
 
 @_jit
-def _active_gram(A, W, act, G):
+def _active_gram(dims, A, W, act, G):
     """The active rows ``act[:k]`` (those of ``W``, in order) and their Gram matrix
     ``G[:k, :k] = A_act A_act^T``; returns k."""
     k = 0
@@ -166,19 +166,19 @@ def _active_gram(A, W, act, G):
         pc = act[c]
         for d in range(k):
             pd, acc = act[d], 0.0
-            for q in range(A.shape[1]):
+            for q in range(len(dims)):
                 acc += A[pc, q] * A[pd, q]
             G[c, d] = acc
     return k
 
 
 @_jit
-def _project(u0, A, b, u, lam, W, work):
+def _project(dims, u0, A, b, u, lam, W, work, act, G, R):
     """min ||u - u0||^2 s.t. A u <= b for one problem: lfo.inference.safety.project's
-    method, pivot rules and tolerances (u, lam, W written; returns the status)."""
-    m, n = A.shape
-    s, r, z, act = work[0], work[1], work[2], np.empty(m, np.int64)
-    G, R = np.empty((m, m)), np.empty((m, 1))
+    method, pivot rules and tolerances (u, lam, W written; returns the status).
+    work [3, max(m, n)], act [m], G [m, m], R [m, 1]: scratch."""
+    m, n = A.shape[0], len(dims)
+    s, r, z = work[0], work[1], work[2]
     for q in range(n):
         u[q] = u0[q]
     lam[:] = 0.0
@@ -186,14 +186,14 @@ def _project(u0, A, b, u, lam, W, work):
     pending, status = -1, -1
     for _ in range(4 * m + 8):
         if pending < 0:
-            pending = _select(A, b, u, W, s)
+            pending = _select(dims, A, b, u, W, s)
             if pending < 0:
                 status = SOLVED
                 break
         # r = (A_W A_W^T)^-1 A_W a_p on the active rows, 0 elsewhere; z = a_p - A_W^T r
         for p in range(m):
             r[p] = 0.0
-        k = _active_gram(A, W, act, G)
+        k = _active_gram(dims, A, W, act, G)
         for c in range(k):
             pc, acc = act[c], 0.0
             for q in range(n):
@@ -240,9 +240,9 @@ def _project(u0, A, b, u, lam, W, work):
             W[drop] = False
             lam[drop] = 0.0
     if status < 0:  # out of steps: solved if nothing is left violated, else not converged
-        status = SOLVED if pending < 0 and _select(A, b, u, W, s) < 0 else NOT_CONVERGED
+        status = SOLVED if pending < 0 and _select(dims, A, b, u, W, s) < 0 else NOT_CONVERGED
     if status == SOLVED:
-        _violations(A, b, u, s)
+        _violations(dims, A, b, u, s)
         worst = -np.inf
         for p in range(m):
             worst = max(worst, s[p])
@@ -254,11 +254,12 @@ def _project(u0, A, b, u, lam, W, work):
 
 
 @_jit
-def _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, Jout):
-    """du*/dx on the final active set (lfo.inference.safety._solution_jacobian)."""
-    m, n = A.shape
+def _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, Jout, Lap, act, G, Y):
+    """du*/dx on the final active set (lfo.inference.safety._solution_jacobian);
+    Lap [N, N], act [m], G [m, m], Y [m, n]: scratch."""
+    m, n = A.shape[0], len(dims)
     N = n // 2
-    Lap = np.zeros((N, N))
+    Lap[:, :] = 0.0
     for p in range(m):
         Lap[ii[p], jj[p]] = -lam[p]
         Lap[jj[p], ii[p]] = -lam[p]
@@ -271,11 +272,9 @@ def _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, Jout):
     for a in range(n):
         for c in range(n):
             Jout[a, c] = J0[a, c] + (2.0 * Lap[a // 2, c // 2] if a % 2 == c % 2 else 0.0)
-    act, G = np.empty(m, np.int64), np.empty((m, m))
-    k = _active_gram(A, W, act, G)
+    k = _active_gram(dims, A, W, act, G)
     if k == 0:
         return
-    Y = np.empty((k, n))
     for c in range(k):
         pc = act[c]
         for q in range(n):
@@ -298,12 +297,22 @@ def _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, Jout):
 
 
 @_jit
-def _safety_filter(u0, J0, x, ii, jj, gamma, recovery, r2, u, J, A, b, diff, slope, lam, W, work):
-    """u*, du*/dx of one mode's prediction; returns FILTER_UNTOUCHED or the QP's status."""
-    n = u0.shape[0]
+def _qp_scratch(n, m):
+    """The work arrays of :func:`_safety_filter` for n states and m pair rows."""
+    return (np.empty((m, n)), np.empty(m), np.empty((m, 2)), np.empty(m), np.empty(m), np.empty(m, np.bool_),
+            np.empty((3, max(m, n))), np.empty(m, np.int64), np.empty((m, m)), np.empty((m, 1)),
+            np.empty((n // 2, n // 2)), np.empty((m, n)))
+
+
+@_jit
+def _safety_filter(dims, u0, J0, x, ii, jj, gamma, recovery, r2, u, J, qp):
+    """u*, du*/dx of one mode's prediction; returns FILTER_UNTOUCHED or the QP's status.
+    qp: :func:`_qp_scratch`'s arrays."""
+    A, b, diff, slope, lam, W, work, act, G, R, Lap, Y = qp
+    n = len(dims)
     _pair_rows(x, ii, jj, gamma, recovery, r2, A, b, diff, slope)
     s = work[0]
-    _violations(A, b, u0, s)
+    _violations(dims, A, b, u0, s)
     unsafe = False
     for p in range(A.shape[0]):
         if s[p] > 1e-12:
@@ -314,17 +323,19 @@ def _safety_filter(u0, J0, x, ii, jj, gamma, recovery, r2, u, J, A, b, diff, slo
             for c in range(n):
                 J[a, c] = J0[a, c]
         return FILTER_UNTOUCHED
-    status = _project(u0, A, b, u, lam, W, work)
-    _solution_jacobian(A, J0, u, lam, W, diff, slope, ii, jj, J)
+    status = _project(dims, u0, A, b, u, lam, W, work, act, G, R)
+    _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, J, Lap, act, G, Y)
     return status
 
 
 # ------------------------------------------------------------------------ the IMM
 @_jit
-def _moments(w, x, P, mean, cov, o, c):
+def _moments(dims, w, x, P, mean, cov, o, c, S):
     """Mixture moments of lfo.inference.imm._moments for weights w [J, M] (cov skipped if
-    it has no rows): about the components' mean o, no cancellation."""
-    M, n = x.shape
+    it has no rows): about the components' mean o, no cancellation.  ``dims``: the
+    state-size witness (:func:`state_dims`); o [n], c [M, n], S [M, n, n]: scratch
+    (S_i = P_i + c_i c_i^T, formed once for every j)."""
+    M, n = x.shape[0], len(dims)
     for q in range(n):
         acc = 0.0
         for i in range(M):
@@ -333,6 +344,12 @@ def _moments(w, x, P, mean, cov, o, c):
     for i in range(M):
         for q in range(n):
             c[i, q] = x[i, q] - o[q]
+    if cov.shape[0] > 0:
+        for i in range(M):
+            for q in range(n):
+                g = c[i, q]
+                for t in range(n):
+                    S[i, q, t] = P[i, q, t] + g * c[i, t]
     for j in range(w.shape[0]):
         for q in range(n):
             acc = 0.0
@@ -343,48 +360,59 @@ def _moments(w, x, P, mean, cov, o, c):
             continue
         for q in range(n):
             cov[j, q, :] = 0.0
-            for i in range(M):
-                f, g = w[j, i], c[i, q]
+        for i in range(M):
+            f = w[j, i]
+            for q in range(n):
                 for t in range(n):
-                    cov[j, q, t] += f * (P[i, q, t] + g * c[i, t])
+                    cov[j, q, t] += f * S[i, q, t]
+        for q in range(n):
             dq = mean[j, q] - o[q]
             for t in range(n):
                 cov[j, q, t] -= dq * (mean[j, t] - o[t])
 
 
 @_jit
-def mix(log_pi, log_mu, x, P, log_cbar, x0, P0):
-    """IMM step 1 for every episode: log cbar [B, M], mixed x0 [B, M, n], P0 [B, M, n, n]."""
-    B, M, n = x.shape
-    a, om = np.empty((M, M)), np.empty((M, M))
-    o, c = np.empty(n), np.empty((M, n))
-    for e in range(B):
-        for j in range(M):
-            mx = -np.inf
-            for i in range(M):
-                a[i, j] = log_pi[i, j] + log_mu[e, i]
-                mx = max(mx, a[i, j])
-            if not np.isfinite(mx):
-                mx = 0.0
-            acc = 0.0
-            for i in range(M):
-                acc += math.exp(a[i, j] - mx)
-            lc = math.log(acc) + mx if acc > 0.0 else -np.inf
-            log_cbar[e, j] = lc
-            for i in range(M):
-                om[j, i] = math.exp(a[i, j] - lc)  # omega transposed: [j, i]
-        _moments(om, x[e], P[e], x0[e], P0[e], o, c)
+def _mix_one(dims, log_pi, log_mu, x, P, log_cbar, x0, P0, a, om, o, c, S):
+    """IMM step 1 for one episode: log cbar [M], mixed x0 [M, n], P0 [M, n, n] from
+    log mu [M], x [M, n], P [M, n, n] (a, om: scratch [M, M]; o, c, S: _moments')."""
+    M = x.shape[0]
+    for j in range(M):
+        mx = -np.inf
+        for i in range(M):
+            a[i, j] = log_pi[i, j] + log_mu[i]
+            mx = max(mx, a[i, j])
+        if not np.isfinite(mx):
+            mx = 0.0
+        acc = 0.0
+        for i in range(M):
+            acc += math.exp(a[i, j] - mx)
+        lc = math.log(acc) + mx if acc > 0.0 else -np.inf
+        log_cbar[j] = lc
+        for i in range(M):
+            om[j, i] = math.exp(a[i, j] - lc)  # omega transposed: [j, i]
+    _moments(dims, om, x, P, x0, P0, o, c, S)
 
 
 @_jit
-def _ekf(x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
+def mix(dims, log_pi, log_mu, x, P, log_cbar, x0, P0):
+    """IMM step 1 for every episode: log cbar [B, M], mixed x0 [B, M, n], P0 [B, M, n, n]."""
+    B, M, n = x.shape
+    a, om = np.empty((M, M)), np.empty((M, M))
+    o, c, S = np.empty(n), np.empty((M, n)), np.empty((M, n, n))
+    for e in range(B):
+        _mix_one(dims, log_pi, log_mu[e], x[e], P[e], log_cbar[e], x0[e], P0[e], a, om, o, c, S)
+
+
+@_jit
+def _ekf(dims, x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
     """EKF prediction x0 + dt u, F = I + dt J, P^- = F P0 F^T + diag(q), and (if seen)
     the update with z and R = diag(r): the numpy path's Cholesky, L^-1 by forward
     substitution, Joseph form, symmetric results formed from their lower triangle.
     Each sum runs in the order of its index and the loops over independent outputs
-    (they vectorise).  Returns the log-likelihood (0 unseen), or nan if S is not
-    positive definite.  F, T, L, Li, V, K: scratch [n, n]."""
-    n = x0.shape[0]
+    (they vectorise; ``dims``, the state-size witness, makes n a compile-time constant).
+    Returns the log-likelihood (0 unseen), or nan if S is not positive definite.
+    F, T, L, Li, V, K: scratch [n, n]."""
+    n = len(dims)
     for a in range(n):  # F^T, kept in K
         for c in range(n):
             K[c, a] = (1.0 if a == c else 0.0) + dt * J[a, c]
@@ -480,7 +508,58 @@ def _ekf(x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
 
 
 @_jit
-def update(x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery, r2, combined,
+def _scratch(n, m, M):
+    """The work arrays of :func:`_update_one` (one set, reused for every episode and step)."""
+    return (np.empty(n), np.empty((n, n)), _qp_scratch(n, m), np.empty((n, n)), np.empty((n, n)),
+            np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty(M), np.empty((1, M)),
+            np.empty(n), np.empty((M, n)), np.empty((M, n, n)))
+
+
+@_jit
+def _update_one(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery, r2,
+                x_new, P_new, log_mu, log_cbar, log_lik, x_hat, P_hat, status, scratch):
+    """IMM steps 2-4 for one episode (x0 [M, n], P0 [M, n, n], u [M, n], J [M, n, n],
+    z [n]; outputs x_new, P_new, log_mu [M], log_lik [M], status [M], the combined
+    x_hat [1, n] and P_hat [1, n, n] (P_hat with no rows: skipped)).  Returns False if
+    some innovation covariance was not positive definite."""
+    us, Js, qp, F, T, L, Li, V, K, post, mu, o, c, S = scratch
+    M, n = x0.shape[0], len(dims)
+    seen = True
+    for q in range(n):
+        if np.isnan(z[q]):
+            seen = False
+    ok = True
+    for j in range(M):
+        if filtered:
+            status[j] = _safety_filter(dims, u[j], J[j], x0[j], ii, jj, gamma, recovery, r2, us, Js, qp)
+            uj, Jj = us, Js
+        else:
+            status[j] = FILTER_UNTOUCHED
+            uj, Jj = u[j], J[j]
+        ll = _ekf(dims, x0[j], P0[j], uj, Jj, z, seen, dt, q_diag, r_diag, x_new[j], P_new[j],
+                  F, T, L, Li, V, K)
+        if np.isnan(ll):
+            ok = False
+        log_lik[j] = ll
+    mx = -np.inf
+    for j in range(M):
+        post[j] = log_lik[j] + log_cbar[j]
+        mx = max(mx, post[j])
+    if not np.isfinite(mx):
+        mx = 0.0
+    acc = 0.0
+    for j in range(M):
+        acc += math.exp(post[j] - mx)
+    lse = math.log(acc) + mx if acc > 0.0 else -np.inf
+    for j in range(M):
+        log_mu[j] = post[j] - lse
+        mu[0, j] = math.exp(log_mu[j])
+    _moments(dims, mu, x_new, P_new, x_hat, P_hat, o, c, S)
+    return ok
+
+
+@_jit
+def update(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery, r2, combined,
            x_new, P_new, log_mu, log_cbar, log_lik, x_hat, P_hat, status):
     """IMM steps 2-4 for every episode: per mode the safety filter (if ``filtered``), the
     EKF prediction and update; the mode probabilities and the combined estimate.
@@ -488,50 +567,17 @@ def update(x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gamma, recover
     the diagonals of Q and R (the kernel's models have diagonal ones).  Returns
     False if some innovation covariance was not positive definite."""
     B, M, n = x0.shape
-    m = ii.shape[0]
-    us, Js = np.empty(n), np.empty((n, n))
-    A, b, diff, slope = np.empty((m, n)), np.empty(m), np.empty((m, 2)), np.empty(m)
-    lam, W, work = np.empty(m), np.empty(m, np.bool_), np.empty((3, max(m, n)))
-    F, T, L, Li, V, K = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), \
-        np.empty((n, n)), np.empty((n, n))
-    post, mu = np.empty(M), np.empty((1, M))
-    o, c, cov0 = np.empty(n), np.empty((M, n)), np.empty((0, n, n))
+    scratch = _scratch(n, ii.shape[0], M)
+    xh, Ph = np.empty((1, n)), np.empty((1 if combined else 0, n, n))
     ok = True
     for e in range(B):
-        seen = True
-        for q in range(n):
-            if np.isnan(z[e, q]):
-                seen = False
-        for j in range(M):
-            if filtered:
-                status[e, j] = _safety_filter(u[e, j], J[e, j], x0[e, j], ii, jj, gamma, recovery, r2,
-                                              us, Js, A, b, diff, slope, lam, W, work)
-                uj, Jj = us, Js
-            else:
-                status[e, j] = FILTER_UNTOUCHED
-                uj, Jj = u[e, j], J[e, j]
-            ll = _ekf(x0[e, j], P0[e, j], uj, Jj, z[e], seen, dt, q_diag, r_diag, x_new[e, j], P_new[e, j],
-                      F, T, L, Li, V, K)
-            if np.isnan(ll):
-                ok = False
-            log_lik[e, j] = ll
-        mx = -np.inf
-        for j in range(M):
-            post[j] = log_lik[e, j] + log_cbar[e, j]
-            mx = max(mx, post[j])
-        if not np.isfinite(mx):
-            mx = 0.0
-        acc = 0.0
-        for j in range(M):
-            acc += math.exp(post[j] - mx)
-        lse = math.log(acc) + mx if acc > 0.0 else -np.inf
-        for j in range(M):
-            log_mu[e, j] = post[j] - lse
-            mu[0, j] = math.exp(log_mu[e, j])
+        if not _update_one(dims, x0[e], P0[e], u[e], J[e], z[e], dt, q_diag, r_diag, filtered, ii, jj, gamma,
+                           recovery, r2, x_new[e], P_new[e], log_mu[e], log_cbar[e], log_lik[e], xh, Ph,
+                           status[e], scratch):
+            ok = False
+        x_hat[e] = xh[0]
         if combined:
-            _moments(mu, x_new[e], P_new[e], x_hat[e:e + 1], P_hat[e:e + 1], o, c)
-        else:
-            _moments(mu, x_new[e], P_new[e], x_hat[e:e + 1], cov0, o, c)
+            P_hat[e] = Ph[0]
     return ok
 
 
@@ -603,7 +649,7 @@ def bank(lib, x0: np.ndarray, e_hat: np.ndarray, compiled: bool = True) -> tuple
         u, J = lib.bank(x0.reshape(B, M, n // 2, 2), e_hat)
         return np.ascontiguousarray(u.reshape(B, M, n)), np.ascontiguousarray(J.reshape(B, M, n, n))
     u, J = np.empty((B, M, n)), np.empty((B, M, n, n))
-    _builtin_bank(np.ascontiguousarray(x0), np.ascontiguousarray(e_hat, dtype=float), spec.kind, spec.goal,
+    _builtin_bank(state_dims(n), np.ascontiguousarray(x0), np.ascontiguousarray(e_hat, dtype=float), spec.kind, spec.goal,
                   spec.adjacency, spec.delta, spec.gains, spec.blocking, spec.pursuit, spec.leader,
                   spec.si_speed_max, u, J)
     return u, J
@@ -655,106 +701,279 @@ def _goal(rule, x, e, leader, blocking):
 
 
 @_jit
-def _builtin_bank(x0, e, kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax, u_out, J_out):
-    B, M, n = x0.shape
-    N = n // 2
-    r_cp, k_p, k_r, k_c = pursuit[0], pursuit[1], pursuit[2], pursuit[3]
-    rot = k_p * np.exp(-1j * np.pi / N)
-    cr, ci = math.cos(-np.pi / N), math.sin(-np.pi / N)
+def _bank_tables(N):
+    """What :func:`_bank_one` needs of the team size: R(2 pi i / N) [N, 2, 2], the roots
+    of unity [N], and scratch (complex [N], [N, 2, 2])."""
     ph = np.empty((N, 2, 2))  # R(2 pi i / N)
     omega = np.empty(N, np.complex128)
     for i in range(N):
         omega[i] = np.exp(2j * np.pi * i / N)
         a = 2 * np.pi * i / N
         ph[i, 0, 0], ph[i, 0, 1], ph[i, 1, 0], ph[i, 1, 1] = math.cos(a), -math.sin(a), math.sin(a), math.cos(a)
-    q = np.empty(N, np.complex128)
-    left = np.empty((N, 2, 2))
-    for b in range(B):
-        for j in range(M):
-            x, u, J = x0[b, j], u_out[b, j], J_out[b, j]
-            J[:, :] = 0.0
-            if kind[j] == KIND_CYCLIC_PURSUIT:
-                mq, c1 = 0.0 + 0.0j, 0.0 + 0.0j
-                for i in range(N):
-                    q[i] = x[2 * i] + 1j * x[2 * i + 1]
-                    mq += q[i]
-                    c1 += q[i] * np.conj(omega[i])
-                mq, c1 = mq / N, c1 / N
-                amp = k_r * (r_cp ** 2 - (c1.real ** 2 + c1.imag ** 2))
-                for i in range(N):
-                    w = rot * (q[(i + 1) % N] - q[i]) - k_c * mq + amp * c1 * omega[i]
-                    u[2 * i], u[2 * i + 1] = w.real, w.imag
-                # Jacobian: linear part, then R(2 pi i/N) g'(c1) R(-2 pi m/N) / N
-                c1x, c1y = 0.0, 0.0
-                for i in range(N):
-                    c1x += ph[i, 0, 0] * x[2 * i] + ph[i, 1, 0] * x[2 * i + 1]
-                    c1y += ph[i, 0, 1] * x[2 * i] + ph[i, 1, 1] * x[2 * i + 1]
-                c1x, c1y = c1x / N, c1y / N
-                r2 = c1x ** 2 + c1y ** 2
-                g00 = k_r * ((r_cp ** 2 - r2) - 2.0 * c1x * c1x)
-                g01 = k_r * (-2.0 * c1x * c1y)
-                g11 = k_r * ((r_cp ** 2 - r2) - 2.0 * c1y * c1y)
-                for i in range(N):
-                    for a in range(2):
-                        left[i, a, 0] = (ph[i, a, 0] * g00 + ph[i, a, 1] * g01) / N
-                        left[i, a, 1] = (ph[i, a, 0] * g01 + ph[i, a, 1] * g11) / N
-                for i in range(N):
-                    s = (i + 1) % N
-                    for a in range(2):
-                        for d in range(2):
-                            rad = k_p * (cr if a == d else (-ci if a == 0 else ci))
-                            J[2 * i + a, 2 * s + d] += rad
-                            J[2 * i + a, 2 * i + d] -= rad
-                            for m in range(N):
-                                J[2 * i + a, 2 * m + d] -= (k_c / N) * (1.0 if a == d else 0.0)
-                for i in range(N):
-                    for a in range(2):
-                        for m in range(N):
-                            for d in range(2):
-                                J[2 * i + a, 2 * m + d] += left[i, a, 0] * ph[m, d, 0] + left[i, a, 1] * ph[m, d, 1]
-            else:
-                kf, kg = gains[j, 0], gains[j, 1]
-                A, D = adjacency[j], delta[j]
-                for i in range(N):
-                    ux, uy = 0.0, 0.0
-                    bxx, bxy, byy = 0.0, 0.0, 0.0
-                    for k in range(N):
-                        dx, dy = x[2 * k] - x[2 * i], x[2 * k + 1] - x[2 * i + 1]
-                        W = A[i, k] * (dx * dx + dy * dy - D[i, k] ** 2)
-                        ux += W * dx
-                        uy += W * dy
-                        sk = (dx * dx + dy * dy) - D[i, k] ** 2
-                        c = kf * A[i, k]
-                        pxx, pxy, pyy = c * (sk + 2.0 * dx * dx), c * (2.0 * dx * dy), c * (sk + 2.0 * dy * dy)
-                        if k != i:
-                            J[2 * i, 2 * k], J[2 * i, 2 * k + 1] = pxx, pxy
-                            J[2 * i + 1, 2 * k], J[2 * i + 1, 2 * k + 1] = pxy, pyy
-                        bxx += pxx
-                        bxy += pxy
-                        byy += pyy
-                    J[2 * i, 2 * i], J[2 * i, 2 * i + 1] = -bxx, -bxy
-                    J[2 * i + 1, 2 * i], J[2 * i + 1, 2 * i + 1] = -bxy, -byy
-                    u[2 * i], u[2 * i + 1] = kf * ux, kf * uy
-                gx, gy = _goal(goal[j], x, e[b], leader, blocking)
-                u[2 * leader] += kg * (gx - x[2 * leader])
-                u[2 * leader + 1] += kg * (gy - x[2 * leader + 1])
-                J[2 * leader, 2 * leader] -= kg
-                J[2 * leader + 1, 2 * leader + 1] -= kg
-                if goal[j] == GOAL_CENTROID:
-                    J[2 * leader, 2 * leader] += kg
-                    J[2 * leader + 1, 2 * leader + 1] += kg
-                    for m in range(N):
-                        J[2 * leader, 2 * m] -= kg / N
-                        J[2 * leader + 1, 2 * m + 1] -= kg / N
-            # sat(): each robot's velocity clipped to smax, and its Jacobian rows
+    return ph, omega, np.empty(N, np.complex128), np.empty((N, 2, 2))
+
+
+@_jit
+def _builtin_bank(dims, x0, e, kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax, u_out, J_out):
+    """sat(f_j) and its Jacobian at x0 [B, M, n] for every episode (:func:`_bank_one`)."""
+    tables = _bank_tables(x0.shape[2] // 2)
+    for b in range(x0.shape[0]):
+        _bank_one(dims, x0[b], e[b], kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax, u_out[b],
+                  J_out[b], tables)
+
+
+@_jit
+def _bank_one(dims, x0, e, kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax, u_out, J_out,
+              tables):
+    """One episode's modes: x0 [M, n], e [n_intruders, 2] -> u_out [M, n], J_out [M, n, n]
+    (``dims``: the state-size witness)."""
+    M, n = x0.shape[0], len(dims)
+    N = n // 2
+    ph, omega, q, left = tables
+    r_cp, k_p, k_r, k_c = pursuit[0], pursuit[1], pursuit[2], pursuit[3]
+    rot = k_p * np.exp(-1j * np.pi / N)
+    cr, ci = math.cos(-np.pi / N), math.sin(-np.pi / N)
+    for j in range(M):
+        x, u, J = x0[j], u_out[j], J_out[j]
+        J[:, :] = 0.0
+        if kind[j] == KIND_CYCLIC_PURSUIT:
+            mq, c1 = 0.0 + 0.0j, 0.0 + 0.0j
             for i in range(N):
-                vx, vy = u[2 * i], u[2 * i + 1]
-                norm = math.sqrt(vx * vx + vy * vy)
-                if norm > smax:
-                    inv = 1.0 / max(norm, 1e-300)
-                    hx, hy, sc = vx * inv, vy * inv, smax * inv
-                    s00, s01, s11 = sc * (1.0 - hx * hx), sc * (-hx * hy), sc * (1.0 - hy * hy)
-                    for c in range(n):
-                        r0, r1 = J[2 * i, c], J[2 * i + 1, c]
-                        J[2 * i, c], J[2 * i + 1, c] = s00 * r0 + s01 * r1, s01 * r0 + s11 * r1
-                    u[2 * i], u[2 * i + 1] = vx * sc, vy * sc
+                q[i] = x[2 * i] + 1j * x[2 * i + 1]
+                mq += q[i]
+                c1 += q[i] * np.conj(omega[i])
+            mq, c1 = mq / N, c1 / N
+            amp = k_r * (r_cp ** 2 - (c1.real ** 2 + c1.imag ** 2))
+            for i in range(N):
+                w = rot * (q[(i + 1) % N] - q[i]) - k_c * mq + amp * c1 * omega[i]
+                u[2 * i], u[2 * i + 1] = w.real, w.imag
+            # Jacobian: linear part, then R(2 pi i/N) g'(c1) R(-2 pi m/N) / N
+            c1x, c1y = 0.0, 0.0
+            for i in range(N):
+                c1x += ph[i, 0, 0] * x[2 * i] + ph[i, 1, 0] * x[2 * i + 1]
+                c1y += ph[i, 0, 1] * x[2 * i] + ph[i, 1, 1] * x[2 * i + 1]
+            c1x, c1y = c1x / N, c1y / N
+            r2 = c1x ** 2 + c1y ** 2
+            g00 = k_r * ((r_cp ** 2 - r2) - 2.0 * c1x * c1x)
+            g01 = k_r * (-2.0 * c1x * c1y)
+            g11 = k_r * ((r_cp ** 2 - r2) - 2.0 * c1y * c1y)
+            for i in range(N):
+                for a in range(2):
+                    left[i, a, 0] = (ph[i, a, 0] * g00 + ph[i, a, 1] * g01) / N
+                    left[i, a, 1] = (ph[i, a, 0] * g01 + ph[i, a, 1] * g11) / N
+            for i in range(N):
+                s = (i + 1) % N
+                for a in range(2):
+                    for d in range(2):
+                        rad = k_p * (cr if a == d else (-ci if a == 0 else ci))
+                        J[2 * i + a, 2 * s + d] += rad
+                        J[2 * i + a, 2 * i + d] -= rad
+                        for m in range(N):
+                            J[2 * i + a, 2 * m + d] -= (k_c / N) * (1.0 if a == d else 0.0)
+            for i in range(N):
+                for a in range(2):
+                    for m in range(N):
+                        for d in range(2):
+                            J[2 * i + a, 2 * m + d] += left[i, a, 0] * ph[m, d, 0] + left[i, a, 1] * ph[m, d, 1]
+        else:
+            kf, kg = gains[j, 0], gains[j, 1]
+            A, D = adjacency[j], delta[j]
+            for i in range(N):
+                ux, uy = 0.0, 0.0
+                bxx, bxy, byy = 0.0, 0.0, 0.0
+                for k in range(N):
+                    dx, dy = x[2 * k] - x[2 * i], x[2 * k + 1] - x[2 * i + 1]
+                    W = A[i, k] * (dx * dx + dy * dy - D[i, k] ** 2)
+                    ux += W * dx
+                    uy += W * dy
+                    sk = (dx * dx + dy * dy) - D[i, k] ** 2
+                    c = kf * A[i, k]
+                    pxx, pxy, pyy = c * (sk + 2.0 * dx * dx), c * (2.0 * dx * dy), c * (sk + 2.0 * dy * dy)
+                    if k != i:
+                        J[2 * i, 2 * k], J[2 * i, 2 * k + 1] = pxx, pxy
+                        J[2 * i + 1, 2 * k], J[2 * i + 1, 2 * k + 1] = pxy, pyy
+                    bxx += pxx
+                    bxy += pxy
+                    byy += pyy
+                J[2 * i, 2 * i], J[2 * i, 2 * i + 1] = -bxx, -bxy
+                J[2 * i + 1, 2 * i], J[2 * i + 1, 2 * i + 1] = -bxy, -byy
+                u[2 * i], u[2 * i + 1] = kf * ux, kf * uy
+            gx, gy = _goal(goal[j], x, e, leader, blocking)
+            u[2 * leader] += kg * (gx - x[2 * leader])
+            u[2 * leader + 1] += kg * (gy - x[2 * leader + 1])
+            J[2 * leader, 2 * leader] -= kg
+            J[2 * leader + 1, 2 * leader + 1] -= kg
+            if goal[j] == GOAL_CENTROID:
+                J[2 * leader, 2 * leader] += kg
+                J[2 * leader + 1, 2 * leader + 1] += kg
+                for m in range(N):
+                    J[2 * leader, 2 * m] -= kg / N
+                    J[2 * leader + 1, 2 * m + 1] -= kg / N
+        # sat(): each robot's velocity clipped to smax, and its Jacobian rows
+        for i in range(N):
+            vx, vy = u[2 * i], u[2 * i + 1]
+            norm = math.sqrt(vx * vx + vy * vy)
+            if norm > smax:
+                inv = 1.0 / max(norm, 1e-300)
+                hx, hy, sc = vx * inv, vy * inv, smax * inv
+                s00, s01, s11 = sc * (1.0 - hx * hx), sc * (-hx * hy), sc * (1.0 - hy * hy)
+                for c in range(n):
+                    r0, r1 = J[2 * i, c], J[2 * i + 1, c]
+                    J[2 * i, c], J[2 * i + 1, c] = s00 * r0 + s01 * r1, s01 * r0 + s11 * r1
+                u[2 * i], u[2 * i + 1] = vx * sc, vy * sc
+
+
+# -------------------------------------------------------------- whole sequences
+def state_dims(n: int) -> tuple:
+    """The state-size witness the kernels take: a tuple of ``n`` zeros, whose length
+    numba knows at compile time, so the loops over the n states have constant trip
+    counts (LLVM unrolls and vectorises them; measured about 2.3x on the EKF algebra,
+    docs/inference.md, "The fused IMM step").  One specialisation per team size."""
+    return (0,) * n
+
+
+@_jit
+def run(dims, log_pi, log_mu0, R, z, e_hat, lengths, dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery, r2,
+        kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax,
+        log_mu, log_lik, log_cbar, x_hat, P_hat, counts):
+    """The whole IMM over sequences with the compiled bank, episode by episode (each
+    episode's steps depend on its own data only): the same steps as :func:`mix`,
+    :func:`_builtin_bank` and :func:`update`, in the same order.
+
+    z [B, T, n], e_hat [B, T, n_intruders, 2]; episode b is filtered from its first
+    frame to step ``lengths[b] - 1``.  Writes the steps 1 .. lengths[b] - 1 of log_mu,
+    log_lik, log_cbar, x_hat [B, T, n], P_hat [B, T, n, n] (or no steps: not kept) and
+    counts [B, T, 3] (QP solved / infeasible / not converged); row 0 and the steps
+    after lengths[b] are the caller's.  Returns False if some innovation covariance
+    was not positive definite."""
+    B, T, n = z.shape
+    M = log_pi.shape[0]
+    keep = P_hat.shape[1] > 0
+    x, P, lmu = np.empty((M, n)), np.empty((M, n, n)), np.empty(M)
+    x0, P0, lcb = np.empty((M, n)), np.empty((M, n, n)), np.empty(M)
+    u, J = np.empty((M, n)), np.empty((M, n, n))
+    xn, Pn, ll, status = np.empty((M, n)), np.empty((M, n, n)), np.empty(M), np.empty(M, np.int8)
+    a, om, o, c, S = np.empty((M, M)), np.empty((M, M)), np.empty(n), np.empty((M, n)), np.empty((M, n, n))
+    xh, Ph = np.empty((1, n)), np.empty((1 if keep else 0, n, n))
+    scratch = _scratch(n, ii.shape[0], M)
+    tables = _bank_tables(n // 2)
+    ok = True
+    for e in range(B):
+        for j in range(M):  # initial_state: x = z0, P = R, log mu0
+            x[j] = z[e, 0]
+            P[j] = R
+            lmu[j] = log_mu0[j]
+        for k in range(1, lengths[e]):
+            _mix_one(dims, log_pi, lmu, x, P, lcb, x0, P0, a, om, o, c, S)
+            _bank_one(dims, x0, e_hat[e, k - 1], kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax,
+                      u, J, tables)
+            if not _update_one(dims, x0, P0, u, J, z[e, k], dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery,
+                               r2, xn, Pn, lmu, lcb, ll, xh, Ph, status, scratch):
+                ok = False
+            x, xn = xn, x
+            P, Pn = Pn, P
+            for j in range(M):
+                log_mu[e, k, j] = lmu[j]
+                log_lik[e, k, j] = ll[j]
+                log_cbar[e, k, j] = lcb[j]
+                for s in range(3):
+                    if status[j] == s:
+                        counts[e, k, s] += 1
+            x_hat[e, k] = xh[0]
+            if keep:
+                P_hat[e, k] = Ph[0]
+    return ok
+
+
+# ------------------------------------------------------- smoothing and decoding
+@_jit
+def _lse(v, m):
+    """logsumexp of v[:m] as lfo.inference.imm.logsumexp forms it (max shifted out;
+    an all -inf vector gives -inf)."""
+    mx = -np.inf
+    for i in range(m):
+        mx = max(mx, v[i])
+    if not np.isfinite(mx):
+        mx = 0.0
+    acc = 0.0
+    for i in range(m):
+        acc += math.exp(v[i] - mx)
+    return math.log(acc) + mx if acc > 0.0 else -np.inf
+
+
+@_jit
+def passes(log_lik, log_pi, log_prior, log_alpha, log_beta, log_ev):
+    """lfo.inference.imm._passes compiled: normalised forward and backward messages
+    (log) and the log evidence, for log_lik [B, T, M] and log_prior [B, M]."""
+    B, T, M = log_lik.shape
+    prev, a, v = np.empty(M), np.empty(M), np.empty(M)
+    for e in range(B):
+        for i in range(M):
+            prev[i] = log_prior[e, i]
+        ev = 0.0
+        for k in range(T):
+            for j in range(M):
+                for i in range(M):
+                    v[i] = prev[i] + log_pi[i, j]
+                a[j] = _lse(v, M) + log_lik[e, k, j]
+            cn = _lse(a, M)
+            for j in range(M):
+                prev[j] = a[j] - cn
+                log_alpha[e, k, j] = prev[j]
+            ev += cn
+        log_ev[e] = ev
+        for j in range(M):
+            log_beta[e, T - 1, j] = 0.0
+        for k in range(T - 2, -1, -1):
+            for i in range(M):
+                for j in range(M):
+                    v[j] = log_pi[i, j] + (log_lik[e, k + 1, j] + log_beta[e, k + 1, j])
+                a[i] = _lse(v, M)
+            cn = _lse(a, M)
+            for i in range(M):
+                log_beta[e, k, i] = a[i] - cn
+
+
+@_jit
+def smoothed(log_alpha, log_beta, out):
+    """log of the forward-backward marginals: alpha + beta, normalised over the modes."""
+    B, T, M = log_alpha.shape
+    g = np.empty(M)
+    for e in range(B):
+        for k in range(T):
+            for j in range(M):
+                g[j] = log_alpha[e, k, j] + log_beta[e, k, j]
+            cn = _lse(g, M)
+            for j in range(M):
+                out[e, k, j] = g[j] - cn
+
+
+@_jit
+def viterbi(log_lik, log_pi, log_prior, path):
+    """lfo.inference.imm.viterbi compiled (ties: the first index, as numpy's argmax)."""
+    B, T, M = log_lik.shape
+    delta, nxt, v = np.empty(M), np.empty(M), np.empty(M)
+    back = np.empty((T, M), np.int64)
+    for e in range(B):
+        for j in range(M):
+            for i in range(M):
+                v[i] = log_prior[e, i] + log_pi[i, j]
+            delta[j] = _lse(v, M) + log_lik[e, 0, j]
+        for k in range(1, T):
+            for j in range(M):
+                best, arg = delta[0] + log_pi[0, j], 0
+                for i in range(1, M):
+                    cand = delta[i] + log_pi[i, j]
+                    if cand > best:
+                        best, arg = cand, i
+                back[k, j] = arg
+                nxt[j] = best + log_lik[e, k, j]
+            for j in range(M):
+                delta[j] = nxt[j]
+        best, arg = delta[0], 0
+        for j in range(1, M):
+            if delta[j] > best:
+                best, arg = delta[j], j
+        path[e, T - 1] = arg
+        for k in range(T - 1, 0, -1):
+            path[e, k - 1] = back[k, path[e, k]]

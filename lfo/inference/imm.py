@@ -227,6 +227,16 @@ def _diagonal(model: IMMModel) -> bool:
     return all(np.count_nonzero(m - np.diag(np.diagonal(m))) == 0 for m in (model.Q, model.R))
 
 
+def _barrier_args(model: IMMModel) -> tuple:
+    """The safety filter's pair indices and parameters as the kernels take them."""
+    bar = model.barrier
+    if bar is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), 0.0, 0.0, 0.0
+    ii, jj = pair_indices(model.library.n)
+    return (np.ascontiguousarray(ii, np.int64), np.ascontiguousarray(jj, np.int64), float(bar.gamma),
+            float(bar.recovery_rate), float(bar.safety_radius ** 2))
+
+
 def _fused_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMModel,
                 combined_covariance: bool) -> IMMStep:
     """imm_step through the compiled kernels (:mod:`lfo.inference.fused`): the same
@@ -235,22 +245,17 @@ def _fused_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMMod
     lib = model.library
     B, M, n = state.x.shape
     log_cbar, x0, P0 = np.empty((B, M)), np.empty((B, M, n)), np.empty((B, M, n, n))
-    fused.mix(model.log_pi, state.log_mu, np.ascontiguousarray(state.x), np.ascontiguousarray(state.P),
+    dims = fused.state_dims(n)
+    fused.mix(dims, model.log_pi, state.log_mu, np.ascontiguousarray(state.x), np.ascontiguousarray(state.P),
               log_cbar, x0, P0)
     u, J = fused.bank(lib, x0, np.ascontiguousarray(e_hat, dtype=float))
     bar = model.barrier
-    if bar is not None:
-        ii, jj = pair_indices(lib.n)
-        ii, jj = np.ascontiguousarray(ii, np.int64), np.ascontiguousarray(jj, np.int64)
-        gamma, recovery, r2 = float(bar.gamma), float(bar.recovery_rate), float(bar.safety_radius ** 2)
-    else:
-        ii = jj = np.zeros(0, np.int64)
-        gamma = recovery = r2 = 0.0
+    ii, jj, gamma, recovery, r2 = _barrier_args(model)
     x_new, P_new = np.empty((B, M, n)), np.empty((B, M, n, n))
     log_mu, log_lik, x_hat = np.empty((B, M)), np.empty((B, M)), np.empty((B, n))
     P_hat = np.empty((B, n, n)) if combined_covariance else np.empty((B, 0, 0))
     status = np.empty((B, M), np.int8)
-    ok = fused.update(x0, P0, u, J, np.ascontiguousarray(z, dtype=float), float(model.dt),
+    ok = fused.update(dims, x0, P0, u, J, np.ascontiguousarray(z, dtype=float), float(model.dt),
                       np.diagonal(model.Q).copy(), np.diagonal(model.R).copy(), bar is not None, ii, jj,
                       gamma, recovery, r2, combined_covariance, x_new, P_new, log_mu, log_cbar, log_lik, x_hat,
                       P_hat, status)
@@ -260,39 +265,66 @@ def _fused_step(state: IMMState, z: np.ndarray, e_hat: np.ndarray, model: IMMMod
 
 
 def imm_filter(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, mu0: np.ndarray | None = None,
-               keep_covariance: bool = True, kernel: str | None = None) -> IMMResult:
+               keep_covariance: bool = True, kernel: str | None = None,
+               lengths: np.ndarray | None = None) -> IMMResult:
     """Run the IMM over whole sequences.  z: [B, T, n] (row 0 must be observed),
     e_hat: [B, T, n_intruders, 2].  The step into k uses e_hat(k-1).  ``kernel``: as
-    :func:`imm_step`'s."""
+    :func:`imm_step`'s.  ``lengths`` [B]: filter episode b up to step lengths[b] - 1 only
+    (1 <= lengths[b] <= T); its later steps are not computed: log_lik and the counts 0,
+    mu, log_cbar, x_hat and P_hat NaN.
+
+    With the fused kernel and a library of built-in controllers the whole sequence runs
+    in one compiled call (:func:`fused.run`, episode by episode); otherwise step by step."""
     kernel = fused.resolve_kernel(kernel)
     B, T, n = z.shape
     M = model.log_pi.shape[0]
     if np.isnan(z[:, 0]).any():
         raise ValueError("the first frame of every sequence must be observed (it initialises the filter)")
+    steps = np.full(B, T, np.int64) if lengths is None else np.asarray(lengths, np.int64)
+    if steps.shape != (B,) or (steps < 1).any() or (steps > T).any():
+        raise ValueError(f"lengths must be [B] values in 1..{T}")
     state = initial_state(z[:, 0], model, mu0)
-    mu = np.empty((B, T, M))
+    log_mu = np.empty((B, T, M))
     log_lik = np.zeros((B, T, M))
     log_cbar = np.empty((B, T, M))
     x_hat = np.empty((B, T, n))
     P_hat = np.empty((B, T, n, n)) if keep_covariance else np.empty((B, 0, n, n))
     counts = np.zeros((B, T, 3), np.int8)
-    mu[:, 0] = np.exp(state.log_mu)
+    log_mu[:, 0] = state.log_mu
     log_cbar[:, 0] = state.log_mu
     x_hat[:, 0] = z[:, 0]
     if keep_covariance:
         P_hat[:, 0] = model.R
-    for k in range(1, T):
-        step = imm_step(state, z[:, k], e_hat[:, k - 1], model, keep_covariance, kernel)
-        state = step.state
-        mu[:, k] = np.exp(state.log_mu)
-        log_lik[:, k] = step.log_lik
-        log_cbar[:, k] = step.log_cbar
-        x_hat[:, k] = step.x_hat
-        if keep_covariance:
-            P_hat[:, k] = step.P_hat
-        for c, code in enumerate((FILTER_SOLVED, FILTER_INFEASIBLE, FILTER_NOT_CONVERGED)):
-            counts[:, k, c] = (step.filter_status == code).sum(-1)
-    return IMMResult(mu, log_lik, log_cbar, x_hat, P_hat, counts)
+    spec = fused.compiled_bank_spec(model.library) if kernel == "fused" and _diagonal(model) else None
+    if spec is not None:
+        ok = fused.run(fused.state_dims(n), model.log_pi, np.ascontiguousarray(state.log_mu[0]),
+                       np.ascontiguousarray(model.R, dtype=float), np.ascontiguousarray(z, dtype=float),
+                       np.ascontiguousarray(e_hat, dtype=float), steps, float(model.dt),
+                       np.diagonal(model.Q).copy(), np.diagonal(model.R).copy(), model.barrier is not None,
+                       *_barrier_args(model), spec.kind, spec.goal, spec.adjacency, spec.delta, spec.gains,
+                       spec.blocking, spec.pursuit, spec.leader, spec.si_speed_max,
+                       log_mu, log_lik, log_cbar, x_hat, P_hat, counts)
+        if not ok:
+            raise np.linalg.LinAlgError("Matrix is not positive definite (an IMM innovation covariance)")
+    else:
+        for k in range(1, int(steps.max())):
+            step = imm_step(state, z[:, k], e_hat[:, k - 1], model, keep_covariance, kernel)
+            state = step.state
+            log_mu[:, k] = state.log_mu
+            log_lik[:, k] = step.log_lik
+            log_cbar[:, k] = step.log_cbar
+            x_hat[:, k] = step.x_hat
+            if keep_covariance:
+                P_hat[:, k] = step.P_hat
+            for c, code in enumerate((FILTER_SOLVED, FILTER_INFEASIBLE, FILTER_NOT_CONVERGED)):
+                counts[:, k, c] = (step.filter_status == code).sum(-1)
+    after = np.arange(T)[None] >= steps[:, None]  # [B, T] steps not filtered
+    if after.any():
+        for a in (log_mu, log_cbar, x_hat) + ((P_hat,) if keep_covariance else ()):
+            a[after] = np.nan
+        log_lik[after] = 0.0
+        counts[after] = 0
+    return IMMResult(np.exp(log_mu), log_lik, log_cbar, x_hat, P_hat, counts)
 
 
 # --------------------------------------------------------------------------- smoothing
@@ -302,10 +334,16 @@ class Posterior(NamedTuple):
     log_evidence: np.ndarray  # [B]
 
 
-def _passes(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray):
-    """Normalised forward and backward messages (log) and the log evidence."""
+def _passes(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray, kernel: str | None = None):
+    """Normalised forward and backward messages (log) and the log evidence (compiled:
+    :func:`fused.passes`, the same sums in the same order, to rounding)."""
     B, T, M = log_lik.shape
     prev = np.broadcast_to(log_prior, (B, M))
+    if fused.resolve_kernel(kernel) == "fused":
+        log_alpha, log_beta, log_ev = np.empty((B, T, M)), np.empty((B, T, M)), np.empty(B)
+        fused.passes(np.ascontiguousarray(log_lik, dtype=float), np.ascontiguousarray(log_pi, dtype=float),
+                     np.ascontiguousarray(prev, dtype=float), log_alpha, log_beta, log_ev)
+        return log_alpha, log_beta, log_ev
     log_alpha = np.empty((B, T, M))
     log_ev = np.zeros(B)
     for k in range(T):
@@ -320,23 +358,36 @@ def _passes(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray):
     return log_alpha, log_beta, log_ev
 
 
-def forward_backward(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray) -> Posterior:
+def forward_backward(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray,
+                     kernel: str | None = None) -> Posterior:
     """HMM forward-backward over stored per-mode log-likelihoods.
 
     log_lik: [B, T, M] emission log-likelihoods for the modes m_1..m_T;
     log_prior: [B, M] or [M], the distribution of the mode *before* m_1 (the IMM's
     initial mu), so that ``p(m_1) = prior @ Pi`` exactly as the IMM mixes.
-    The forward pass reproduces the IMM's mu."""
-    log_alpha, log_beta, log_ev = _passes(log_lik, log_pi, log_prior)
-    g = log_alpha + log_beta
-    g -= logsumexp(g, axis=2, keepdims=True)
+    The forward pass reproduces the IMM's mu.  ``kernel``: as :func:`imm_step`'s (the
+    compiled passes equal numpy's to rounding, docs/inference.md)."""
+    kernel = fused.resolve_kernel(kernel)
+    log_alpha, log_beta, log_ev = _passes(log_lik, log_pi, log_prior, kernel)
+    if kernel == "fused":
+        g = np.empty(log_alpha.shape)
+        fused.smoothed(log_alpha, log_beta, g)
+    else:
+        g = log_alpha + log_beta
+        g -= logsumexp(g, axis=2, keepdims=True)
     return Posterior(np.exp(log_alpha), np.exp(g), log_ev)
 
 
-def viterbi(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray) -> np.ndarray:
-    """Most probable mode sequence [B, T] (same model as :func:`forward_backward`)."""
+def viterbi(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray, kernel: str | None = None) -> np.ndarray:
+    """Most probable mode sequence [B, T] (same model as :func:`forward_backward`;
+    ``kernel`` as there; ties go to the lowest mode on both paths)."""
     B, T, M = log_lik.shape
     log_prior = np.broadcast_to(log_prior, (B, M))
+    if fused.resolve_kernel(kernel) == "fused":
+        path = np.empty((B, T), np.int64)
+        fused.viterbi(np.ascontiguousarray(log_lik, dtype=float), np.ascontiguousarray(log_pi, dtype=float),
+                      np.ascontiguousarray(log_prior, dtype=float), path)
+        return path
     delta = logsumexp(log_prior[:, :, None] + log_pi[None], axis=1) + log_lik[:, 0]
     back = np.empty((B, T, M), np.int64)
     for k in range(1, T):
@@ -351,12 +402,12 @@ def viterbi(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray) -> n
 
 
 def em_transition(log_lik: np.ndarray, log_pi: np.ndarray, log_prior: np.ndarray,
-                  mask: np.ndarray | None = None, floor: float = 1e-6) -> np.ndarray:
+                  mask: np.ndarray | None = None, floor: float = 1e-6, kernel: str | None = None) -> np.ndarray:
     """One Baum-Welch M-step for Pi on fixed emissions: expected transition counts
     sum_k xi_k(i, j) over valid consecutive steps, rows normalised (counts floored at
-    ``floor``).  mask: [B, T] valid steps."""
+    ``floor``).  mask: [B, T] valid steps.  ``kernel``: the passes' (:func:`forward_backward`)."""
     B, T, M = log_lik.shape
-    log_alpha, log_beta, _ = _passes(log_lik, log_pi, log_prior)
+    log_alpha, log_beta, _ = _passes(log_lik, log_pi, log_prior, kernel)
     valid = np.ones((B, T), bool) if mask is None else mask
     counts = np.zeros((M, M))
     for k in range(T - 1):
@@ -393,22 +444,28 @@ def label_sequence(z: np.ndarray, e_hat: np.ndarray, model: IMMModel, em_iterati
     z(k+1)) exists for every k (the last one: the one-step prediction).  With
     ``em_iterations`` > 0, Pi is re-estimated by Baum-Welch on the IMM's per-mode
     likelihoods and the IMM re-run.  ``lengths`` [B]: valid steps per sequence
-    (z after them must be NaN; e_hat finite).  ``kernel``: as :func:`imm_step`'s."""
+    (z after them must be NaN; e_hat finite): each is filtered to its appended frame
+    only, so its online and lagged posteriors after that are NaN (their labels
+    meaningless) and its smoothed and Viterbi ones those of missing frames.
+    ``kernel``: as :func:`imm_step`'s."""
     B, T, n = z.shape
     M = model.log_pi.shape[0]
     z_ext = np.concatenate([z, np.full((B, 1, n), np.nan)], axis=1)
     e_ext = np.concatenate([e_hat, e_hat[:, -1:]], axis=1)
     mask = np.ones((B, T), bool) if lengths is None else np.arange(T)[None] < np.asarray(lengths)[:, None]
     log_prior = np.full(M, -np.log(M))
+    # each sequence filtered to its appended frame only: after it, the log-likelihoods
+    # (all the smoothing reads there) are 0, as those of missing frames are
+    steps = None if lengths is None else np.asarray(lengths, np.int64) + 1
     for _ in range(em_iterations):
-        res = imm_filter(z_ext, e_ext, model, keep_covariance=False, kernel=kernel)
-        pi = em_transition(res.log_lik[:, 1:], model.log_pi, log_prior, mask)
+        res = imm_filter(z_ext, e_ext, model, keep_covariance=False, kernel=kernel, lengths=steps)
+        pi = em_transition(res.log_lik[:, 1:], model.log_pi, log_prior, mask, kernel=kernel)
         model = model._replace(log_pi=np.log(pi))
-    res = imm_filter(z_ext, e_ext, model, keep_covariance=False, kernel=kernel)
+    res = imm_filter(z_ext, e_ext, model, keep_covariance=False, kernel=kernel, lengths=steps)
     emis = res.log_lik[:, 1:]  # emission of controller(k) = likelihood of z(k+1)
-    post = forward_backward(emis, model.log_pi, log_prior)
+    post = forward_backward(emis, model.log_pi, log_prior, kernel)
     online, lagged = res.mu[:, :T], res.mu[:, 1:]
     # the prediction into step k + 1 is controller(k)'s: counted for the valid k
     counts = (res.filter_counts[:, 1:].astype(np.int64) * mask[..., None]).sum(axis=1)
     return Labels(online, lagged, post.smoothed, online.argmax(-1), lagged.argmax(-1), post.smoothed.argmax(-1),
-                  viterbi(emis, model.log_pi, log_prior), res.x_hat[:, :T], model.log_pi, counts)
+                  viterbi(emis, model.log_pi, log_prior, kernel), res.x_hat[:, :T], model.log_pi, counts)
