@@ -230,3 +230,26 @@ def test_filter_lengths_stop_each_episode(cfg, kernel):
     with pytest.raises(ValueError, match="lengths"):
         imm.imm_filter(z, e, model, kernel=kernel, lengths=np.array([60, 0, 5]))
 
+
+def test_missions_labelled_apart_equal_their_batch(cfg, monkeypatch):
+    """label_missions with one task per mission (separable: fused, built-in library, no
+    EM) gives the bytes the whole batches give, in any worker count."""
+    from lfo.inference import labelling
+    from lfo.io.tables import MissionObservations
+    c = config.replace(cfg, **{"imm.batch_missions": 3})
+    obs = []
+    for k, T in enumerate((70, 40, 55, 90, 30, 64, 48)):
+        z, e = _random_case(c, 20 + k, B=1, T=T, drop=0.0)
+        obs.append(MissionObservations(100 + k, np.zeros(T, np.int64) + k % 2, z[0].reshape(T, -1, 2), e[0]))
+    assert labelling.separable(c)
+    assert not labelling.separable(config.replace(c, **{"imm.em_iterations": 1}))
+    apart = [lab for lab, _ in labelling.label_missions(c, obs, workers=1)]
+    two = [lab for lab, _ in labelling.label_missions(c, obs, workers=2)]
+    monkeypatch.setattr(labelling, "separable", lambda cfg: False)
+    batched = [lab for lab, _ in labelling.label_missions(c, obs, workers=1)]
+    assert [lab.mission for lab in apart] == [o.mission for o in obs] == [lab.mission for lab in batched]
+    for a, t, b in zip(apart, two, batched):
+        for f in ("mu", "mu_lagged", "mu_smoothed", "x_hat", "filter_counts", "episode"):
+            assert getattr(a, f).tobytes() == getattr(b, f).tobytes() == getattr(t, f).tobytes(), f
+        for m in labelling.METHODS:
+            assert a.labels[m].tobytes() == b.labels[m].tobytes() == t.labels[m].tobytes()

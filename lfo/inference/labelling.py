@@ -9,7 +9,7 @@ from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from . import imm
+from . import fused, imm
 from ..config import Config
 from ..world.controllers import Library
 from ..io.tables import MissionObservations, ObservationReader
@@ -42,22 +42,24 @@ def build_model(cfg: Config, sigma_z: float | None = None, pi: np.ndarray | None
                           cfg.barrier if cfg.imm.motion_model == "safety_filtered" else None)
 
 
-def _pad(seqs: list[np.ndarray], fill: float) -> np.ndarray:
-    T = max(len(s) for s in seqs)
+def _pad(seqs: list[np.ndarray], fill: float, length: int | None = None) -> np.ndarray:
+    T = max([len(s) for s in seqs] + ([] if length is None else [length]))
     out = np.full((len(seqs), T) + seqs[0].shape[1:], fill)
     for b, s in enumerate(seqs):
         out[b, :len(s)] = s
     return out
 
 
-def label_batch(batch: list[MissionObservations], cfg: Config) -> tuple[list[MissionLabels], np.ndarray]:
-    """Filter a batch of missions together (padded to the longest)."""
+def label_batch(batch: list[MissionObservations], cfg: Config,
+                padded: int | None = None) -> tuple[list[MissionLabels], np.ndarray]:
+    """Filter a batch of missions together, padded to the longest (or to ``padded``
+    steps: the length of the batch they were planned in, see :func:`label_missions`)."""
     model = build_model(cfg)
     n = 2 * cfg.team.n_robots
     lengths = np.array([len(o.z) for o in batch])
-    z = _pad([o.z.reshape(len(o.z), n) for o in batch], np.nan)
+    z = _pad([o.z.reshape(len(o.z), n) for o in batch], np.nan, padded)
     # padding of e_hat repeats the last observation (finite, never used for valid steps)
-    e = _pad([o.e_hat for o in batch], 0.0)
+    e = _pad([o.e_hat for o in batch], 0.0, padded)
     for b, T in enumerate(lengths):
         e[b, T:] = batch[b].e_hat[-1]
     lab = imm.label_sequence(z, e, model, cfg.imm.em_iterations, lengths)
@@ -70,6 +72,17 @@ def label_batch(batch: list[MissionObservations], cfg: Config) -> tuple[list[Mis
     return out, np.exp(lab.log_pi)
 
 
+def separable(cfg: Config) -> bool:
+    """Whether a batch's missions can be labelled apart, each padded to the batch's length,
+    with the same results: with the fused kernel and a library of built-in controllers
+    every step of the filter, the smoothing and the decoding is per episode (and the
+    filter stops at an episode's end, imm.imm_filter's ``lengths``), unless Baum-Welch
+    re-estimates Pi from the whole batch.  The numpy path keeps its batches (vectorised
+    over them); so does a library with a user's controller (its numpy bank)."""
+    return (cfg.imm.em_iterations == 0 and fused.resolve_kernel(None) == "fused"
+            and fused.compiled_bank_spec(Library.from_config(cfg)) is not None)
+
+
 def label_missions(cfg: Config, observations: ObservationReader | list[MissionObservations],
                    workers: int | None = None) -> Iterator[tuple[MissionLabels, np.ndarray]]:
     """(labels, transition matrix used) for every mission, in order, streamed.
@@ -78,7 +91,11 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
     window they are sorted by length and filtered in batches of ``imm.batch_missions``
     (less padding).  Batching is a function of the data and params only, so the
     labels do not depend on the executor or the worker count; at most one window of
-    labels (and the executor's in-flight batches of observations) is in memory."""
+    labels (and the executor's in-flight batches of observations) is in memory.
+
+    Where the batch's missions are :func:`separable`, each is one task (padded to its
+    batch's length, so its labels are the same bytes as in the batch), a window's
+    longest first: the workers' loads even out (docs/performance.md)."""
     if isinstance(observations, ObservationReader):
         missions, lengths, fetch = observations.missions, observations.lengths, observations.read
     else:
@@ -88,20 +105,28 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
     size = cfg.imm.batch_missions
     windows = [missions[s:s + 4 * size] for s in range(0, len(missions), 4 * size)]
     position = {m: k for k, m in enumerate(missions)}
-    plan = []  # (window, batch of mission ids)
+    apart = separable(cfg)
+    plan = []  # (window, mission ids of a task, the length its batch is padded to)
     for w, ids in enumerate(windows):
         order = sorted(ids, key=lambda i: (lengths[i], position[i]))
-        plan += [(w, order[s:s + size]) for s in range(0, len(order), size)]
+        work = []
+        for s in range(0, len(order), size):
+            batch = order[s:s + size]
+            padded = max(lengths[i] for i in batch)
+            work += [([i], padded) for i in batch] if apart else [(batch, padded)]
+        if apart:
+            work.sort(key=lambda t: (-lengths[t[0][0]], position[t[0][0]]))
+        plan += [(w, ids_, padded) for ids_, padded in work]
 
     def tasks():
-        for _, ids in plan:
-            yield fetch(ids)
+        for _, ids, padded in plan:
+            yield fetch(ids), padded
 
     done: dict[int, tuple[MissionLabels, np.ndarray]] = {}
     current = 0
-    results = imap_ordered(partial(label_batch, cfg=cfg), tasks(), workers, desc="label", unit="batch",
+    results = imap_ordered(partial(_label_task, cfg=cfg), tasks(), workers, desc="label", unit="batch",
                            total=len(plan))
-    for (w, _), (res, pi) in zip(plan, results):
+    for (w, _, _), (res, pi) in zip(plan, results):
         while w > current:  # a window is complete: hand it on in mission order
             yield from (done.pop(i) for i in windows[current])
             current += 1
@@ -110,3 +135,8 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
     while current < len(windows):
         yield from (done.pop(i) for i in windows[current])
         current += 1
+
+
+def _label_task(task: tuple[list[MissionObservations], int], cfg: Config) -> tuple[list[MissionLabels], np.ndarray]:
+    batch, padded = task
+    return label_batch(batch, cfg, padded)
