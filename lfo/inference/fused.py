@@ -68,15 +68,20 @@ def resolve_kernel(kernel: str | None) -> str:
     return k
 
 
-def _jit(fn):
+def _jit(fn=None, *, inline: bool = False):
     """numba.njit with the on-disk cache where there is somewhere to write it; in a read-only
-    install with no writable cache (numba: "no locator available") it compiles in memory."""
+    install with no writable cache (numba: "no locator available") it compiles in memory.
+    ``inline``: inlined into its callers by numba (no library of its own, which each
+    caller's compilation would link in and optimise again: compile time)."""
+    if fn is None:
+        return lambda f: _jit(f, inline=inline)
     if numba is None:
         return fn
+    opts = dict(nogil=True, error_model="numpy", inline="always" if inline else "never")
     try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=True, **opts)(fn)
     except RuntimeError:
-        return numba.njit(cache=False, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=False, **opts)(fn)
 
 
 # ------------------------------------------------------------------- small algebra
@@ -126,7 +131,9 @@ def _violations(dims, A, b, u, out):
 def _pair_rows(x, ii, jj, gamma, recovery, r2, A, b, diff, slope):
     """The pair rows at the stacked SI points x [2N] (lfo.inference.safety.pair_rows)."""
     m = ii.shape[0]
-    A[:, :] = 0.0
+    for i0 in range(A.shape[0]):
+        for i1 in range(A.shape[1]):
+            A[i0, i1] = 0.0
     for p in range(m):
         i, j = ii[p], jj[p]
         dx, dy = x[2 * i] - x[2 * j], x[2 * i + 1] - x[2 * j + 1]
@@ -181,8 +188,10 @@ def _project(dims, u0, A, b, u, lam, W, work, act, G, R):
     s, r, z = work[0], work[1], work[2]
     for q in range(n):
         u[q] = u0[q]
-    lam[:] = 0.0
-    W[:] = False
+    for i0 in range(lam.shape[0]):
+        lam[i0] = 0.0
+    for i0 in range(W.shape[0]):
+        W[i0] = False
     pending, status = -1, -1
     for _ in range(4 * m + 8):
         if pending < 0:
@@ -200,7 +209,7 @@ def _project(dims, u0, A, b, u, lam, W, work, act, G, R):
                 acc += A[pc, q] * A[pending, q]
             R[c, 0] = acc
         if k:
-            _solve_inplace(G, R, k, 1)
+            _solve_inplace(G, R, k, R.shape[1])
         for c in range(k):
             r[act[c]] = R[c, 0]
         zz, aa, sp = 0.0, 0.0, 0.0
@@ -231,7 +240,8 @@ def _project(dims, u0, A, b, u, lam, W, work, act, G, R):
         lam[pending] += t
         if bad:
             status = INFEASIBLE
-            u[:] = 0.0
+            for i0 in range(u.shape[0]):
+                u[i0] = 0.0
             break
         if t1 <= t2:
             W[pending] = True
@@ -259,7 +269,9 @@ def _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, Jout, Lap, a
     Lap [N, N], act [m], G [m, m], Y [m, n]: scratch."""
     m, n = A.shape[0], len(dims)
     N = n // 2
-    Lap[:, :] = 0.0
+    for i0 in range(Lap.shape[0]):
+        for i1 in range(Lap.shape[1]):
+            Lap[i0, i1] = 0.0
     for p in range(m):
         Lap[ii[p], jj[p]] = -lam[p]
         Lap[jj[p], ii[p]] = -lam[p]
@@ -359,7 +371,8 @@ def _moments(dims, w, x, P, mean, cov, o, c, S):
         if cov.shape[0] == 0:
             continue
         for q in range(n):
-            cov[j, q, :] = 0.0
+            for i0 in range(n):
+                cov[j, q, i0] = 0.0
         for i in range(M):
             f = w[j, i]
             for q in range(n):
@@ -371,7 +384,7 @@ def _moments(dims, w, x, P, mean, cov, o, c, S):
                 cov[j, q, t] -= dq * (mean[j, t] - o[t])
 
 
-@_jit
+@_jit(inline=True)
 def _mix_one(dims, log_pi, log_mu, x, P, log_cbar, x0, P0, a, om, o, c, S):
     """IMM step 1 for one episode: log cbar [M], mixed x0 [M, n], P0 [M, n, n] from
     log mu [M], x [M, n], P [M, n, n] (a, om: scratch [M, M]; o, c, S: _moments')."""
@@ -404,27 +417,33 @@ def mix(dims, log_pi, log_mu, x, P, log_cbar, x0, P0):
 
 
 @_jit
-def _ekf(dims, x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
-    """EKF prediction x0 + dt u, F = I + dt J, P^- = F P0 F^T + diag(q), and (if seen)
-    the update with z and R = diag(r): the numpy path's Cholesky, L^-1 by forward
+def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
+    """EKF prediction x0 + dt u, F = I + dt J, P^- = F P0 F^T + diag(q), and (if z is
+    observed: no NaN) the update with z and R = diag(r): the numpy path's Cholesky, L^-1 by forward
     substitution, Joseph form, symmetric results formed from their lower triangle.
     Each sum runs in the order of its index and the loops over independent outputs
     (they vectorise; ``dims``, the state-size witness, makes n a compile-time constant).
     Returns the log-likelihood (0 unseen), or nan if S is not positive definite.
     F, T, L, Li, V, K: scratch [n, n]."""
     n = len(dims)
+    seen = True
+    for a in range(n):
+        if np.isnan(z[a]):
+            seen = False
     for a in range(n):  # F^T, kept in K
         for c in range(n):
             K[c, a] = (1.0 if a == c else 0.0) + dt * J[a, c]
     for a in range(n):  # T = F P0 (F[a, t] = K[t, a])
-        T[a, :] = 0.0
+        for i0 in range(n):
+            T[a, i0] = 0.0
         for t in range(n):
             f = K[t, a]
             for c in range(n):
                 T[a, c] += f * P0[t, c]
     for a in range(n):  # P^- = T F^T + Q, lower triangle, mirrored
         xo[a] = x0[a] + dt * u[a]
-        Po[a, :a + 1] = 0.0
+        for i0 in range(a + 1):
+            Po[a, i0] = 0.0
         for t in range(n):
             f = T[a, t]
             for c in range(a + 1):
@@ -448,7 +467,8 @@ def _ekf(dims, x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
                 L[a, c] = acc / L[c, c]
     # L^-1, row by row: X[i, :] = (e_i - L[i, :i] X[:i, :]) / L[i, i] (lower triangle only)
     for a in range(n):
-        Li[a, :] = 0.0
+        for i0 in range(n):
+            Li[a, i0] = 0.0
         for t in range(a):
             f = L[a, t]
             for c in range(t + 1):
@@ -468,13 +488,15 @@ def _ekf(dims, x0, P0, u, J, z, seen, dt, q, r, xo, Po, F, T, L, Li, V, K):
         logdet += math.log(L[a, a])
     ll = -0.5 * (chi2 + 2.0 * logdet + n * LOG_2PI)
     for a in range(n):  # V = L^-1 P^-
-        V[a, :] = 0.0
+        for i0 in range(n):
+            V[a, i0] = 0.0
         for t in range(a + 1):
             f = Li[a, t]
             for c in range(n):
                 V[a, c] += f * Po[t, c]
     for a in range(n):  # K^T = L^-T V (kept in K: K[t, a] is K_at)
-        K[a, :] = 0.0
+        for i0 in range(n):
+            K[a, i0] = 0.0
         for t in range(a, n):
             f = Li[t, a]
             for c in range(n):
@@ -515,7 +537,7 @@ def _scratch(n, m, M):
             np.empty(n), np.empty((M, n)), np.empty((M, n, n)))
 
 
-@_jit
+@_jit(inline=True)
 def _update_one(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery, r2,
                 x_new, P_new, log_mu, log_cbar, log_lik, x_hat, P_hat, status, scratch):
     """IMM steps 2-4 for one episode (x0 [M, n], P0 [M, n, n], u [M, n], J [M, n, n],
@@ -523,11 +545,7 @@ def _update_one(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gam
     x_hat [1, n] and P_hat [1, n, n] (P_hat with no rows: skipped)).  Returns False if
     some innovation covariance was not positive definite."""
     us, Js, qp, F, T, L, Li, V, K, post, mu, o, c, S = scratch
-    M, n = x0.shape[0], len(dims)
-    seen = True
-    for q in range(n):
-        if np.isnan(z[q]):
-            seen = False
+    M = x0.shape[0]
     ok = True
     for j in range(M):
         if filtered:
@@ -536,7 +554,7 @@ def _update_one(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gam
         else:
             status[j] = FILTER_UNTOUCHED
             uj, Jj = u[j], J[j]
-        ll = _ekf(dims, x0[j], P0[j], uj, Jj, z, seen, dt, q_diag, r_diag, x_new[j], P_new[j],
+        ll = _ekf(dims, x0[j], P0[j], uj, Jj, z, dt, q_diag, r_diag, x_new[j], P_new[j],
                   F, T, L, Li, V, K)
         if np.isnan(ll):
             ok = False
@@ -726,8 +744,9 @@ def _builtin_bank(dims, x0, e, kind, goal, adjacency, delta, gains, blocking, pu
 def _bank_one(dims, x0, e, kind, goal, adjacency, delta, gains, blocking, pursuit, leader, smax, u_out, J_out,
               tables):
     """One episode's modes: x0 [M, n], e [n_intruders, 2] -> u_out [M, n], J_out [M, n, n]
-    (``dims``: the state-size witness)."""
-    M, n = x0.shape[0], len(dims)
+    (the state size stays a runtime value here: constant, its unrolled loops cost more
+    compile time than they save)."""
+    M, n = x0.shape
     N = n // 2
     ph, omega, q, left = tables
     r_cp, k_p, k_r, k_c = pursuit[0], pursuit[1], pursuit[2], pursuit[3]
@@ -735,7 +754,9 @@ def _bank_one(dims, x0, e, kind, goal, adjacency, delta, gains, blocking, pursui
     cr, ci = math.cos(-np.pi / N), math.sin(-np.pi / N)
     for j in range(M):
         x, u, J = x0[j], u_out[j], J_out[j]
-        J[:, :] = 0.0
+        for i0 in range(J.shape[0]):
+            for i1 in range(J.shape[1]):
+                J[i0, i1] = 0.0
         if kind[j] == KIND_CYCLIC_PURSUIT:
             mq, c1 = 0.0 + 0.0j, 0.0 + 0.0j
             for i in range(N):
@@ -860,8 +881,10 @@ def run(dims, log_pi, log_mu0, R, z, e_hat, lengths, dt, q_diag, r_diag, filtere
     ok = True
     for e in range(B):
         for j in range(M):  # initial_state: x = z0, P = R, log mu0
-            x[j] = z[e, 0]
-            P[j] = R
+            for a_ in range(n):
+                x[j, a_] = z[e, 0, a_]
+                for c_ in range(n):
+                    P[j, a_, c_] = R[a_, c_]
             lmu[j] = log_mu0[j]
         for k in range(1, lengths[e]):
             _mix_one(dims, log_pi, lmu, x, P, lcb, x0, P0, a, om, o, c, S)
@@ -870,8 +893,11 @@ def run(dims, log_pi, log_mu0, R, z, e_hat, lengths, dt, q_diag, r_diag, filtere
             if not _update_one(dims, x0, P0, u, J, z[e, k], dt, q_diag, r_diag, filtered, ii, jj, gamma, recovery,
                                r2, xn, Pn, lmu, lcb, ll, xh, Ph, status, scratch):
                 ok = False
-            x, xn = xn, x
-            P, Pn = Pn, P
+            for j in range(M):  # the new state (copied: cheaper to compile than swapping the arrays)
+                for a_ in range(n):
+                    x[j, a_] = xn[j, a_]
+                    for c_ in range(n):
+                        P[j, a_, c_] = Pn[j, a_, c_]
             for j in range(M):
                 log_mu[e, k, j] = lmu[j]
                 log_lik[e, k, j] = ll[j]
@@ -879,9 +905,11 @@ def run(dims, log_pi, log_mu0, R, z, e_hat, lengths, dt, q_diag, r_diag, filtere
                 for s in range(3):
                     if status[j] == s:
                         counts[e, k, s] += 1
-            x_hat[e, k] = xh[0]
-            if keep:
-                P_hat[e, k] = Ph[0]
+            for a_ in range(n):
+                x_hat[e, k, a_] = xh[0, a_]
+                if keep:
+                    for c_ in range(n):
+                        P_hat[e, k, a_, c_] = Ph[0, a_, c_]
     return ok
 
 
