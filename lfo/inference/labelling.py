@@ -83,6 +83,18 @@ def separable(cfg: Config) -> bool:
             and fused.compiled_bank_spec(Library.from_config(cfg)) is not None)
 
 
+def warm_up(cfg: Config) -> None:
+    """Compile (or load from numba's cache) the kernels label_batch runs, on a tiny
+    sequence: a pool forked afterwards inherits them, so a fresh clone compiles them
+    once per stage, not once per worker (docs/performance.md)."""
+    n = 2 * cfg.team.n_robots
+    rng = np.random.default_rng(0)
+    z = rng.uniform(-1.0, 1.0, (1, 3, n))
+    z[0, 1:] = z[0, 0] + rng.normal(0.0, 1e-3, (2, n))
+    e = rng.uniform(-1.0, 1.0, (1, 3, cfg.intruders.n_intruders, 2))
+    imm.label_sequence(z, e, build_model(cfg), lengths=np.array([2]))
+
+
 def label_missions(cfg: Config, observations: ObservationReader | list[MissionObservations],
                    workers: int | None = None) -> Iterator[tuple[MissionLabels, np.ndarray]]:
     """(labels, transition matrix used) for every mission, in order, streamed.
@@ -121,6 +133,9 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
     def tasks():
         for _, ids, padded in plan:
             yield fetch(ids), padded
+
+    if apart and len(plan) > 1 and (workers is None or workers > 1):
+        warm_up(cfg)  # compiled here, before the pool forks its workers: once, not once per worker
 
     done: dict[int, tuple[MissionLabels, np.ndarray]] = {}
     current = 0
