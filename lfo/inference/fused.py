@@ -10,8 +10,9 @@ of a few microseconds each, on arrays of 10 x 10):
 * :func:`update`: per mode, the safety filter (the pair rows' QP, solved by the same
   dual active-set method with the same pivot rules and tolerances as
   :func:`lfo.inference.safety.project`, and its Jacobian on the final active set), the
-  EKF prediction, the update (Cholesky, Joseph form) and the log-likelihood; then the
-  mode probabilities and the combined estimate (steps 2-4);
+  EKF prediction, the update (Cholesky; the covariance as P^- - V^T V, V = L^-1 P^-,
+  which the numpy path's Joseph form equals for the optimal gain) and the
+  log-likelihood; then the mode probabilities and the combined estimate (steps 2-4);
 * :func:`builtin_bank`: sat(f_j) and its Jacobian for the built-in controllers (their
   fields compiled from their parameters); a library with any other controller (a
   user's module, a subclass that overrides a field) keeps the numpy ``Library.bank``
@@ -420,7 +421,9 @@ def mix(dims, log_pi, log_mu, x, P, log_cbar, x0, P0):
 def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
     """EKF prediction x0 + dt u, F = I + dt J, P^- = F P0 F^T + diag(q), and (if z is
     observed: no NaN) the update with z and R = diag(r): the numpy path's Cholesky, L^-1 by forward
-    substitution, Joseph form, symmetric results formed from their lower triangle.
+    substitution, then x = x^- + V^T L^-1 y and P = P^- - V^T V with V = L^-1 P^- (the
+    numpy path's Joseph form, to rounding: with the optimal gain K = V^T L^-1 both are
+    (I - K) P^-; a third of the flops), symmetric results formed from their lower triangle.
     Each sum runs in the order of its index and the loops over independent outputs
     (they vectorise; ``dims``, the state-size witness, makes n a compile-time constant).
     Returns the log-likelihood (0 unseen), or nan if S is not positive definite.
@@ -480,10 +483,11 @@ def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
     chi2, logdet = 0.0, 0.0
     for a in range(n):  # y = z - x^-, kept in F's first row
         F[0, a] = z[a] - xo[a]
-    for a in range(n):
+    for a in range(n):  # w = L^-1 y, kept in F's second row
         acc = 0.0
         for t in range(a + 1):
             acc += Li[a, t] * F[0, t]
+        F[1, a] = acc
         chi2 += acc * acc
         logdet += math.log(L[a, a])
     ll = -0.5 * (chi2 + 2.0 * logdet + n * LOG_2PI)
@@ -494,34 +498,20 @@ def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
             f = Li[a, t]
             for c in range(n):
                 V[a, c] += f * Po[t, c]
-    for a in range(n):  # K^T = L^-T V (kept in K: K[t, a] is K_at)
-        for i0 in range(n):
-            K[a, i0] = 0.0
-        for t in range(a, n):
-            f = Li[t, a]
-            for c in range(n):
-                K[a, c] += f * V[t, c]
-    for t in range(n):  # x = x^- + K y
-        f = F[0, t]
+    # the gain K = P^- S^-1 = V^T L^-1: x = x^- + K y = x^- + V^T w, and
+    # P = (I - K) P^- = P^- - V^T V (equal to the Joseph form for this optimal gain)
+    for t in range(n):
+        f = F[1, t]
         for c in range(n):
-            xo[c] += K[t, c] * f
-    # Joseph form (I - K) P^- (I - K)^T + K R K^T = T + (K R - T) K^T with T = (I - K) P^-
-    for a in range(n):
-        for c in range(n):
-            T[a, c] = Po[a, c]
-        for t in range(n):
-            f = K[t, a]
-            for c in range(n):
-                T[a, c] -= f * Po[t, c]
-        for c in range(n):
-            V[a, c] = K[c, a] * r[c] - T[a, c]
+            xo[c] += V[t, c] * f
     for a in range(n):  # lower triangle, mirrored
         for c in range(a + 1):
-            L[a, c] = T[a, c]
-        for t in range(n):
-            f = V[a, t]
+            L[a, c] = Po[a, c]
+    for t in range(n):
+        for a in range(n):
+            f = V[t, a]
             for c in range(a + 1):
-                L[a, c] += f * K[t, c]
+                L[a, c] -= f * V[t, c]
     for a in range(n):
         for c in range(a + 1):
             Po[a, c] = L[a, c]
