@@ -106,8 +106,10 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
     labels (and the executor's in-flight batches of observations) is in memory.
 
     Where the batch's missions are :func:`separable`, each is one task (padded to its
-    batch's length, so its labels are the same bytes as in the batch), a window's
-    longest first: the workers' loads even out (docs/performance.md)."""
+    batch's length, so its labels are the same bytes as in the batch), in mission
+    order: the workers' loads even out, and each mission is handed on as soon as it
+    and those before it are done, so the stage writes while the workers filter
+    (docs/performance.md)."""
     if isinstance(observations, ObservationReader):
         missions, lengths, fetch = observations.missions, observations.lengths, observations.read
     else:
@@ -127,7 +129,7 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
             padded = max(lengths[i] for i in batch)
             work += [([i], padded) for i in batch] if apart else [(batch, padded)]
         if apart:
-            work.sort(key=lambda t: (-lengths[t[0][0]], position[t[0][0]]))
+            work.sort(key=lambda t: position[t[0][0]])
         plan += [(w, ids_, padded) for ids_, padded in work]
 
     def tasks():
@@ -138,18 +140,17 @@ def label_missions(cfg: Config, observations: ObservationReader | list[MissionOb
         warm_up(cfg)  # compiled here, before the pool forks its workers: once, not once per worker
 
     done: dict[int, tuple[MissionLabels, np.ndarray]] = {}
-    current = 0
+    order = iter([i for ids in windows for i in ids])  # the missions, in the order handed on
+    nxt = next(order, None)
     results = imap_ordered(partial(_label_task, cfg=cfg), tasks(), workers, desc="label", unit="batch",
                            total=len(plan))
-    for (w, _, _), (res, pi) in zip(plan, results):
-        while w > current:  # a window is complete: hand it on in mission order
-            yield from (done.pop(i) for i in windows[current])
-            current += 1
+    for res, pi in results:
         for lab in res:
             done[lab.mission] = (lab, pi)
-    while current < len(windows):
-        yield from (done.pop(i) for i in windows[current])
-        current += 1
+        while nxt is not None and nxt in done:  # hand on every mission whose predecessors are done
+            yield done.pop(nxt)
+            nxt = next(order, None)
+    assert nxt is None and not done
 
 
 def _label_task(task: tuple[list[MissionObservations], int], cfg: Config) -> tuple[list[MissionLabels], np.ndarray]:
