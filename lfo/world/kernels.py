@@ -102,3 +102,103 @@ def drive(pose, u, r, kw, step, turn, lim, out):
             th = th + turn * (right - left)
             out[b, i, 0], out[b, i, 1] = x + v * c, y + v * s
             out[b, i, 2] = math.pi - (math.pi - th) % (2.0 * math.pi)  # numba's % is Python's
+
+
+# ------------------------------------------------------------------ the controllers' fields
+#: the formation goal rules :func:`formation_fields` compiles (a library entry of another kind
+#: is -1: its numpy field, team by team as before)
+CIRCLE_GOAL, NEAREST_GOAL, STAR_GOAL, WEDGE_GOAL = 0, 1, 2, 3
+
+
+@_jit
+def _clip(vx, vy, limit):
+    """:func:`lfo.world.controllers.base.clip_norm` of one vector: np.hypot is the C library's
+    hypot, as numba's math.hypot is; np.minimum / np.maximum with NaN passed through."""
+    n = math.hypot(vx, vy)
+    n = n if not n < 1e-300 else 1e-300
+    f = limit / n
+    f = 1.0 if f >= 1.0 else f
+    return vx * f, vy * f
+
+
+@_jit
+def formation_fields(p, e, j, rule, leader, A, D2, kf, kg, smax, r_r2, r_R2, r_block, out, done):
+    """sat(f_j(p; e)) of the built-in formations (docs/controllers.md) for a batch of teams:
+    ``p`` [team, robot, 2], ``e`` [team, intruder, 2], ``j`` [team] the controller of each
+    team; per controller c of the library ``rule[c]`` (a ``*_GOAL`` code, -1: not compiled),
+    its graph ``A[c]``, squared template ``D2[c]`` and gains ``kf[c]``, ``kg[c]``.  Writes
+    ``out`` [team, robot, 2] and ``done`` [team] (False: controller j's rule is -1, left to
+    the caller).
+
+    The numpy arithmetic of :class:`lfo.world.controllers.base.Formation`'s velocity, its
+    goal rules (:mod:`lfo.world.controllers.blocking` for star and wedge) and ``clip_norm``,
+    element by element in the same order: numpy's sums over an axis of 2 to 8 elements run
+    from the first element in order, and ``x ** 2`` is ``x * x`` (tested bit for bit)."""
+    B, n, m = p.shape[0], p.shape[1], e.shape[1]
+    l = leader
+    ux, uy, d2 = np.empty(n), np.empty(n), np.empty(max(m, 1))
+    for b in range(B):
+        c = j[b]
+        kind = rule[c]
+        if kind < 0:
+            done[b] = False
+            continue
+        done[b] = True
+        for i in range(n):  # distance_velocity: u_i = k sum_q W_iq (p_q - p_i)
+            sx, sy = 0.0, 0.0
+            for q in range(n):
+                dx, dy = p[b, q, 0] - p[b, i, 0], p[b, q, 1] - p[b, i, 1]
+                w = A[c, i, q] * (dx * dx + dy * dy - D2[c, i, q])
+                if q == 0:
+                    sx, sy = w * dx, w * dy
+                else:
+                    sx += w * dx
+                    sy += w * dy
+            ux[i], uy[i] = kf[c] * sx, kf[c] * sy
+        if kind == CIRCLE_GOAL:  # the leader steers the centroid to c_B
+            sx, sy = p[b, 0, 0], p[b, 0, 1]
+            for i in range(1, n):
+                sx += p[b, i, 0]
+                sy += p[b, i, 1]
+            gx, gy = p[b, l, 0] - sx / n, p[b, l, 1] - sy / n
+        elif m == 0:
+            gx, gy = 0.0, 0.0
+        else:
+            for q in range(m):
+                d2[q] = e[b, q, 0] * e[b, q, 0] + e[b, q, 1] * e[b, q, 1]
+            if kind == NEAREST_GOAL:  # the intruder nearest to c_B (argmin: the first)
+                best = 0
+                for q in range(1, m):
+                    if d2[q] < d2[best]:
+                        best = q
+                gx, gy = e[b, best, 0], e[b, best, 1]
+            else:  # blocking_post: the intruders seen (farther than r_r; all if none is)
+                any_far = False
+                for q in range(m):
+                    if d2[q] > r_r2:
+                        any_far = True
+                best, low = 0, np.inf
+                for q in range(m):
+                    seen = d2[q] > r_r2 or not any_far
+                    v = d2[q] if seen else np.inf
+                    if v < low:
+                        best, low = q, v
+                gx, gy = e[b, best, 0], e[b, best, 1]
+                if kind == WEDGE_GOAL:  # the centroid of those within r_R, if any
+                    count, sx, sy = 0, 0.0, 0.0
+                    for q in range(m):
+                        inside = (d2[q] > r_r2 or not any_far) and d2[q] <= r_R2
+                        f = 1.0 if inside else 0.0
+                        count += 1 if inside else 0
+                        if q == 0:
+                            sx, sy = e[b, q, 0] * f, e[b, q, 1] * f
+                        else:
+                            sx += e[b, q, 0] * f
+                            sy += e[b, q, 1] * f
+                    if count > 0:
+                        gx, gy = sx / count, sy / count
+                gx, gy = _clip(gx, gy, r_block)
+        ux[l] += kg[c] * (gx - p[b, l, 0])
+        uy[l] += kg[c] * (gy - p[b, l, 1])
+        for i in range(n):
+            out[b, i, 0], out[b, i, 1] = _clip(ux[i], uy[i], smax)

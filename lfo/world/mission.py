@@ -432,11 +432,8 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
                              f"{len(rows)} missions (the library has {len(library)})")
         if len(rows) == 1:  # one team: the controllers' one-state paths
             u_nom = library.saturated(int(j[0]), p[0], e_act[0])[None]
-        else:
-            u_nom = np.empty(p.shape)
-            for c in np.unique(j).tolist():
-                sel = j == c
-                u_nom[sel] = library.saturated(c, p[sel], e_act[sel])
+        else:  # one call per controller over its teams (the built-in formations: one kernel)
+            u_nom = library.saturated_batch(j, p, e_act)
         rec.put(k, rows, everyone, pose=pose, controller=j, expert=choice, e=state.pos, mode=state.mode,
                 z=z, e_hat=e_hat, e_act=e_act, episode=np.maximum(initiations[rows] - 1, 0))
         intervened, infeasible = backend.step(u_nom, state, k, rows)

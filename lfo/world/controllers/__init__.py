@@ -20,6 +20,11 @@ from . import circle, cyclic_pursuit, leader_follower, star, wedge
 from ...errors import LfoError
 from .base import Controller, Formation, clip_norm
 
+try:  # the engine's compiled kernels (numba); the Robotarium runtime carries no such module
+    from .. import kernels as _kernels
+except ImportError:  # pragma: no cover - numba absent, or the exported runtime: numpy
+    _kernels = None
+
 #: the built-in controllers, by name
 BUILTIN: dict[str, type[Controller]] = {m.CONTROLLER.name: m.CONTROLLER
                                         for m in (cyclic_pursuit, leader_follower, circle, wedge, star)}
@@ -93,6 +98,7 @@ class Library:
             self._stacks.append((idx, sel, kf, kg, np.stack([self.controllers[j].adjacency for j in idx]), D, D ** 2))
         stacked = {j for s in self._stacks for j in s[0]}
         self._single = [j for j in range(len(self.controllers)) if j not in stacked]
+        self._spec = False  # saturated_batch's compiled-kernel arrays, built on first use
 
     @classmethod
     def from_config(cls, cfg: Any) -> "Library":
@@ -137,6 +143,58 @@ class Library:
     def saturated_with_jacobian(self, j: int, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """sat(f_j) and its Jacobian in one pass."""
         return self._saturate(self.velocity(j, p, e), self.jacobian(j, p, e))
+
+    def saturated_batch(self, j: np.ndarray, p: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """sat(f_j(p; e)) for a batch of teams, each running its own controller: ``j`` [team],
+        ``p`` [team, robot, 2], ``e`` [team, intruder, 2] -> [team, robot, 2] (what the mission
+        engine steps, docs/architecture.md).  The built-in formations as one compiled kernel
+        (:func:`lfo.world.kernels.formation_fields`, the numpy arithmetic element by element),
+        every other controller (and all of them without the kernels, ``$LFO_ENGINE_KERNEL=numpy``)
+        by :meth:`saturated`, one call over the teams running it; bit for bit the same (tested)."""
+        u = np.empty(p.shape)
+        todo = np.ones(len(j), bool)
+        spec = self._compiled_spec()
+        if spec is not None:
+            rule, A, D2, kf, kg, r_r2, r_R2, r_block = spec
+            _kernels.formation_fields(np.ascontiguousarray(p, float), np.ascontiguousarray(e, float),
+                                      np.ascontiguousarray(j, np.int64), rule, self.leader, A, D2, kf, kg,
+                                      float(self.si_speed_max), r_r2, r_R2, r_block, u, todo)
+            todo = ~todo
+            if not todo.any():
+                return u
+            left = np.flatnonzero(todo)
+            for c in np.unique(j[left]).tolist():
+                sel = left[j[left] == c]
+                u[sel] = self.saturated(c, p[sel], e[sel])
+            return u
+        for c in np.unique(j).tolist():
+            sel = j == c
+            u[sel] = self.saturated(c, p[sel], e[sel])
+        return u
+
+    def _compiled_spec(self):
+        """The arrays :func:`lfo.world.kernels.formation_fields` reads for this library (None:
+        no kernels, or none of its controllers is a built-in formation)."""
+        if _kernels is None or not _kernels.enabled():
+            return None
+        spec = self._spec
+        if spec is False:  # not built yet
+            rules = {circle.Circle: _kernels.CIRCLE_GOAL, leader_follower.LeaderFollower: _kernels.NEAREST_GOAL,
+                     star.Star: _kernels.STAR_GOAL, wedge.Wedge: _kernels.WEDGE_GOAL}
+            rule = np.array([rules.get(type(c), -1) for c in self.controllers], np.int64)
+            posts = {(c.r_r, c.r_R, c.r_block) for c in self.controllers if type(c) in (star.Star, wedge.Wedge)}
+            if (rule < 0).all() or len(posts) > 1:
+                spec = None
+            else:
+                n, L = self.n, len(self.controllers)
+                A, D2, kf, kg = np.zeros((L, n, n)), np.zeros((L, n, n)), np.zeros(L), np.zeros(L)
+                for c, ctl in enumerate(self.controllers):
+                    if rule[c] >= 0:
+                        A[c], D2[c], kf[c], kg[c] = ctl.adjacency, ctl.delta2, ctl.formation_gain, ctl.goal_gain
+                r_r, r_R, r_block = posts.pop() if posts else (0.0, 0.0, 0.0)
+                spec = (rule, A, D2, kf, kg, float(r_r) ** 2, float(r_R) ** 2, float(r_block))
+            self._spec = spec
+        return spec
 
     # ------------------------------------------------------------------- the bank
     def bank(self, p: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,72 @@
+"""The mission engine's compiled kernels (lfo/world/kernels.py) against the numpy path they
+replace, bit for bit (np.array_equal on the float bits, not a tolerance): the controllers'
+fields, the intruders' moves and Python's hypot.  docs/architecture.md: a mission's record
+must not change with the path that computed it."""
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from lfo.world import intruders as intr
+from lfo.world import kernels
+from lfo.world.controllers import Library
+
+
+def _bits(a):
+    return np.ascontiguousarray(a, float).view(np.int64)
+
+
+def _states(rng, B):
+    """Teams spread out and bunched up, and intruders inside r_r, in the band (r_r, r_R] and
+    beyond, so that every goal rule's branches run."""
+    p = rng.uniform(-1.5, 1.5, (B, 5, 2)) * rng.choice([1.0, 0.2, 0.02], (B, 1, 1))
+    e = rng.uniform(-1.6, 1.6, (B, 3, 2)) * rng.choice([1.0, 0.6, 0.3], (B, 3, 1))
+    return p, e
+
+
+def test_the_compiled_controller_fields_equal_numpys(cfg, monkeypatch):
+    """Library.saturated_batch with the kernel vs without it (each controller's numpy
+    field over its teams), for mixed controllers in one batch."""
+    lib = Library.from_config(cfg)
+    rng = np.random.default_rng(11)
+    r_r2, r_R2 = cfg.regions.r_r ** 2, cfg.regions.r_R ** 2
+    for _ in range(60):
+        B = int(rng.integers(2, 40))
+        p, e = _states(rng, B)
+        j = rng.integers(0, len(lib), B)
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+        numpy_calls = []
+        with monkeypatch.context() as m:  # the kernel's path leaves only cyclic pursuit to numpy
+            m.setattr(lib, "saturated", lambda c, *a: numpy_calls.append(c) or Library.saturated(lib, c, *a))
+            fast = lib.saturated_batch(j, p, e)
+        assert set(numpy_calls) <= {lib.index("cyclic_pursuit")}
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+        slow = lib.saturated_batch(j, p, e)
+        assert np.array_equal(_bits(fast), _bits(slow))
+        for c in range(len(lib)):  # and each the one-controller call on its teams
+            sel = j == c
+            if sel.any():
+                assert np.array_equal(_bits(fast[sel]), _bits(lib.saturated(c, p[sel], e[sel])))
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    rule = lib._compiled_spec()[0]
+    assert sorted(rule.tolist()) == [-1, 0, 1, 2, 3]  # four formations compiled, cyclic pursuit not
+    d2 = (e ** 2).sum(-1)
+    assert (d2 <= r_r2).any() and ((d2 > r_r2) & (d2 <= r_R2)).any() and (d2 > r_R2).any()
+
+
+def test_a_library_without_builtin_formations_runs_numpy(cfg, monkeypatch):
+    """A library of cyclic pursuit alone has nothing to compile: saturated_batch is the
+    numpy call."""
+    from lfo.world.controllers.cyclic_pursuit import CyclicPursuit
+    lib = Library((CyclicPursuit(cfg),), cfg.controllers.si_speed_max)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    assert lib._compiled_spec() is None
+    p, e = _states(np.random.default_rng(12), 9)
+    assert np.array_equal(lib.saturated_batch(np.zeros(9, np.int64), p, e), lib.saturated(0, p, e))
+
+
+@pytest.mark.parametrize("value", ["numba", "numpy", ""])
+def test_the_kernel_switch_reads_the_environment(value, monkeypatch):
+    monkeypatch.setenv(kernels.KERNEL_ENV, value)
+    assert kernels.enabled() == (value != "numpy")
