@@ -66,6 +66,58 @@ def test_a_library_without_builtin_formations_runs_numpy(cfg, monkeypatch):
     assert np.array_equal(lib.saturated_batch(np.zeros(9, np.int64), p, e), lib.saturated(0, p, e))
 
 
+@numba.njit
+def _many_hypots(x, y, out):
+    for i in range(x.size):
+        out[i] = kernels.py_hypot(x[i], y[i])
+
+
+def test_py_hypot_is_pythons_hypot():
+    """py_hypot vs math.hypot over many magnitudes (and zeros, and equal arguments); numpy's
+    (the C library's) hypot differs on some of the same values, which is why it exists."""
+    rng = np.random.default_rng(13)
+    x = rng.standard_normal(200000) * 10.0 ** rng.uniform(-12, 12, 200000)
+    y = rng.standard_normal(200000) * 10.0 ** rng.uniform(-3, 3, 200000)
+    x[:3], y[:3] = (0.0, -0.0, 0.0), (0.0, 2.5, -3.0)
+    y[3:100] = x[3:100]
+    got = np.empty(len(x))
+    _many_hypots(x, y, got)
+    want = np.array(list(map(math.hypot, x.tolist(), y.tolist())))
+    assert np.array_equal(_bits(got), _bits(want))
+    assert (np.hypot(x, y) != want).any()
+
+
+def test_the_compiled_intruder_moves_equal_numpys(cfg, monkeypatch):
+    """step_intruders_batch with the kernel vs the numpy moves: every mode, arrivals,
+    captures and breaches, the waypoint draws from each mission's own stream."""
+    rng = np.random.default_rng(14)
+    outcomes, arrivals = set(), 0
+    for _ in range(150):
+        B = 7
+        st = intr.IntruderState(rng.uniform(-1.4, 1.4, (B, 3, 2)), rng.integers(0, 3, (B, 3)).astype(np.int8),
+                                rng.uniform(-1.4, 1.4, (B, 3, 2)))
+        st.pos[0, 0] = st.target[0, 0] + 0.001  # arrives
+        st.pos[1, 1], st.mode[1, 1] = (0.1, 0.05), intr.ATTACK  # breaches
+        st.pos[3, 2], st.mode[3, 2] = (0.001, -0.002), intr.ATTACK  # reaches c_B
+        centres = rng.uniform(-1, 1, (B, 5, 2))
+        centres[2, 0], st.mode[2, 0] = st.pos[2, 0] * 0.97, intr.ATTACK  # caught
+        seeds = rng.integers(1 << 30, size=B)
+        runs, calls = [], []
+        for kernel in ("numba", "numpy"):
+            monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
+            with monkeypatch.context() as m:
+                m.setattr(kernels, "intruder_moves", lambda *a, f=kernels.intruder_moves: calls.append(1) or f(*a))
+                runs.append(intr.step_intruders_batch(st, centres, cfg, [np.random.default_rng(s) for s in seeds]))
+        assert len(calls) == 1  # the kernel ran on the numba side only
+        (fast, ev_fast), (slow, ev_slow) = runs
+        assert np.array_equal(_bits(fast.pos), _bits(slow.pos)) and np.array_equal(fast.mode, slow.mode)
+        assert fast.mode.dtype == slow.mode.dtype and np.array_equal(_bits(fast.target), _bits(slow.target))
+        assert ev_fast == ev_slow
+        outcomes |= {o for _, _, o in ev_fast}
+        arrivals += int((fast.target != st.target).any(axis=-1).sum())
+    assert outcomes == {intr.THWARTED, intr.BREACHED} and arrivals > 150
+
+
 @pytest.mark.parametrize("value", ["numba", "numpy", ""])
 def test_the_kernel_switch_reads_the_environment(value, monkeypatch):
     monkeypatch.setenv(kernels.KERNEL_ENV, value)

@@ -23,6 +23,11 @@ import numpy as np
 from ..config import Config
 from ..errors import LfoError
 
+try:  # the engine's compiled kernels (numba); the Robotarium runtime carries no such module
+    from . import kernels as _kernels
+except ImportError:  # pragma: no cover - numba absent, or the exported runtime: numpy
+    _kernels = None
+
 LOITER, ATTACK, RETREAT = 0, 1, 2
 MODES = ("loiter", "attack", "retreat")
 THWARTED, BREACHED, CENSORED = 0, 1, 2
@@ -162,6 +167,14 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
         return IntruderState(*(a[None] for a in one)), [(0, m, outcome) for m, outcome in events]
     ic, dt = cfg.intruders, cfg.robot.dt
     pos, mode, target = state.pos, state.mode, state.target
+    if _kernels is not None and _kernels.enabled():  # the moves compiled, the same arithmetic
+        new_pos, new_mode = np.empty(pos.shape), np.empty(mode.shape, np.int8)
+        outcome, draw_near = np.empty(mode.shape, np.int8), np.empty(mode.shape, bool)
+        _kernels.intruder_moves(np.ascontiguousarray(pos, float), np.ascontiguousarray(mode),
+                                np.ascontiguousarray(target, float), np.ascontiguousarray(centres, float),
+                                ic.speed_loiter * dt, ic.speed_retreat * dt, ic.speed_attack * dt,
+                                ic.capture_radius ** 2, cfg.regions.r_B, new_pos, new_mode, outcome, draw_near)
+        return _waypoints(new_pos, new_mode, target.copy(), outcome, draw_near, cfg, rngs)
     attack = mode == ATTACK
     gx = np.where(attack, 0.0, target[..., 0])
     gy = np.where(attack, 0.0, target[..., 1])
@@ -188,6 +201,15 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
         outcome[caught] = THWARTED
         outcome[breach] = BREACHED
         new_mode[outcome >= 0] = RETREAT
+    return _waypoints(new_pos, new_mode, new_target, outcome, draw_near, cfg, rngs)
+
+
+def _waypoints(new_pos: np.ndarray, new_mode: np.ndarray, new_target: np.ndarray, outcome: np.ndarray,
+               draw_near: np.ndarray, cfg: Config, rngs: list[np.random.Generator]
+               ) -> tuple[IntruderState, list[tuple[int, int, int]]]:
+    """The rest of :func:`step_intruders_batch` after the moves: each attack outcome draws a
+    retreat point of S, each reached waypoint a new loiter one (per mission, in intruder
+    order, on its own stream), into ``new_target``; returns the state and the events."""
     events: list[tuple[int, int, int]] = []
     for b, m in zip(*np.nonzero(draw_near | (outcome >= 0))):  # mission-major, intruder order within
         b, m = int(b), int(m)

@@ -202,3 +202,95 @@ def formation_fields(p, e, j, rule, leader, A, D2, kf, kg, smax, r_r2, r_R2, r_b
         uy[l] += kg[c] * (gy - p[b, l, 1])
         for i in range(n):
             out[b, i, 0], out[b, i, 1] = _clip(ux[i], uy[i], smax)
+
+
+# ------------------------------------------------------------------------ the intruders
+@_jit
+def _split(x):
+    """Dekker's split of x into a high half of 26 bits and the rest (exact)."""
+    t = x * 134217729.0  # 2 ** 27 + 1
+    hi = t - (t - x)
+    return hi, x - hi
+
+
+@_jit
+def _exact_square(x):
+    """(hi, lo) with hi = fl(x * x) and hi + lo = x * x exactly (Dekker's product)."""
+    hi = x * x
+    xh, xl = _split(x)
+    return hi, ((xh * xh - hi) + 2.0 * xh * xl) + xl * xl
+
+
+@_jit
+def py_hypot(x, y):
+    """Python's ``math.hypot(x, y)`` for finite x, y, bit for bit (tested): CPython's
+    vector norm (lossless scaling by a power of two, exact squares, compensated sums and
+    one differential correction of the square root), not the C library's hypot that numpy
+    and numba call.  The intruders' distances are Python's (docs/architecture.md)."""
+    ax, ay = abs(x), abs(y)
+    big = ax if ax > ay else ay
+    if big == 0.0 or math.isinf(big):
+        return big
+    if math.isnan(x) or math.isnan(y):
+        return np.nan
+    mant, e = math.frexp(big)
+    if e < -1023:  # pragma: no cover - subnormal coordinates
+        return 2.2250738585072014e-308 * py_hypot(x / 2.2250738585072014e-308, y / 2.2250738585072014e-308)
+    scale = math.ldexp(1.0, -e)
+    csum, frac1, frac2 = 1.0, 0.0, 0.0
+    for v in (ax, ay):
+        hi, lo = _exact_square(v * scale)
+        s = csum + hi
+        frac2 += (csum - s) + hi
+        csum = s
+        frac1 += lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    hi, lo = _exact_square(h)
+    hi, lo = -hi, -lo
+    s = csum + hi
+    frac2 += (csum - s) + hi
+    csum = s
+    frac1 += lo
+    h += (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
+    return h / scale
+
+
+@_jit
+def intruder_moves(pos, mode, target, centres, d_loiter, d_retreat, d_attack, cap2, r_B, new_pos, new_mode,
+                   outcome, draw):
+    """The moves of :func:`lfo.world.intruders.step_intruders_batch` (its numpy arithmetic
+    element by element, Python's hypot): ``pos``, ``target`` [mission, intruder, 2], ``mode``
+    [mission, intruder], ``centres`` [mission, robot, 2] -> ``new_pos``, ``new_mode`` (without
+    the new waypoints), ``outcome`` (THWARTED 0, BREACHED 1, else -1) and ``draw`` (a
+    loiter or retreat waypoint reached: a new loiter waypoint is due)."""
+    B, M, n = pos.shape[0], pos.shape[1], centres.shape[1]
+    for b in range(B):
+        for q in range(M):
+            md = mode[b, q]
+            attack = md == 1
+            gx = 0.0 if attack else target[b, q, 0]
+            gy = 0.0 if attack else target[b, q, 1]
+            dist = d_loiter if md == 0 else (d_retreat if md == 2 else d_attack)
+            x, y = pos[b, q, 0], pos[b, q, 1]
+            dx, dy = gx - x, gy - y
+            h = py_hypot(dx, dy)
+            reached = h <= dist
+            if reached:
+                nx, ny = gx, gy
+            else:
+                f = dist / h
+                nx, ny = x + dx * f, y + dy * f
+            new_pos[b, q, 0], new_pos[b, q, 1] = nx, ny
+            new_mode[b, q] = 0 if (reached and md == 2) else md
+            draw[b, q] = reached and not attack
+            outcome[b, q] = -1
+            if attack:
+                for r in range(n):
+                    ex, ey = centres[b, r, 0] - nx, centres[b, r, 1] - ny
+                    if ex * ex + ey * ey < cap2:
+                        outcome[b, q] = 0
+                        break
+                if outcome[b, q] < 0 and py_hypot(nx, ny) <= r_B:
+                    outcome[b, q] = 1
+                if outcome[b, q] >= 0:
+                    new_mode[b, q] = 2
