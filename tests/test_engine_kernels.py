@@ -122,3 +122,76 @@ def test_the_compiled_intruder_moves_equal_numpys(cfg, monkeypatch):
 def test_the_kernel_switch_reads_the_environment(value, monkeypatch):
     monkeypatch.setenv(kernels.KERNEL_ENV, value)
     assert kernels.enabled() == (value != "numpy")
+
+
+def _poses(rng, B, spread):
+    return np.concatenate([rng.uniform(-1.6, 1.6, (B, 5, 1)) * spread, rng.uniform(-1.0, 1.0, (B, 5, 1)) * spread,
+                           rng.uniform(-np.pi, np.pi, (B, 5, 1))], -1)
+
+
+def test_the_compiled_barrier_rows_equal_numpys(cfg, monkeypatch):
+    """barrier_constraints over a batch with the kernel vs numpy's batched arithmetic vs each
+    team alone, every bit of A and b (signed zeros included)."""
+    from lfo.world.robot import barrier_constraints
+    rng = np.random.default_rng(15)
+    b, a, r = cfg.barrier, cfg.arena, cfg.robot
+    for spread in (1.0, 0.3, 1.1):  # apart, crowded, and centres past the walls' limits
+        pose = _poses(rng, 200, spread)
+        calls = []
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "barrier_rows", lambda *x, f=kernels.barrier_rows: calls.append(1) or f(*x))
+            fast = barrier_constraints(pose, b, a, r)
+        assert calls
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+        slow = barrier_constraints(pose, b, a, r)
+        assert np.array_equal(_bits(fast.A), _bits(slow.A)) and np.array_equal(_bits(fast.b), _bits(slow.b))
+        for t in range(0, len(pose), 7):
+            one = barrier_constraints(pose[t], b, a, r)
+            assert np.array_equal(_bits(fast.A[t]), _bits(one.A)) and np.array_equal(_bits(fast.b[t]), _bits(one.b))
+    assert (slow.b[:, 10:30] == 0).any() and (slow.b[:, :10] < 0).any()  # held walls, pairs inside R
+
+
+def test_the_compiled_qp_is_quadprogs_solve_qp(cfg):
+    """kernels.barrier_qps (quadprog's routine called from the kernel) vs quadprog.solve_qp
+    team by team: the same solutions bit for bit, the same infeasible teams."""
+    import quadprog
+
+    from lfo.world.robot import barrier_constraints, projected_nominal_batch
+    rng = np.random.default_rng(16)
+    solved = infeasible = 0
+    for spread in (1.0, 0.3, 0.2):
+        pose = _poses(rng, 400, spread)
+        u = rng.uniform(-0.3, 0.3, (400, 5, 2))
+        unsafe = np.flatnonzero(~projected_nominal_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)[1])
+        qp = barrier_constraints(pose[unsafe], cfg.barrier, cfg.arena, cfg.robot)
+        sol, status = np.empty((len(unsafe), 10)), np.empty(len(unsafe), np.int32)
+        kernels.barrier_qps(np.ascontiguousarray(u[unsafe]), qp.A, qp.b, sol, status)
+        for i, t in enumerate(unsafe.tolist()):
+            try:
+                want = quadprog.solve_qp(np.eye(10), u[t].reshape(-1), -qp.A[i].T, -qp.b[i], 0, True)[0]
+            except ValueError:
+                assert status[i] == 1
+                infeasible += 1
+                continue
+            assert status[i] == 0 and np.array_equal(_bits(sol[i]), _bits(want))
+            solved += 1
+    assert solved > 100 and infeasible > 100
+
+
+def test_the_compiled_barrier_filter_equals_numpys(cfg, monkeypatch):
+    """barrier_filter_batch with the kernels vs without: safe, solved and infeasible teams."""
+    from lfo.world.robot import barrier_filter_batch
+    rng = np.random.default_rng(17)
+    seen = np.zeros(3, int)  # safe, solved, infeasible teams
+    for spread in (1.0, 0.3, 0.2):
+        pose = _poses(rng, 300, spread)
+        u = rng.uniform(-0.3, 0.3, (300, 5, 2)) * rng.uniform(0.0, 1.0, (300, 1, 1))
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+        fast = barrier_filter_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+        slow = barrier_filter_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)
+        assert np.array_equal(_bits(fast.u), _bits(slow.u))
+        assert np.array_equal(fast.intervened, slow.intervened) and np.array_equal(fast.infeasible, slow.infeasible)
+        seen += [(~fast.intervened).sum(), (fast.intervened & ~fast.infeasible).sum(), fast.infeasible.sum()]
+    assert (seen > 20).all()

@@ -15,11 +15,17 @@ read-only install compiles in memory): machine code only, never results.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 
+import llvmlite.binding
 import numba
 import numpy as np
+import quadprog
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 #: environment variable: "numpy" runs the engine without these kernels
 KERNEL_ENV = "LFO_ENGINE_KERNEL"
@@ -294,3 +300,92 @@ def intruder_moves(pos, mode, target, centres, d_loiter, d_retreat, d_attack, ca
                     outcome[b, q] = 1
                 if outcome[b, q] >= 0:
                     new_mode[b, q] = 2
+
+
+# ------------------------------------------------------------------------ the barrier's rows
+@_jit
+def barrier_rows(pose, c, s, d, k, ii, jj, limits, A, h, gaps):
+    """The arithmetic of :func:`lfo.world.robot.barrier_constraints` for a batch of teams
+    but its class-K functions (numpy's ``h ** 3`` is kept, docs/architecture.md): ``pose``
+    [team, robot, 3] and its headings' ``c``, ``s`` (numpy's cos and sin) -> ``A`` [team,
+    row, 2N] (pairs, walls wall-major, wheels robot-major), each pair's ``h`` [team, pair]
+    (||p_i - p_j||^2, less R^2 by the caller) and each wall's signed gap [team, 4N]
+    (wall-major: +x, -x, +y, -y), each entry the numpy path's operations in order."""
+    B, n = pose.shape[0], pose.shape[1]
+    n_pair = ii.shape[0]
+    px, py = np.empty(n), np.empty(n)
+    for b in range(B):
+        A[b] = 0.0
+        for i in range(n):
+            px[i], py[i] = pose[b, i, 0] + d * c[b, i], pose[b, i, 1] + d * s[b, i]
+        for r in range(n_pair):
+            i, j = ii[r], jj[r]
+            dx, dy = px[i] - px[j], py[i] - py[j]
+            A[b, r, 2 * i], A[b, r, 2 * i + 1] = -2.0 * dx, -2.0 * dy
+            A[b, r, 2 * j], A[b, r, 2 * j + 1] = 2.0 * dx, 2.0 * dy
+            h[b, r] = dx * dx + dy * dy
+        for w in range(4):  # walls: sign * h_axis * heading on the centre; gap = sign * (limit - centre)
+            sign = 1.0 if w % 2 == 0 else -1.0
+            for i in range(n):
+                ha = sign * (c[b, i] if w < 2 else s[b, i])
+                r = n_pair + w * n + i
+                A[b, r, 2 * i], A[b, r, 2 * i + 1] = ha * c[b, i], ha * s[b, i]
+                gaps[b, w * n + i] = sign * (limits[w] - pose[b, i, w // 2])
+        for i in range(n):  # wheels: +-right, +-left; right = h + k h_perp, left = h - k h_perp
+            for q in range(4):
+                wh = 1.0 if q % 2 == 0 else -1.0
+                wp = k * (1.0 if q == 0 or q == 3 else -1.0)
+                r = n_pair + 4 * n + 4 * i + q
+                A[b, r, 2 * i] = wh * c[b, i] + wp * -s[b, i]
+                A[b, r, 2 * i + 1] = wh * s[b, i] + wp * c[b, i]
+
+
+# ------------------------------------------------------------------------ the barrier's QP
+#: quadprog's solver routine, the one its ``solve_qp`` calls, by the address of its exported
+#: symbol (registered under this name for the compiled code, so the cached kernel finds it)
+_QPGEN2 = "lfo_quadprog_qpgen2"
+llvmlite.binding.add_symbol(_QPGEN2, ctypes.cast(ctypes.CDLL(quadprog.__file__).qpgen2_, ctypes.c_void_p).value)
+# int qpgen2_(G, av, n, xv, lagr, obj, C, bv, q, meq, iact, nact, iter, work, factorized)
+_qpgen2 = types.ExternalFunction(_QPGEN2, types.int32(
+    types.voidptr, types.voidptr, types.int32, types.voidptr, types.voidptr, types.voidptr, types.voidptr,
+    types.voidptr, types.int32, types.int32, types.voidptr, types.voidptr, types.voidptr, types.voidptr,
+    types.int32))
+
+
+@intrinsic
+def _data(typingctx, arr):
+    """The address of a contiguous array's first element, as a C pointer."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(context.make_array(arr)(context, builder, args[0]).data, cgutils.voidptr_t)
+    return types.voidptr(arr), codegen
+
+
+@_jit
+def barrier_qps(u_nom, A, b, sol, status):
+    """quadprog's exact barrier QP (docs/design.md section 2) for a batch of teams: per team t,
+    min ||u - u_nom[t]||^2 s.t. A[t] u <= b[t] (u flattened robot-major) into ``sol`` [team,
+    2N], quadprog's return code into ``status`` [team] (0: solved, 1: infeasible).
+
+    What ``quadprog.solve_qp(I, u_nom, -A.T, -b, 0, True)`` does, without its Python wrapper:
+    the same routine of the same library on the same inputs (G = I passed as its own inverse
+    Cholesky factor, its copies of a and of the constraints negated, zeroed outputs and work
+    space), so the same bits (tested against ``solve_qp``)."""
+    T, m, n = A.shape[0], A.shape[1], A.shape[2]
+    r = min(n, m)
+    G, av, xv, C, bv = np.empty((n, n)), np.empty(n), np.empty(n), np.empty((m, n)), np.empty(m)
+    lagr, obj, work = np.empty(m), np.empty(1), np.empty(2 * n + 2 * m + r * (r + 5) // 2)
+    iact, nact, iters = np.empty(m, np.int32), np.empty(1, np.int32), np.empty(2, np.int32)
+    for t in range(T):
+        G[:] = 0.0
+        for i in range(n):
+            G[i, i] = 1.0
+            av[i] = u_nom[t, i // 2, i % 2]
+        for q in range(m):
+            bv[q] = -b[t, q]
+            for i in range(n):
+                C[q, i] = -A[t, q, i]  # column q of the (n, m) Fortran-order constraint matrix
+        xv[:], lagr[:], obj[0], work[:] = 0.0, 0.0, 0.0, 0.0
+        iact[:], nact[0], iters[:] = 0, 0, 0
+        status[t] = _qpgen2(_data(G), _data(av), n, _data(xv), _data(lagr), _data(obj), _data(C), _data(bv), m, 0,
+                            _data(iact), _data(nact), _data(iters), _data(work), 1)
+        sol[t] = xv

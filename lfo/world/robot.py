@@ -233,6 +233,16 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
     lay = _layout(n)
     d = robot.projection_distance
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    if pose.ndim == 3 and _compiled():  # a batch of teams: A, h and the gaps by one kernel
+        n_pair = len(lay.ii)
+        A, h, gaps = np.empty((len(pose), n_pair + 8 * n, 2 * n)), np.empty((len(pose), n_pair)), np.empty((len(pose), 4 * n))
+        _kernels.barrier_rows(np.ascontiguousarray(pose, float), c, s, d, robot.base_length / (2.0 * d), lay.ii, lay.jj,
+                              _wall_limits(barrier, arena), A, h, gaps)
+        b = np.empty((len(pose), n_pair + 8 * n))
+        b[:, :n_pair] = pair_alpha(h - barrier.safety_radius ** 2, barrier)
+        b[:, n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps, 0.0) ** 3
+        b[:, n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
+        return BarrierQP(A, b)
     heading, perp = np.empty(lead + (n, 2)), np.empty(lead + (n, 2))
     heading[..., 0], heading[..., 1], perp[..., 0], perp[..., 1] = c, s, -s, c
     centre = pose[..., :2]
@@ -353,10 +363,16 @@ def _solve_barrier_qp(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, are
         sol = quadprog.solve_qp(G, a, -qp.A.T, -qp.b, 0, True)[0]
     except ValueError:  # quadprog: "constraints are inconsistent, no solution"
         return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
-    scale = 1.0 + np.abs(qp.b)
-    if not np.all(qp.A @ sol - qp.b <= tol * scale):
+    if not _certified(qp.A, qp.b, sol, tol):
         return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
     return BarrierResult(sol.reshape(n, 2), QP_OK, True)
+
+
+def _certified(A: np.ndarray, b: np.ndarray, sol: np.ndarray, tol: float) -> np.ndarray:
+    """Whether the QP's solution ``sol`` [..., 2N] satisfies every row ``A sol <= b`` [...,
+    row] to within ``tol`` (1 + |b|), over any leading team axes (one matrix-vector product
+    per team, as for one team alone: tested)."""
+    return np.all(np.matmul(A, sol[..., None])[..., 0] - b <= tol * (1.0 + np.abs(b)), axis=-1)
 
 
 def projected_nominal_batch(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
@@ -401,6 +417,14 @@ def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, 
     if not len(unsafe):
         return BatchBarrier(u, intervened, infeasible)
     rows = barrier_constraints(pose[unsafe], barrier, arena, robot)  # every unsafe team's rows at once
+    if _compiled():  # the QP solver's routine called by one kernel for all of them, then the same check
+        n = pose.shape[1]
+        sol, status = np.empty((len(unsafe), 2 * n)), np.empty(len(unsafe), np.int32)
+        _kernels.barrier_qps(np.ascontiguousarray(u_nom[unsafe], float), rows.A, rows.b, sol, status)
+        ok = (status == 0) & _certified(rows.A, rows.b, sol, tol)
+        u[unsafe] = np.where(ok[:, None, None], sol.reshape(-1, n, 2), 0.0)
+        infeasible[unsafe] = ~ok
+        return BatchBarrier(u, intervened, infeasible)
     for i, t in enumerate(unsafe.tolist()):
         res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(rows.A[i], rows.b[i]))
         u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
