@@ -195,3 +195,20 @@ def test_the_compiled_barrier_filter_equals_numpys(cfg, monkeypatch):
         assert np.array_equal(fast.intervened, slow.intervened) and np.array_equal(fast.infeasible, slow.infeasible)
         seen += [(~fast.intervened).sum(), (fast.intervened & ~fast.infeasible).sum(), fast.infeasible.sum()]
     assert (seen > 20).all()
+
+
+def test_the_compiled_expert_equals_numpys(cfg, monkeypatch):
+    """F over a batch with the kernel vs numpy's counts and table: every rule row reached."""
+    from lfo.world.expert import expert_policy
+    rng = np.random.default_rng(18)
+    p, e = _states(rng, 3000)
+    p[::3] *= 0.3  # gathered teams
+    calls = []
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "expert_codes", lambda *x, f=kernels.expert_codes: calls.append(1) or f(*x))
+        fast = expert_policy(p, e, cfg)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    slow = expert_policy(p, e, cfg)
+    assert calls and fast.dtype == slow.dtype and np.array_equal(fast, slow)
+    assert len(set(slow.tolist())) == 5  # all five controllers chosen

@@ -27,6 +27,11 @@ import numpy as np
 from ..config import Config
 from .controllers import LibraryError, names
 
+try:  # the engine's compiled kernels (numba); the Robotarium runtime carries no such module
+    from . import kernels as _kernels
+except ImportError:  # pragma: no cover - numba absent, or the exported runtime: numpy
+    _kernels = None
+
 #: (intruders within r_r, intruders in (r_r, r_R], team gathered) -> controller: the first
 #: matching row wins; None matches anything
 RULES = (
@@ -77,6 +82,11 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
     if p.ndim == 2 or (p.ndim == 3 and len(p) == 1):  # one state: plain floats
         one = _one_state(p.reshape(-1, 2), e_hat.reshape(-1, 2), cfg, index)
         return np.int64(one) if p.ndim == 2 else np.array([one], np.int64)
+    if p.ndim == 3 and _kernels is not None and _kernels.enabled():  # a batch: the same counts, compiled
+        out = np.empty(len(p), np.int64)
+        _kernels.expert_codes(np.ascontiguousarray(p, float), np.ascontiguousarray(e_hat, float), r.r_r ** 2,
+                              r.r_R ** 2, cfg.expert.r_gather ** 2, _table(tuple(index.items())), out)
+        return out
     d2 = e_hat[..., 0] ** 2 + e_hat[..., 1] ** 2  # squared distances against squared radii
     n_in_r = (d2 <= r.r_r ** 2).sum(axis=-1)
     n_band = ((d2 > r.r_r ** 2) & (d2 <= r.r_R ** 2)).sum(axis=-1)

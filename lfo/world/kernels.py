@@ -389,3 +389,26 @@ def barrier_qps(u_nom, A, b, sol, status):
         status[t] = _qpgen2(_data(G), _data(av), n, _data(xv), _data(lagr), _data(obj), _data(C), _data(bv), m, 0,
                             _data(iact), _data(nact), _data(iters), _data(work), 1)
         sol[t] = xv
+
+
+# ------------------------------------------------------------------------------ the expert
+@_jit
+def expert_codes(p, e, r_r2, r_R2, r_gather2, table, out):
+    """F's choice (:func:`lfo.world.expert.expert_policy`, docs/design.md section 4) for a
+    batch of states ``p`` [state, robot, 2], ``e`` [state, intruder, 2] into ``out`` [state]:
+    its counts of the intruders within r_r and in (r_r, r_R], its gathered test (every
+    squared norm x*x + y*y, as numpy's ``(p ** 2).sum(-1)``) and its lookup ``table``."""
+    for b in range(p.shape[0]):
+        inner = band = 0
+        for q in range(e.shape[1]):
+            d2 = e[b, q, 0] * e[b, q, 0] + e[b, q, 1] * e[b, q, 1]
+            if d2 <= r_r2:
+                inner += 1
+            elif d2 <= r_R2:
+                band += 1
+        together = 1
+        for i in range(p.shape[1]):
+            if not p[b, i, 0] * p[b, i, 0] + p[b, i, 1] * p[b, i, 1] <= r_gather2:
+                together = 0
+                break
+        out[b] = table[6 * min(inner, 2) + 2 * min(band, 2) + together]
