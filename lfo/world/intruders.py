@@ -170,10 +170,12 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
     if _kernels is not None and _kernels.enabled():  # the moves compiled, the same arithmetic
         new_pos, new_mode = np.empty(pos.shape), np.empty(mode.shape, np.int8)
         outcome, draw_near = np.empty(mode.shape, np.int8), np.empty(mode.shape, bool)
-        _kernels.intruder_moves(np.ascontiguousarray(pos, float), np.ascontiguousarray(mode),
-                                np.ascontiguousarray(target, float), np.ascontiguousarray(centres, float),
-                                ic.speed_loiter * dt, ic.speed_retreat * dt, ic.speed_attack * dt,
-                                ic.capture_radius ** 2, cfg.regions.r_B, new_pos, new_mode, outcome, draw_near)
+        due = _kernels.intruder_moves(np.ascontiguousarray(pos, float), np.ascontiguousarray(mode),
+                                      np.ascontiguousarray(target, float), np.ascontiguousarray(centres, float),
+                                      ic.speed_loiter * dt, ic.speed_retreat * dt, ic.speed_attack * dt,
+                                      ic.capture_radius ** 2, cfg.regions.r_B, new_pos, new_mode, outcome, draw_near)
+        if not due:  # no outcome and no waypoint reached: the targets stand
+            return IntruderState(new_pos, new_mode, target), []
         return _waypoints(new_pos, new_mode, target.copy(), outcome, draw_near, cfg, rngs)
     attack = mode == ATTACK
     gx = np.where(attack, 0.0, target[..., 0])

@@ -268,8 +268,10 @@ def intruder_moves(pos, mode, target, centres, d_loiter, d_retreat, d_attack, ca
     element by element, Python's hypot): ``pos``, ``target`` [mission, intruder, 2], ``mode``
     [mission, intruder], ``centres`` [mission, robot, 2] -> ``new_pos``, ``new_mode`` (without
     the new waypoints), ``outcome`` (THWARTED 0, BREACHED 1, else -1) and ``draw`` (a
-    loiter or retreat waypoint reached: a new loiter waypoint is due)."""
+    loiter or retreat waypoint reached: a new loiter waypoint is due); returns how many
+    intruders need a new waypoint (an outcome or a draw)."""
     B, M, n = pos.shape[0], pos.shape[1], centres.shape[1]
+    due = 0
     for b in range(B):
         for q in range(M):
             md = mode[b, q]
@@ -300,6 +302,8 @@ def intruder_moves(pos, mode, target, centres, d_loiter, d_retreat, d_attack, ca
                     outcome[b, q] = 1
                 if outcome[b, q] >= 0:
                     new_mode[b, q] = 2
+            due += 1 if (draw[b, q] or outcome[b, q] >= 0) else 0
+    return due
 
 
 # ------------------------------------------------------------------------ the barrier's rows
