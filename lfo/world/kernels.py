@@ -416,3 +416,48 @@ def expert_codes(p, e, r_r2, r_R2, r_gather2, table, out):
                 together = 0
                 break
         out[b] = table[6 * min(inner, 2) + 2 * min(band, 2) + together]
+
+
+@_jit
+def barrier_check(u, pose, k, cap, kk, wg, x1, x0, y1, y0, d, r2, g, kr, ii, jj, limits, U, safe, unsafe, A, h, gaps):
+    """:func:`projected_nominal` (the wheel projection into ``U``, the row check into ``safe``),
+    then :func:`barrier_rows` of the teams that fail it, compacted: their indices into
+    ``unsafe``, their rows into ``A``, ``h``, ``gaps`` [0:count] (the headings' cosines and
+    sines by ``math.cos``/``math.sin``, the C library's, as numpy's are: tested).  Returns
+    count.  One call where :func:`lfo.world.robot.barrier_filter_batch` made two."""
+    projected_nominal(u, pose, k, cap, kk, wg, x1, x0, y1, y0, d, r2, g, kr, U, safe)
+    count = 0
+    for b in range(pose.shape[0]):
+        if not safe[b]:
+            unsafe[count] = b
+            count += 1
+    if count:
+        n = pose.shape[1]
+        sub, c, s = np.empty((count, n, 3)), np.empty((count, n)), np.empty((count, n))
+        for t in range(count):
+            for i in range(n):
+                sub[t, i, 0], sub[t, i, 1], sub[t, i, 2] = pose[unsafe[t], i, 0], pose[unsafe[t], i, 1], pose[unsafe[t], i, 2]
+                c[t, i], s[t, i] = math.cos(sub[t, i, 2]), math.sin(sub[t, i, 2])
+        barrier_rows(sub, c, s, d, k, ii, jj, limits, A[:count], h[:count], gaps[:count])
+    return count
+
+
+# ---------------------------------------------------------------------------- the observation
+@_jit
+def observe(pose, pos, noise_e, noise_imitator, noise_z, rows, d, own_view, p, e_act, e_hat, z):
+    """One step's views for a batch (docs/design.md section 5): the SI points ``p`` of
+    ``pose`` [row, robot, 3] (:func:`lfo.world.robot.projected_points`: centre + d (cos, sin)),
+    ``e_act`` = the intruders ``pos`` + their noise, ``e_hat`` the same with the imitator's
+    own draw (when ``own_view``), ``z`` = p + its noise; the noise blocks hold every mission
+    of the batch, ``rows`` the slots of these."""
+    for b in range(pose.shape[0]):
+        r = rows[b]
+        for i in range(pose.shape[1]):
+            px, py = pose[b, i, 0] + d * math.cos(pose[b, i, 2]), pose[b, i, 1] + d * math.sin(pose[b, i, 2])
+            p[b, i, 0], p[b, i, 1] = px, py
+            z[b, i, 0], z[b, i, 1] = px + noise_z[r, i, 0], py + noise_z[r, i, 1]
+        for q in range(pos.shape[1]):
+            for a in range(2):
+                e_act[b, q, a] = pos[b, q, a] + noise_e[r, q, a]
+                if own_view:
+                    e_hat[b, q, a] = pos[b, q, a] + noise_imitator[r, q, a]

@@ -238,11 +238,7 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
         A, h, gaps = np.empty((len(pose), n_pair + 8 * n, 2 * n)), np.empty((len(pose), n_pair)), np.empty((len(pose), 4 * n))
         _kernels.barrier_rows(np.ascontiguousarray(pose, float), c, s, d, robot.base_length / (2.0 * d), lay.ii, lay.jj,
                               _wall_limits(barrier, arena), A, h, gaps)
-        b = np.empty((len(pose), n_pair + 8 * n))
-        b[:, :n_pair] = pair_alpha(h - barrier.safety_radius ** 2, barrier)
-        b[:, n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps, 0.0) ** 3
-        b[:, n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
-        return BarrierQP(A, b)
+        return BarrierQP(A, _row_bounds(h, gaps, barrier, robot))
     heading, perp = np.empty(lead + (n, 2)), np.empty(lead + (n, 2))
     heading[..., 0], heading[..., 1], perp[..., 0], perp[..., 1] = c, s, -s, c
     centre = pose[..., :2]
@@ -268,6 +264,18 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
     b[..., n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(lead + (-1,)), 0.0) ** 3
     b[..., n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
     return BarrierQP(A.reshape(lead + (n_pair + 8 * n, 2 * n)), b)
+
+
+def _row_bounds(h: np.ndarray, gaps: np.ndarray, barrier: Barrier, robot: Robot) -> np.ndarray:
+    """b [team, row] of :func:`barrier_constraints` from the kernels' squared pair distances
+    ``h`` [team, pair] and signed wall gaps [team, 4N]: numpy's class-K functions (its
+    ``h ** 3``), the wheel rows' bound."""
+    n_pair, n4 = h.shape[-1], gaps.shape[-1]
+    b = np.empty((len(h), n_pair + 2 * n4))
+    b[:, :n_pair] = pair_alpha(h - barrier.safety_radius ** 2, barrier)
+    b[:, n_pair:n_pair + n4] = barrier.wall_gamma * np.maximum(gaps, 0.0) ** 3
+    b[:, n_pair + n4:] = robot.wheel_radius * robot.wheel_speed_max
+    return b
 
 
 class BarrierResult(NamedTuple):
@@ -410,6 +418,8 @@ def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, 
     if len(pose) == 1:  # one team: plain floats (numpy's per-call cost dominates at this size)
         res = barrier_filter(u_nom[0], pose[0], barrier, arena, robot, tol)
         return BatchBarrier(res.u[None], np.array([res.intervened]), np.array([res.status == QP_INFEASIBLE]))
+    if _compiled():
+        return _barrier_filter_compiled(u_nom, pose, barrier, arena, robot, tol)
     u, safe = projected_nominal_batch(u_nom, pose, barrier, arena, robot)
     intervened = ~safe
     infeasible = np.zeros(len(u), bool)
@@ -417,15 +427,37 @@ def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, 
     if not len(unsafe):
         return BatchBarrier(u, intervened, infeasible)
     rows = barrier_constraints(pose[unsafe], barrier, arena, robot)  # every unsafe team's rows at once
-    if _compiled():  # the QP solver's routine called by one kernel for all of them, then the same check
-        n = pose.shape[1]
-        sol, status = np.empty((len(unsafe), 2 * n)), np.empty(len(unsafe), np.int32)
-        _kernels.barrier_qps(np.ascontiguousarray(u_nom[unsafe], float), rows.A, rows.b, sol, status)
-        ok = (status == 0) & _certified(rows.A, rows.b, sol, tol)
-        u[unsafe] = np.where(ok[:, None, None], sol.reshape(-1, n, 2), 0.0)
-        infeasible[unsafe] = ~ok
-        return BatchBarrier(u, intervened, infeasible)
     for i, t in enumerate(unsafe.tolist()):
         res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(rows.A[i], rows.b[i]))
         u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
     return BatchBarrier(u, intervened, infeasible)
+
+
+def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot,
+                             tol: float) -> BatchBarrier:
+    """:func:`barrier_filter_batch` by the engine's kernels: the wheel projection, the row
+    check and the rows of the teams that fail it in one call (:func:`lfo.world.kernels.barrier_check`),
+    their bounds by numpy (:func:`_row_bounds`), their QPs by the QP solver's own routine in one call
+    (:func:`lfo.world.kernels.barrier_qps`), then the check of :func:`_solve_barrier_qp`.  The
+    same bits as the team-by-team path (tested)."""
+    B, n = pose.shape[0], pose.shape[1]
+    lay, d = _layout(n), robot.projection_distance
+    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+    limits = _wall_limits(barrier, arena)
+    x1, x0, y1, y0 = limits.tolist()
+    u, safe, unsafe = np.empty(u_nom.shape), np.empty(B, bool), np.empty(B, np.int64)
+    A, h, gaps = np.empty((B, len(lay.ii) + 8 * n, 2 * n)), np.empty((B, len(lay.ii))), np.empty((B, 4 * n))
+    u_nom = np.ascontiguousarray(u_nom, float)
+    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), k, cap, 1.0 + k * k, barrier.wall_gamma,
+                                   x1, x0, y1, y0, d, barrier.safety_radius ** 2, barrier.gamma, barrier.recovery_rate,
+                                   lay.ii, lay.jj, limits, u, safe, unsafe, A, h, gaps)
+    infeasible = np.zeros(B, bool)
+    if count:
+        idx, A = unsafe[:count], A[:count]
+        b = _row_bounds(h[:count], gaps[:count], barrier, robot)
+        sol, status = np.empty((count, 2 * n)), np.empty(count, np.int32)
+        _kernels.barrier_qps(u_nom[idx], A, b, sol, status)
+        ok = (status == 0) & _certified(A, b, sol, tol)
+        u[idx] = np.where(ok[:, None, None], sol.reshape(-1, n, 2), 0.0)
+        infeasible[idx] = ~ok
+    return BatchBarrier(u, ~safe, infeasible)
