@@ -212,3 +212,32 @@ def test_the_compiled_expert_equals_numpys(cfg, monkeypatch):
     slow = expert_policy(p, e, cfg)
     assert calls and fast.dtype == slow.dtype and np.array_equal(fast, slow)
     assert len(set(slow.tolist())) == 5  # all five controllers chosen
+
+
+@pytest.mark.parametrize("purpose,dropout", [(0, 0.0), (1, 0.0), (0, 0.2)])
+def test_whole_missions_are_the_same_with_and_without_the_kernels(cfg, monkeypatch, purpose, dropout):
+    """run_missions under F with every kernel vs LFO_ENGINE_KERNEL=numpy: the imitator's own
+    view (demonstrations) or the acting team's (evaluation), dropped frames; every field of
+    every record, bit for bit."""
+    from lfo import config
+    from lfo.world.expert import Expert
+    from lfo.world.mission import run_missions
+    c = config.replace(cfg, **{"mission.episodes_per_mission": 1, "mission.max_steps": 1500,
+                               "noise.dropout_rate": dropout})
+    calls = []
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "observe", lambda *x, f=kernels.observe: calls.append(1) or f(*x))
+        fast = run_missions(c, [0, 1, 2], Expert(c), purpose)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    slow = run_missions(c, [0, 1, 2], Expert(c), purpose)
+    assert len(calls) > 100
+    for a, b in zip(fast, slow):
+        for field in a._fields:
+            x, y = np.asarray(getattr(a, field)), np.asarray(getattr(b, field))
+            assert x.dtype == y.dtype and x.shape == y.shape, field
+            if x.dtype.kind == "f":
+                assert np.array_equal(x.view(np.int64), y.view(np.int64)), field
+            else:
+                assert np.array_equal(x, y), field
+    assert any(r.barrier_intervened.any() for r in fast) and len(set(np.concatenate([r.controller for r in fast]))) >= 3

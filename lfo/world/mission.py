@@ -38,9 +38,14 @@ from . import intruders as intr
 from ..config import Config
 from .controllers import Library, names
 from ..errors import LfoError
-from .expert import expert_indices, expert_policy
+from .expert import Expert, expert_indices, expert_policy
 from .policies import Policy, PolicyInput
 from .robot import QP_INFEASIBLE, barrier_filter, barrier_filter_batch, drive, projected_points
+
+try:  # the engine's compiled kernels (numba); the Robotarium runtime carries no such module
+    from . import kernels as _kernels
+except ImportError:  # pragma: no cover - numba absent, or the exported runtime: numpy
+    _kernels = None
 
 #: spawn_key purposes: demonstration data, closed-loop evaluation, IMM validation.
 DEMONSTRATION, EVALUATION, IMM_VALIDATION = 0, 1, 2
@@ -207,10 +212,14 @@ class _Draws:
         """Step k's draw of stream ``name`` for the missions ``rows``.  Steps come in
         order; a block is refilled for every mission, running or not (a finished
         mission's stream feeds nothing more)."""
+        block = self.step(name, k)
+        return block if all_rows else block[rows]
+
+    def step(self, name: str, k: int) -> np.ndarray:
+        """Step k's draw of stream ``name`` for every mission [mission, ...] (steps in order)."""
         if k - self.start >= self.BLOCK:
             self._fill(k)
-        block = self.blocks[name][k - self.start]
-        return block if all_rows else block[rows]
+        return self.blocks[name][k - self.start]
 
 
 class ModelBackend:
@@ -351,6 +360,7 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
     n, m_int = cfg.team.n_robots, cfg.intruders.n_intruders
     dt, d, T = cfg.robot.dt, cfg.robot.projection_distance, max_steps
     expert_index = expert_indices(cfg)
+    policy_is_f = type(policy) is Expert and (policy.cfg is cfg or policy.cfg == cfg)
     nz = cfg.noise
 
     starts = [(initial_poses(rs["init"], cfg), intr.init_intruders(rs["init"], cfg)) for rs in streams]
@@ -418,15 +428,26 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
                     break
         everyone = len(rows) == B
         pose = backend.team_pose(rows)
-        p = projected_points(pose, d)
-        e_act = state.pos + draws.at("e", k, rows, everyone)
-        e_hat = state.pos + draws.at("e_imitator", k, rows, everyone) if own_view else e_act
-        z = p + draws.at("z", k, rows, everyone)
+        if len(rows) > 1 and _kernels is not None and _kernels.enabled():  # the same sums, one kernel
+            p, z, e_act = np.empty((len(rows), n, 2)), np.empty((len(rows), n, 2)), np.empty(state.pos.shape)
+            e_hat = np.empty(state.pos.shape) if own_view else e_act
+            noise_e = draws.step("e", k)
+            _kernels.observe(np.ascontiguousarray(pose, float), state.pos, noise_e,
+                             draws.step("e_imitator", k) if own_view else noise_e, draws.step("z", k), rows, d,
+                             own_view, p, e_act, e_hat, z)
+        else:
+            p = projected_points(pose, d)
+            e_act = state.pos + draws.at("e", k, rows, everyone)
+            e_hat = state.pos + draws.at("e_imitator", k, rows, everyone) if own_view else e_act
+            z = p + draws.at("z", k, rows, everyone)
         if nz.dropout_rate > 0:
             z[draws.at("dropout", k, rows, everyone) < nz.dropout_rate] = np.nan
         choice = expert_policy(p, e_act, cfg, expert_index)
-        j = np.asarray(policy(PolicyInput(k, p, e_act, previous[rows], rows),
-                              [policy_rngs[b] for b in rows.tolist()] if not everyone else policy_rngs))
+        if policy_is_f:  # the policy is F on the acting team's view: its choice is F's
+            j = choice
+        else:
+            j = np.asarray(policy(PolicyInput(k, p, e_act, previous[rows], rows),
+                                  [policy_rngs[b] for b in rows.tolist()] if not everyone else policy_rngs))
         if j.shape != rows.shape or not ((j >= 0) & (j < len(library))).all():
             raise ValueError(f"policy {policy.name!r} returned controllers {j!r} at step {k} for "
                              f"{len(rows)} missions (the library has {len(library)})")
