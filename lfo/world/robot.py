@@ -441,16 +441,12 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
     (:func:`lfo.world.kernels.barrier_qps`), then the check of :func:`_solve_barrier_qp`.  The
     same bits as the team-by-team path (tested)."""
     B, n = pose.shape[0], pose.shape[1]
-    lay, d = _layout(n), robot.projection_distance
-    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
-    limits = _wall_limits(barrier, arena)
-    x1, x0, y1, y0 = limits.tolist()
+    lay = _layout(n)
     u, safe, unsafe = np.empty(u_nom.shape), np.empty(B, bool), np.empty(B, np.int64)
     A, h, gaps = np.empty((B, len(lay.ii) + 8 * n, 2 * n)), np.empty((B, len(lay.ii))), np.empty((B, 4 * n))
     u_nom = np.ascontiguousarray(u_nom, float)
-    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), k, cap, 1.0 + k * k, barrier.wall_gamma,
-                                   x1, x0, y1, y0, d, barrier.safety_radius ** 2, barrier.gamma, barrier.recovery_rate,
-                                   lay.ii, lay.jj, limits, u, safe, unsafe, A, h, gaps)
+    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), *_check_constants(barrier, arena, robot),
+                                   lay.ii, lay.jj, _wall_limits(barrier, arena), u, safe, unsafe, A, h, gaps)
     infeasible = np.zeros(B, bool)
     if count:
         idx, A = unsafe[:count], A[:count]
@@ -461,3 +457,15 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
         u[idx] = np.where(ok[:, None, None], sol.reshape(-1, n, 2), 0.0)
         infeasible[idx] = ~ok
     return BatchBarrier(u, ~safe, infeasible)
+
+
+@functools.lru_cache(maxsize=16)
+def _check_constants(barrier: Barrier, arena: Arena, robot: Robot) -> tuple:
+    """The scalars :func:`lfo.world.kernels.barrier_check` reads, in its order (those of
+    :func:`projected_nominal_batch`): k, cap, 1 + k^2, wall_gamma, the wall limits, d, R^2,
+    gamma, recovery_rate."""
+    d = robot.projection_distance
+    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+    x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
+    return (k, cap, 1.0 + k * k, barrier.wall_gamma, x1, x0, y1, y0, d, barrier.safety_radius ** 2, barrier.gamma,
+            barrier.recovery_rate)
