@@ -379,20 +379,22 @@ def barrier_qps(u_nom, A, b, sol, status):
     G, av, xv, C, bv = np.empty((n, n)), np.empty(n), np.empty(n), np.empty((m, n)), np.empty(m)
     lagr, obj, work = np.empty(m), np.empty(1), np.empty(2 * n + 2 * m + r * (r + 5) // 2)
     iact, nact, iters = np.empty(m, np.int32), np.empty(1, np.int32), np.empty(2, np.int32)
-    for t in range(T):
-        G[:] = 0.0
+    for t in range(T):  # plain loops (array-slice assignments compile several times slower)
         for i in range(n):
-            G[i, i] = 1.0
-            av[i] = u_nom[t, i // 2, i % 2]
+            for q in range(n):
+                G[i, q] = 1.0 if i == q else 0.0
+            av[i], xv[i] = u_nom[t, i // 2, i % 2], 0.0
         for q in range(m):
-            bv[q] = -b[t, q]
+            bv[q], lagr[q], iact[q] = -b[t, q], 0.0, 0
             for i in range(n):
                 C[q, i] = -A[t, q, i]  # column q of the (n, m) Fortran-order constraint matrix
-        xv[:], lagr[:], obj[0], work[:] = 0.0, 0.0, 0.0, 0.0
-        iact[:], nact[0], iters[:] = 0, 0, 0
+        for i in range(work.shape[0]):
+            work[i] = 0.0
+        obj[0], nact[0], iters[0], iters[1] = 0.0, 0, 0, 0
         status[t] = _qpgen2(_data(G), _data(av), n, _data(xv), _data(lagr), _data(obj), _data(C), _data(bv), m, 0,
                             _data(iact), _data(nact), _data(iters), _data(work), 1)
-        sol[t] = xv
+        for i in range(n):
+            sol[t, i] = xv[i]
 
 
 # ------------------------------------------------------------------------------ the expert
