@@ -84,8 +84,8 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
         return np.int64(one) if p.ndim == 2 else np.array([one], np.int64)
     if p.ndim == 3 and _kernels is not None and _kernels.enabled():  # a batch: the same counts, compiled
         out = np.empty(len(p), np.int64)
-        _kernels.expert_codes(np.ascontiguousarray(p, float), np.ascontiguousarray(e_hat, float), r.r_r ** 2,
-                              r.r_R ** 2, cfg.expert.r_gather ** 2, _table(tuple(index.items())), out)
+        _kernels.expert_codes(np.ascontiguousarray(p, float), np.ascontiguousarray(e_hat, float),
+                              _radii(r, cfg.expert.r_gather), _table(tuple(index.items())), out)
         return out
     d2 = e_hat[..., 0] ** 2 + e_hat[..., 1] ** 2  # squared distances against squared radii
     n_in_r = (d2 <= r.r_r ** 2).sum(axis=-1)
@@ -93,6 +93,14 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
     together = gathered(p, cfg.expert.r_gather)
     code = 6 * np.minimum(n_in_r, 2) + 2 * np.minimum(n_band, 2) + together
     return _table(tuple(index.items()))[code]
+
+
+@functools.lru_cache(maxsize=8)
+def _radii(regions, r_gather: float) -> np.ndarray:
+    """(r_r^2, r_R^2, r_gather^2), F's squared radii, for its kernel (one read-only array)."""
+    out = np.array([regions.r_r ** 2, regions.r_R ** 2, r_gather ** 2])
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=8)

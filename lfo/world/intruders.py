@@ -15,6 +15,7 @@ loops (:func:`lfo.world.mission.run_mission`, the Robotarium export's) call both
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -172,8 +173,7 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
         outcome, draw_near = np.empty(mode.shape, np.int8), np.empty(mode.shape, bool)
         due = _kernels.intruder_moves(np.ascontiguousarray(pos, float), np.ascontiguousarray(mode),
                                       np.ascontiguousarray(target, float), np.ascontiguousarray(centres, float),
-                                      ic.speed_loiter * dt, ic.speed_retreat * dt, ic.speed_attack * dt,
-                                      ic.capture_radius ** 2, cfg.regions.r_B, new_pos, new_mode, outcome, draw_near)
+                                      _move_constants(ic, dt, cfg.regions.r_B), new_pos, new_mode, outcome, draw_near)
         if not due:  # no outcome and no waypoint reached: the targets stand
             return IntruderState(new_pos, new_mode, target), []
         return _waypoints(new_pos, new_mode, target.copy(), outcome, draw_near, cfg, rngs)
@@ -204,6 +204,15 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
         outcome[breach] = BREACHED
         new_mode[outcome >= 0] = RETREAT
     return _waypoints(new_pos, new_mode, new_target, outcome, draw_near, cfg, rngs)
+
+
+@functools.lru_cache(maxsize=16)
+def _move_constants(ic, dt: float, r_B: float) -> np.ndarray:
+    """The loiter, retreat and attack steps, capture_radius^2 and r_B, as the moves' kernel
+    reads them (one read-only array: one kernel argument, not five)."""
+    out = np.array([ic.speed_loiter * dt, ic.speed_retreat * dt, ic.speed_attack * dt, ic.capture_radius ** 2, r_B])
+    out.flags.writeable = False
+    return out
 
 
 def _waypoints(new_pos: np.ndarray, new_mode: np.ndarray, new_target: np.ndarray, outcome: np.ndarray,

@@ -95,8 +95,11 @@ def projected_nominal(u, pose, k, cap, kk, wg, x1, x0, y1, y0, d, r2, g, kr, U, 
 
 
 @_jit
-def drive(pose, u, r, kw, step, turn, lim, out):
-    """:func:`lfo.world.robot.drive` into ``out`` [team, robot, 3] (its one-team float path)."""
+def drive(pose, u, consts, out):
+    """:func:`lfo.world.robot.drive` into ``out`` [team, robot, 3] (its one-team float path);
+    ``consts`` = (r, kw, step, turn, lim), the scalars as one array (numba's dispatch types
+    each scalar argument, at about a microsecond apiece)."""
+    r, kw, step, turn, lim = consts[0], consts[1], consts[2], consts[3], consts[4]
     for b in range(pose.shape[0]):
         for i in range(pose.shape[1]):
             x, y, th = pose[b, i, 0], pose[b, i, 1], pose[b, i, 2]
@@ -128,20 +131,20 @@ def _clip(vx, vy, limit):
 
 
 @_jit
-def formation_fields(p, e, j, rule, leader, A, D2, kf, kg, smax, r_r2, r_R2, r_block, out, done):
+def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
     """sat(f_j(p; e)) of the built-in formations (docs/controllers.md) for a batch of teams:
     ``p`` [team, robot, 2], ``e`` [team, intruder, 2], ``j`` [team] the controller of each
     team; per controller c of the library ``rule[c]`` (a ``*_GOAL`` code, -1: not compiled),
     its graph ``A[c]``, squared template ``D2[c]`` and gains ``kf[c]``, ``kg[c]``.  Writes
     ``out`` [team, robot, 2] and ``done`` [team] (False: controller j's rule is -1, left to
-    the caller).
+    the caller).  ``consts`` = (leader, si_speed_max, r_r^2, r_R^2, r_block).
 
     The numpy arithmetic of :class:`lfo.world.controllers.base.Formation`'s velocity, its
     goal rules (:mod:`lfo.world.controllers.blocking` for star and wedge) and ``clip_norm``,
     element by element in the same order: numpy's sums over an axis of 2 to 8 elements run
     from the first element in order, and ``x ** 2`` is ``x * x`` (tested bit for bit)."""
     B, n, m = p.shape[0], p.shape[1], e.shape[1]
-    l = leader
+    l, smax, r_r2, r_R2, r_block = int(consts[0]), consts[1], consts[2], consts[3], consts[4]
     ux, uy, d2 = np.empty(n), np.empty(n), np.empty(max(m, 1))
     for b in range(B):
         c = j[b]
@@ -262,14 +265,15 @@ def py_hypot(x, y):
 
 
 @_jit
-def intruder_moves(pos, mode, target, centres, d_loiter, d_retreat, d_attack, cap2, r_B, new_pos, new_mode,
-                   outcome, draw):
+def intruder_moves(pos, mode, target, centres, consts, new_pos, new_mode, outcome, draw):
     """The moves of :func:`lfo.world.intruders.step_intruders_batch` (its numpy arithmetic
     element by element, Python's hypot): ``pos``, ``target`` [mission, intruder, 2], ``mode``
     [mission, intruder], ``centres`` [mission, robot, 2] -> ``new_pos``, ``new_mode`` (without
     the new waypoints), ``outcome`` (THWARTED 0, BREACHED 1, else -1) and ``draw`` (a
     loiter or retreat waypoint reached: a new loiter waypoint is due); returns how many
-    intruders need a new waypoint (an outcome or a draw)."""
+    intruders need a new waypoint (an outcome or a draw).  ``consts`` = (the loiter, retreat
+    and attack steps, capture_radius^2, r_B)."""
+    d_loiter, d_retreat, d_attack, cap2, r_B = consts[0], consts[1], consts[2], consts[3], consts[4]
     B, M, n = pos.shape[0], pos.shape[1], centres.shape[1]
     due = 0
     for b in range(B):
@@ -399,11 +403,13 @@ def barrier_qps(u_nom, A, b, sol, status):
 
 # ------------------------------------------------------------------------------ the expert
 @_jit
-def expert_codes(p, e, r_r2, r_R2, r_gather2, table, out):
+def expert_codes(p, e, consts, table, out):
     """F's choice (:func:`lfo.world.expert.expert_policy`, docs/design.md section 4) for a
     batch of states ``p`` [state, robot, 2], ``e`` [state, intruder, 2] into ``out`` [state]:
     its counts of the intruders within r_r and in (r_r, r_R], its gathered test (every
-    squared norm x*x + y*y, as numpy's ``(p ** 2).sum(-1)``) and its lookup ``table``."""
+    squared norm x*x + y*y, as numpy's ``(p ** 2).sum(-1)``) and its lookup ``table``;
+    ``consts`` = (r_r^2, r_R^2, r_gather^2)."""
+    r_r2, r_R2, r_gather2 = consts[0], consts[1], consts[2]
     for b in range(p.shape[0]):
         inner = band = 0
         for q in range(e.shape[1]):
@@ -421,13 +427,17 @@ def expert_codes(p, e, r_r2, r_R2, r_gather2, table, out):
 
 
 @_jit
-def barrier_check(u, pose, k, cap, kk, wg, x1, x0, y1, y0, d, r2, g, kr, ii, jj, limits, U, safe, unsafe, A, h, gaps):
+def barrier_check(u, pose, consts, ii, jj, limits, U, safe, unsafe, A, h, gaps):
     """:func:`projected_nominal` (the wheel projection into ``U``, the row check into ``safe``),
     then :func:`barrier_rows` of the teams that fail it, compacted: their indices into
     ``unsafe``, their rows into ``A``, ``h``, ``gaps`` [0:count] (the headings' cosines and
     sines by ``math.cos``/``math.sin``, the C library's, as numpy's are: tested).  Returns
-    count.  One call where :func:`lfo.world.robot.barrier_filter_batch` made two."""
-    projected_nominal(u, pose, k, cap, kk, wg, x1, x0, y1, y0, d, r2, g, kr, U, safe)
+    count.  One call where :func:`lfo.world.robot.barrier_filter_batch` made two.  ``consts``:
+    :func:`projected_nominal`'s scalars in its order (k, cap, kk, wg, x1, x0, y1, y0, d, r2,
+    g, kr)."""
+    k, d = consts[0], consts[8]
+    projected_nominal(u, pose, k, consts[1], consts[2], consts[3], consts[4], consts[5], consts[6], consts[7], d,
+                      consts[9], consts[10], consts[11], U, safe)
     count = 0
     for b in range(pose.shape[0]):
         if not safe[b]:
@@ -446,12 +456,13 @@ def barrier_check(u, pose, k, cap, kk, wg, x1, x0, y1, y0, d, r2, g, kr, ii, jj,
 
 # ---------------------------------------------------------------------------- the observation
 @_jit
-def observe(pose, pos, noise_e, noise_imitator, noise_z, rows, d, own_view, p, e_act, e_hat, z):
+def observe(pose, pos, noise_e, noise_imitator, noise_z, rows, consts, p, e_act, e_hat, z):
     """One step's views for a batch (docs/design.md section 5): the SI points ``p`` of
     ``pose`` [row, robot, 3] (:func:`lfo.world.robot.projected_points`: centre + d (cos, sin)),
     ``e_act`` = the intruders ``pos`` + their noise, ``e_hat`` the same with the imitator's
     own draw (when ``own_view``), ``z`` = p + its noise; the noise blocks hold every mission
-    of the batch, ``rows`` the slots of these."""
+    of the batch, ``rows`` the slots of these; ``consts`` = (d, own_view as 1.0 or 0.0)."""
+    d, own_view = consts[0], consts[1] != 0.0
     for b in range(pose.shape[0]):
         r = rows[b]
         for i in range(pose.shape[1]):

@@ -361,6 +361,7 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
     dt, d, T = cfg.robot.dt, cfg.robot.projection_distance, max_steps
     expert_index = expert_indices(cfg)
     policy_is_f = type(policy) is Expert and (policy.cfg is cfg or policy.cfg == cfg)
+    view_constants = np.array([d, 1.0 if own_view else 0.0])  # the observation kernel's (d, own_view)
     nz = cfg.noise
 
     starts = [(initial_poses(rs["init"], cfg), intr.init_intruders(rs["init"], cfg)) for rs in streams]
@@ -433,8 +434,8 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
             e_hat = np.empty(state.pos.shape) if own_view else e_act
             noise_e = draws.step("e", k)
             _kernels.observe(np.ascontiguousarray(pose, float), state.pos, noise_e,
-                             draws.step("e_imitator", k) if own_view else noise_e, draws.step("z", k), rows, d,
-                             own_view, p, e_act, e_hat, z)
+                             draws.step("e_imitator", k) if own_view else noise_e, draws.step("z", k), rows,
+                             view_constants, p, e_act, e_hat, z)
         else:
             p = projected_points(pose, d)
             e_act = state.pos + draws.at("e", k, rows, everyone)

@@ -106,8 +106,7 @@ def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
         return np.array(out)
     if pose.ndim == 3 and _compiled():
         out = np.empty(pose.shape)
-        _kernels.drive(np.ascontiguousarray(pose, float), np.ascontiguousarray(u, float), r, kw, step, turn,
-                       float(lim), out)
+        _kernels.drive(np.ascontiguousarray(pose, float), np.ascontiguousarray(u, float), _drive_constants(robot), out)
         return out
     th = pose[..., 2]
     c, s = np.cos(th), np.sin(th)
@@ -445,7 +444,7 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
     u, safe, unsafe = np.empty(u_nom.shape), np.empty(B, bool), np.empty(B, np.int64)
     A, h, gaps = np.empty((B, len(lay.ii) + 8 * n, 2 * n)), np.empty((B, len(lay.ii))), np.empty((B, 4 * n))
     u_nom = np.ascontiguousarray(u_nom, float)
-    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), *_check_constants(barrier, arena, robot),
+    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), _check_constants(barrier, arena, robot),
                                    lay.ii, lay.jj, _wall_limits(barrier, arena), u, safe, unsafe, A, h, gaps)
     infeasible = np.zeros(B, bool)
     if count:
@@ -460,12 +459,24 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
 
 
 @functools.lru_cache(maxsize=16)
-def _check_constants(barrier: Barrier, arena: Arena, robot: Robot) -> tuple:
+def _check_constants(barrier: Barrier, arena: Arena, robot: Robot) -> np.ndarray:
     """The scalars :func:`lfo.world.kernels.barrier_check` reads, in its order (those of
     :func:`projected_nominal_batch`): k, cap, 1 + k^2, wall_gamma, the wall limits, d, R^2,
-    gamma, recovery_rate."""
+    gamma, recovery_rate; one read-only array (one kernel argument, not twelve)."""
     d = robot.projection_distance
     k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
     x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
-    return (k, cap, 1.0 + k * k, barrier.wall_gamma, x1, x0, y1, y0, d, barrier.safety_radius ** 2, barrier.gamma,
-            barrier.recovery_rate)
+    out = np.array([k, cap, 1.0 + k * k, barrier.wall_gamma, x1, x0, y1, y0, d, barrier.safety_radius ** 2,
+                    barrier.gamma, barrier.recovery_rate])
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _drive_constants(robot: Robot) -> np.ndarray:
+    """(r, kw, step, turn, lim) of :func:`drive`, for its kernel (one read-only array)."""
+    r, half = robot.wheel_radius, robot.base_length / 2.0
+    step = robot.dt * r / 2.0
+    out = np.array([r, half / (robot.projection_distance * r), step, step / half, float(robot.wheel_speed_max)])
+    out.flags.writeable = False
+    return out

@@ -155,10 +155,9 @@ class Library:
         todo = np.ones(len(j), bool)
         spec = self._compiled_spec()
         if spec is not None:
-            rule, A, D2, kf, kg, r_r2, r_R2, r_block = spec
+            rule, A, D2, kf, kg, consts = spec
             _kernels.formation_fields(np.ascontiguousarray(p, float), np.ascontiguousarray(e, float),
-                                      np.ascontiguousarray(j, np.int64), rule, self.leader, A, D2, kf, kg,
-                                      float(self.si_speed_max), r_r2, r_R2, r_block, u, todo)
+                                      np.ascontiguousarray(j, np.int64), rule, A, D2, kf, kg, consts, u, todo)
             todo = ~todo
             if not todo.any():
                 return u
@@ -192,7 +191,8 @@ class Library:
                     if rule[c] >= 0:
                         A[c], D2[c], kf[c], kg[c] = ctl.adjacency, ctl.delta2, ctl.formation_gain, ctl.goal_gain
                 r_r, r_R, r_block = posts.pop() if posts else (0.0, 0.0, 0.0)
-                spec = (rule, A, D2, kf, kg, float(r_r) ** 2, float(r_R) ** 2, float(r_block))
+                spec = (rule, A, D2, kf, kg, np.array([self.leader, float(self.si_speed_max), float(r_r) ** 2,
+                                                       float(r_R) ** 2, float(r_block)]))
             self._spec = spec
         return spec
 
