@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
@@ -156,7 +156,7 @@ def _hypot(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
 
 
 def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
-                         rngs: list[np.random.Generator]) -> tuple[IntruderState, list[tuple[int, int, int]]]:
+                         rngs: Sequence[np.random.Generator]) -> tuple[IntruderState, list[tuple[int, int, int]]]:
     """:func:`step_intruders` for a batch of missions: ``state`` with a leading mission
     axis ([mission, intruder, ...]), ``centres`` [mission, robot, 2], ``rngs`` each
     mission's waypoint stream.  The moves are vectorised with the one-mission path's
@@ -216,7 +216,7 @@ def _move_constants(ic, dt: float, r_B: float) -> np.ndarray:
 
 
 def _waypoints(new_pos: np.ndarray, new_mode: np.ndarray, new_target: np.ndarray, outcome: np.ndarray,
-               draw_near: np.ndarray, cfg: Config, rngs: list[np.random.Generator]
+               draw_near: np.ndarray, cfg: Config, rngs: Sequence[np.random.Generator]
                ) -> tuple[IntruderState, list[tuple[int, int, int]]]:
     """The rest of :func:`step_intruders_batch` after the moves: each attack outcome draws a
     retreat point of S, each reached waypoint a new loiter one (per mission, in intruder

@@ -287,6 +287,20 @@ class _OneTeam:
         self.backend.finish()
 
 
+class _RowStreams:
+    """``streams[rows[i]]`` at index i, looked up only when asked (the intruders draw a
+    waypoint on few steps; building the list every step cost more)."""
+
+    def __init__(self, streams: list, rows: np.ndarray):
+        self.streams, self.rows = streams, rows
+
+    def __getitem__(self, i: int):
+        return self.streams[int(self.rows[i])]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
 class _Recorder:
     """Per-step arrays of a batch, written into [block, mission, ...] buffers and handed to
     each mission's lists block by block (one copy per block, not per step and mission)."""
@@ -393,7 +407,7 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
     def intruder_step(k: int) -> None:  # the intruders' step k - 1, on the team's centres now
         nonlocal state
         state, events = intr.step_intruders_batch(state, backend.team_pose(rows)[..., :2], cfg,
-                                                  [waypoints[b] for b in rows.tolist()])
+                                                  _RowStreams(waypoints, rows))
         for i, w, outcome in events:
             a = attacks[rows[i]][open_attack[rows[i]].pop(w)]
             a[2], a[3] = k, outcome
@@ -444,12 +458,12 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
         if nz.dropout_rate > 0:
             z[draws.at("dropout", k, rows, everyone) < nz.dropout_rate] = np.nan
         choice = expert_policy(p, e_act, cfg, expert_index)
-        if policy_is_f:  # the policy is F on the acting team's view: its choice is F's
+        if policy_is_f:  # the policy is F on the acting team's view: its choice is F's (a library index)
             j = choice
         else:
             j = np.asarray(policy(PolicyInput(k, p, e_act, previous[rows], rows),
                                   [policy_rngs[b] for b in rows.tolist()] if not everyone else policy_rngs))
-        if j.shape != rows.shape or not ((j >= 0) & (j < len(library))).all():
+        if not policy_is_f and (j.shape != rows.shape or not ((j >= 0) & (j < len(library))).all()):
             raise ValueError(f"policy {policy.name!r} returned controllers {j!r} at step {k} for "
                              f"{len(rows)} missions (the library has {len(library)})")
         if len(rows) == 1:  # one team: the controllers' one-state paths
