@@ -179,16 +179,25 @@ def test_the_compiled_qp_is_quadprogs_solve_qp(cfg):
     assert solved > 100 and infeasible > 100
 
 
-def test_the_compiled_barrier_filter_equals_numpys(cfg, monkeypatch):
-    """barrier_filter_batch with the kernels vs without: safe, solved and infeasible teams."""
+@pytest.mark.parametrize("qp_kernel", [True, False])
+def test_the_compiled_barrier_filter_equals_numpys(cfg, monkeypatch, qp_kernel):
+    """barrier_filter_batch with the kernels vs without: safe, solved and infeasible teams;
+    with quadprog's routine from the kernel, and with solve_qp (a quadprog the kernel does
+    not know)."""
     from lfo.world.robot import barrier_filter_batch
+    assert kernels.QP_AVAILABLE  # the installed quadprog's routine is the one declared
+    monkeypatch.setattr(kernels, "QP_AVAILABLE", qp_kernel)
     rng = np.random.default_rng(17)
     seen = np.zeros(3, int)  # safe, solved, infeasible teams
     for spread in (1.0, 0.3, 0.2):
         pose = _poses(rng, 300, spread)
         u = rng.uniform(-0.3, 0.3, (300, 5, 2)) * rng.uniform(0.0, 1.0, (300, 1, 1))
         monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-        fast = barrier_filter_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)
+        calls = []
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "barrier_qps", lambda *x, f=kernels.barrier_qps: calls.append(1) or f(*x))
+            fast = barrier_filter_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)
+        assert bool(calls) == qp_kernel
         monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
         slow = barrier_filter_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)
         assert np.array_equal(_bits(fast.u), _bits(slow.u))

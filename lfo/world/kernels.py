@@ -16,6 +16,7 @@ read-only install compiles in memory): machine code only, never results.
 from __future__ import annotations
 
 import ctypes
+import importlib.metadata
 import math
 import os
 
@@ -352,7 +353,24 @@ def barrier_rows(pose, c, s, d, k, ii, jj, limits, A, h, gaps):
 #: quadprog's solver routine, the one its ``solve_qp`` calls, by the address of its exported
 #: symbol (registered under this name for the compiled code, so the cached kernel finds it)
 _QPGEN2 = "lfo_quadprog_qpgen2"
-llvmlite.binding.add_symbol(_QPGEN2, ctypes.cast(ctypes.CDLL(quadprog.__file__).qpgen2_, ctypes.c_void_p).value)
+
+
+def _qpgen2_address() -> int | None:
+    """The address of quadprog's ``qpgen2_``, or None: no such symbol, or a quadprog outside
+    the versions whose signature is the one declared below (0.1.10 to 0.1.x)."""
+    try:
+        version = tuple(int(x) for x in importlib.metadata.version("quadprog").split(".")[:3])
+        if not (0, 1, 10) <= version < (0, 2):
+            return None
+        return ctypes.cast(ctypes.CDLL(quadprog.__file__).qpgen2_, ctypes.c_void_p).value
+    except (AttributeError, OSError, ValueError, importlib.metadata.PackageNotFoundError):
+        return None
+
+
+#: whether :func:`barrier_qps` may be called (else the engine calls ``solve_qp`` team by team)
+QP_AVAILABLE = _qpgen2_address() is not None
+if QP_AVAILABLE:
+    llvmlite.binding.add_symbol(_QPGEN2, _qpgen2_address())
 # int qpgen2_(G, av, n, xv, lagr, obj, C, bv, q, meq, iact, nact, iter, work, factorized)
 _qpgen2 = types.ExternalFunction(_QPGEN2, types.int32(
     types.voidptr, types.voidptr, types.int32, types.voidptr, types.voidptr, types.voidptr, types.voidptr,

@@ -450,6 +450,11 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
     if count:
         idx, A = unsafe[:count], A[:count]
         b = _row_bounds(h[:count], gaps[:count], barrier, robot)
+        if not _kernels.QP_AVAILABLE:  # a quadprog whose routine the kernel does not know: solve_qp
+            for i, t in enumerate(idx.tolist()):
+                res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(A[i], b[i]))
+                u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
+            return BatchBarrier(u, ~safe, infeasible)
         sol, status = np.empty((count, 2 * n)), np.empty(count, np.int32)
         _kernels.barrier_qps(u_nom[idx], A, b, sol, status)
         ok = (status == 0) & _certified(A, b, sol, tol)
