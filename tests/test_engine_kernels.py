@@ -250,3 +250,28 @@ def test_whole_missions_are_the_same_with_and_without_the_kernels(cfg, monkeypat
             else:
                 assert np.array_equal(x, y), field
     assert any(r.barrier_intervened.any() for r in fast) and len(set(np.concatenate([r.controller for r in fast]))) >= 3
+
+
+def test_an_added_controller_and_a_formation_subclass_run_numpy(six_cfg, monkeypatch):
+    """A library with a user's sixth controller (tests/rendezvous.py) and a subclass of a
+    built-in formation with its own field: both left to numpy by saturated_batch (the
+    kernel compiles the built-in classes only), the batch still bit for bit the numpy one."""
+    from lfo.world.controllers.circle import Circle
+
+    class Swirl(Circle):
+        name = "swirl"
+
+        def velocity(self, p, e):
+            return super().velocity(p, e) + 0.1 * np.stack([-p[..., 1], p[..., 0]], -1)
+
+    base = Library.from_config(six_cfg)
+    lib = Library(base.controllers + (Swirl(six_cfg),), six_cfg.controllers.si_speed_max)
+    rng = np.random.default_rng(19)
+    p, e = _states(rng, 40)
+    j = rng.integers(0, len(lib), 40)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    assert lib._compiled_spec()[0].tolist() == [-1, 1, 0, 3, 2, -1, -1]
+    fast = lib.saturated_batch(j, p, e)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    assert np.array_equal(_bits(fast), _bits(lib.saturated_batch(j, p, e)))
+    assert {5, 6} <= set(j.tolist())
