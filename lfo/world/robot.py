@@ -450,7 +450,7 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
     if count:
         idx, A = unsafe[:count], A[:count]
         b = _row_bounds(h[:count], gaps[:count], barrier, robot)
-        if not _kernels.QP_AVAILABLE:  # a quadprog whose routine the kernel does not know: solve_qp
+        if not _kernels.QP_AVAILABLE:  # a QP solver build whose routine the kernel does not know: team by team
             for i, t in enumerate(idx.tolist()):
                 res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(A[i], b[i]))
                 u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
