@@ -195,7 +195,7 @@ def test_the_compiled_barrier_filter_equals_numpys(cfg, monkeypatch, qp_kernel):
         monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
         calls = []
         with monkeypatch.context() as m:
-            m.setattr(kernels, "barrier_qps", lambda *x, f=kernels.barrier_qps: calls.append(1) or f(*x))
+            m.setattr(kernels, "barrier_solve", lambda *x, f=kernels.barrier_solve: calls.append(1) or f(*x))
             fast = barrier_filter_batch(u, pose, cfg.barrier, cfg.arena, cfg.robot)
         assert bool(calls) == qp_kernel
         monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
@@ -275,3 +275,30 @@ def test_an_added_controller_and_a_formation_subclass_run_numpy(six_cfg, monkeyp
     monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
     assert np.array_equal(_bits(fast), _bits(lib.saturated_batch(j, p, e)))
     assert {5, 6} <= set(j.tolist())
+
+
+def test_the_compiled_bounds_equal_barrier_constraints(cfg):
+    """barrier_check's compacted rows and barrier_solve's bounds b vs barrier_constraints of
+    the failing teams, every bit (centres exactly on a wall's limit included: numpy's
+    maximum(-0.0, 0.0) is +0.0)."""
+    from lfo.world.robot import _bound_constants, _check_constants, _layout, _wall_limits, barrier_constraints
+    rng = np.random.default_rng(20)
+    b_, a, r = cfg.barrier, cfg.arena, cfg.robot
+    pose = np.concatenate([_poses(rng, 150, 1.0), _poses(rng, 150, 0.3)])
+    limits = _wall_limits(b_, a)
+    pose[::5, 0, 0], pose[1::5, 1, 0], pose[2::5, 2, 1] = limits[1], limits[0], limits[3]  # on the limits
+    u = rng.uniform(-0.3, 0.3, (300, 5, 2))
+    lay = _layout(5)
+    U, safe, unsafe = np.empty(u.shape), np.empty(300, bool), np.empty(300, np.int64)
+    A, h, gaps = np.empty((300, 50, 10)), np.empty((300, 10)), np.empty((300, 20))
+    count = kernels.barrier_check(u, pose, _check_constants(b_, a, r), lay.ii, lay.jj, limits, U, safe, unsafe, A, h,
+                                  gaps)
+    idx = unsafe[:count]
+    want = barrier_constraints(pose[idx], b_, a, r)
+    assert np.array_equal(_bits(A[:count]), _bits(want.A))
+    b, sol, status = np.empty((count, 50)), np.empty((count, 10)), np.empty(count, np.int32)
+    kernels.barrier_solve(u, idx, A[:count], h[:count], h[:count] ** 3, gaps[:count] ** 3, _bound_constants(b_, r), b,
+                          sol, status)
+    assert np.array_equal(_bits(b), _bits(want.b))
+    signed_zero = (want.b == 0) & np.signbit(want.b)
+    assert 50 < count < 300 and not signed_zero.any() and (want.b[:, 10:30] == 0).sum() > 20

@@ -448,11 +448,11 @@ def expert_codes(p, e, consts, table, out):
 def barrier_check(u, pose, consts, ii, jj, limits, U, safe, unsafe, A, h, gaps):
     """:func:`projected_nominal` (the wheel projection into ``U``, the row check into ``safe``),
     then :func:`barrier_rows` of the teams that fail it, compacted: their indices into
-    ``unsafe``, their rows into ``A``, ``h``, ``gaps`` [0:count] (the headings' cosines and
-    sines by ``math.cos``/``math.sin``, the C library's, as numpy's are: tested).  Returns
-    count.  One call where :func:`lfo.world.robot.barrier_filter_batch` made two.  ``consts``:
-    :func:`projected_nominal`'s scalars in its order (k, cap, kk, wg, x1, x0, y1, y0, d, r2,
-    g, kr)."""
+    ``unsafe``, their rows into ``A``, ``h`` (less R^2: the argument of the pair rows'
+    class-K function) and ``gaps`` (max(gap, 0): the wall rows') [0:count] (the headings'
+    cosines and sines by ``math.cos``/``math.sin``, the C library's, as numpy's are: tested).
+    Returns count.  ``consts``: :func:`projected_nominal`'s scalars in its order (k, cap,
+    kk, wg, x1, x0, y1, y0, d, r2, g, kr)."""
     k, d = consts[0], consts[8]
     projected_nominal(u, pose, k, consts[1], consts[2], consts[3], consts[4], consts[5], consts[6], consts[7], d,
                       consts[9], consts[10], consts[11], U, safe)
@@ -469,7 +469,53 @@ def barrier_check(u, pose, consts, ii, jj, limits, U, safe, unsafe, A, h, gaps):
                 sub[t, i, 0], sub[t, i, 1], sub[t, i, 2] = pose[unsafe[t], i, 0], pose[unsafe[t], i, 1], pose[unsafe[t], i, 2]
                 c[t, i], s[t, i] = math.cos(sub[t, i, 2]), math.sin(sub[t, i, 2])
         barrier_rows(sub, c, s, d, k, ii, jj, limits, A[:count], h[:count], gaps[:count])
+        r2 = consts[9]
+        for t in range(count):  # numpy's h - R^2 and np.maximum(gaps, 0.0) (a NaN kept, -0.0 -> +0.0)
+            for q in range(h.shape[1]):
+                h[t, q] = h[t, q] - r2
+            for q in range(gaps.shape[1]):
+                g = gaps[t, q]
+                gaps[t, q] = g if (g > 0.0 or g != g) else 0.0
     return count
+
+
+@_jit
+def barrier_solve(u_nom, unsafe, A, h, cube_h, cube_gap, consts, b, sol, status):
+    """The QPs of the ``unsafe`` teams (:func:`barrier_check`'s order and rows, ``h`` and its
+    ``cube_h`` = numpy's ``h ** 3``, ``cube_gap`` numpy's ``max(gap, 0) ** 3``): their bounds
+    ``b`` as :func:`lfo.world.robot.pair_alpha` and :func:`lfo.world.robot.barrier_constraints`
+    make them (gamma h^3 for h >= 0, recovery_rate h below; wall_gamma max(gap, 0)^3; the
+    wheels' r w_max), then :func:`barrier_qps` on ``u_nom[unsafe]``.  ``consts`` = (gamma,
+    recovery_rate, wall_gamma, r w_max)."""
+    T, n_pair, n_gap = A.shape[0], h.shape[1], cube_gap.shape[1]
+    g, kr, wg, wheel = consts[0], consts[1], consts[2], consts[3]
+    sub = np.empty((T, u_nom.shape[1], 2))
+    for t in range(T):
+        for q in range(n_pair):
+            b[t, q] = g * cube_h[t, q] if h[t, q] >= 0.0 else kr * h[t, q]
+        for q in range(n_gap):
+            b[t, n_pair + q] = wg * cube_gap[t, q]
+        for q in range(n_pair + n_gap, b.shape[1]):
+            b[t, q] = wheel
+        for i in range(u_nom.shape[1]):
+            sub[t, i, 0], sub[t, i, 1] = u_nom[unsafe[t], i, 0], u_nom[unsafe[t], i, 1]
+    barrier_qps(sub, A, b, sol, status)
+
+
+@_jit
+def barrier_certify(lhs, b, sol, status, unsafe, tol, u, infeasible):
+    """:func:`lfo.world.robot._certified` on numpy's ``lhs`` = A sol: team t's solution is
+    kept (into ``u[unsafe[t]]``) if its QP was solved and every row has lhs - b <= tol (1 + |b|),
+    else the safe stop (zeros) and ``infeasible[unsafe[t]]``."""
+    for t in range(lhs.shape[0]):
+        ok = status[t] == 0
+        for q in range(lhs.shape[1]):
+            if not lhs[t, q] - b[t, q] <= tol * (1.0 + abs(b[t, q])):
+                ok = False
+        for i in range(u.shape[1]):
+            u[unsafe[t], i, 0] = sol[t, 2 * i] if ok else 0.0
+            u[unsafe[t], i, 1] = sol[t, 2 * i + 1] if ok else 0.0
+        infeasible[unsafe[t]] = not ok
 
 
 # ---------------------------------------------------------------------------- the observation

@@ -436,9 +436,10 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
                              tol: float) -> BatchBarrier:
     """:func:`barrier_filter_batch` by the engine's kernels: the wheel projection, the row
     check and the rows of the teams that fail it in one call (:func:`lfo.world.kernels.barrier_check`),
-    their bounds by numpy (:func:`_row_bounds`), their QPs by the QP solver's own routine in one call
-    (:func:`lfo.world.kernels.barrier_qps`), then the check of :func:`_solve_barrier_qp`.  The
-    same bits as the team-by-team path (tested)."""
+    numpy's cubes of their class-K arguments, their bounds and QPs by the QP solver's own routine
+    in one call (:func:`lfo.world.kernels.barrier_solve`), numpy's A sol, then the check of
+    :func:`_solve_barrier_qp` (:func:`lfo.world.kernels.barrier_certify`).  The same bits as
+    the team-by-team path (tested)."""
     B, n = pose.shape[0], pose.shape[1]
     lay = _layout(n)
     u, safe, unsafe = np.empty(u_nom.shape), np.empty(B, bool), np.empty(B, np.int64)
@@ -448,19 +449,31 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
                                    lay.ii, lay.jj, _wall_limits(barrier, arena), u, safe, unsafe, A, h, gaps)
     infeasible = np.zeros(B, bool)
     if count:
-        idx, A = unsafe[:count], A[:count]
-        b = _row_bounds(h[:count], gaps[:count], barrier, robot)
+        idx, A, h, gaps = unsafe[:count], A[:count], h[:count], gaps[:count]  # h - R^2, max(gaps, 0)
         if not _kernels.QP_AVAILABLE:  # a QP solver build whose routine the kernel does not know: team by team
+            b = np.empty((count, A.shape[1]))
+            b[:, :h.shape[1]] = pair_alpha(h, barrier)
+            b[:, h.shape[1]:h.shape[1] + 4 * n] = barrier.wall_gamma * gaps ** 3
+            b[:, h.shape[1] + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
             for i, t in enumerate(idx.tolist()):
                 res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(A[i], b[i]))
                 u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
             return BatchBarrier(u, ~safe, infeasible)
-        sol, status = np.empty((count, 2 * n)), np.empty(count, np.int32)
-        _kernels.barrier_qps(u_nom[idx], A, b, sol, status)
-        ok = (status == 0) & _certified(A, b, sol, tol)
-        u[idx] = np.where(ok[:, None, None], sol.reshape(-1, n, 2), 0.0)
-        infeasible[idx] = ~ok
+        b, sol, status = np.empty((count, A.shape[1])), np.empty((count, 2 * n)), np.empty(count, np.int32)
+        # numpy's h ** 3 (its SIMD pow: no bit-equal compiled twin), on arrays shaped as before
+        _kernels.barrier_solve(u_nom, idx, A, h, h ** 3, gaps ** 3, _bound_constants(barrier, robot), b, sol, status)
+        _kernels.barrier_certify(np.matmul(A, sol[..., None])[..., 0], b, sol, status, idx, tol, u, infeasible)
     return BatchBarrier(u, ~safe, infeasible)
+
+
+@functools.lru_cache(maxsize=16)
+def _bound_constants(barrier: Barrier, robot: Robot) -> np.ndarray:
+    """(gamma, recovery_rate, wall_gamma, r w_max): the rows' bounds as
+    :func:`lfo.world.kernels.barrier_solve` reads them (one read-only array)."""
+    out = np.array([barrier.gamma, barrier.recovery_rate, barrier.wall_gamma,
+                    robot.wheel_radius * robot.wheel_speed_max])
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=16)
