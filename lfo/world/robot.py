@@ -106,8 +106,7 @@ def drive(pose: np.ndarray, u: np.ndarray, robot: Robot) -> np.ndarray:
         return np.array(out)
     if pose.ndim == 3 and _compiled():
         out = np.empty(pose.shape)
-        _kernels.drive(np.ascontiguousarray(pose, float), np.ascontiguousarray(u, float), r, kw, step, turn,
-                       float(lim), out)
+        _kernels.drive(np.ascontiguousarray(pose, float), np.ascontiguousarray(u, float), _drive_constants(robot), out)
         return out
     th = pose[..., 2]
     c, s = np.cos(th), np.sin(th)
@@ -233,6 +232,12 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
     lay = _layout(n)
     d = robot.projection_distance
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    if pose.ndim == 3 and _compiled():  # a batch of teams: A, h and the gaps by one kernel
+        n_pair = len(lay.ii)
+        A, h, gaps = np.empty((len(pose), n_pair + 8 * n, 2 * n)), np.empty((len(pose), n_pair)), np.empty((len(pose), 4 * n))
+        _kernels.barrier_rows(np.ascontiguousarray(pose, float), c, s, d, robot.base_length / (2.0 * d), lay.ii, lay.jj,
+                              _wall_limits(barrier, arena), A, h, gaps)
+        return BarrierQP(A, _row_bounds(h, gaps, barrier, robot))
     heading, perp = np.empty(lead + (n, 2)), np.empty(lead + (n, 2))
     heading[..., 0], heading[..., 1], perp[..., 0], perp[..., 1] = c, s, -s, c
     centre = pose[..., :2]
@@ -258,6 +263,18 @@ def barrier_constraints(pose: np.ndarray, barrier: Barrier, arena: Arena, robot:
     b[..., n_pair:n_pair + 4 * n] = barrier.wall_gamma * np.maximum(gaps.reshape(lead + (-1,)), 0.0) ** 3
     b[..., n_pair + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
     return BarrierQP(A.reshape(lead + (n_pair + 8 * n, 2 * n)), b)
+
+
+def _row_bounds(h: np.ndarray, gaps: np.ndarray, barrier: Barrier, robot: Robot) -> np.ndarray:
+    """b [team, row] of :func:`barrier_constraints` from the kernels' squared pair distances
+    ``h`` [team, pair] and signed wall gaps [team, 4N]: numpy's class-K functions (its
+    ``h ** 3``), the wheel rows' bound."""
+    n_pair, n4 = h.shape[-1], gaps.shape[-1]
+    b = np.empty((len(h), n_pair + 2 * n4))
+    b[:, :n_pair] = pair_alpha(h - barrier.safety_radius ** 2, barrier)
+    b[:, n_pair:n_pair + n4] = barrier.wall_gamma * np.maximum(gaps, 0.0) ** 3
+    b[:, n_pair + n4:] = robot.wheel_radius * robot.wheel_speed_max
+    return b
 
 
 class BarrierResult(NamedTuple):
@@ -353,10 +370,16 @@ def _solve_barrier_qp(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, are
         sol = quadprog.solve_qp(G, a, -qp.A.T, -qp.b, 0, True)[0]
     except ValueError:  # quadprog: "constraints are inconsistent, no solution"
         return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
-    scale = 1.0 + np.abs(qp.b)
-    if not np.all(qp.A @ sol - qp.b <= tol * scale):
+    if not _certified(qp.A, qp.b, sol, tol):
         return BarrierResult(np.zeros((n, 2)), QP_INFEASIBLE, True)
     return BarrierResult(sol.reshape(n, 2), QP_OK, True)
+
+
+def _certified(A: np.ndarray, b: np.ndarray, sol: np.ndarray, tol: float) -> np.ndarray:
+    """Whether the QP's solution ``sol`` [..., 2N] satisfies every row ``A sol <= b`` [...,
+    row] to within ``tol`` (1 + |b|), over any leading team axes (one matrix-vector product
+    per team, as for one team alone: tested)."""
+    return np.all(np.matmul(A, sol[..., None])[..., 0] - b <= tol * (1.0 + np.abs(b)), axis=-1)
 
 
 def projected_nominal_batch(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
@@ -394,6 +417,8 @@ def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, 
     if len(pose) == 1:  # one team: plain floats (numpy's per-call cost dominates at this size)
         res = barrier_filter(u_nom[0], pose[0], barrier, arena, robot, tol)
         return BatchBarrier(res.u[None], np.array([res.intervened]), np.array([res.status == QP_INFEASIBLE]))
+    if _compiled():
+        return _barrier_filter_compiled(u_nom, pose, barrier, arena, robot, tol)
     u, safe = projected_nominal_batch(u_nom, pose, barrier, arena, robot)
     intervened = ~safe
     infeasible = np.zeros(len(u), bool)
@@ -405,3 +430,71 @@ def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, 
         res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(rows.A[i], rows.b[i]))
         u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
     return BatchBarrier(u, intervened, infeasible)
+
+
+def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot,
+                             tol: float) -> BatchBarrier:
+    """:func:`barrier_filter_batch` by the engine's kernels: the wheel projection, the row
+    check and the rows of the teams that fail it in one call (:func:`lfo.world.kernels.barrier_check`),
+    numpy's cubes of their class-K arguments, their bounds and QPs by the QP solver's own routine
+    in one call (:func:`lfo.world.kernels.barrier_solve`), numpy's A sol, then the check of
+    :func:`_solve_barrier_qp` (:func:`lfo.world.kernels.barrier_certify`).  The same bits as
+    the team-by-team path (tested)."""
+    B, n = pose.shape[0], pose.shape[1]
+    lay = _layout(n)
+    u, safe, unsafe = np.empty(u_nom.shape), np.empty(B, bool), np.empty(B, np.int64)
+    A, h, gaps = np.empty((B, len(lay.ii) + 8 * n, 2 * n)), np.empty((B, len(lay.ii))), np.empty((B, 4 * n))
+    u_nom = np.ascontiguousarray(u_nom, float)
+    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), _check_constants(barrier, arena, robot),
+                                   lay.ii, lay.jj, _wall_limits(barrier, arena), u, safe, unsafe, A, h, gaps)
+    infeasible = np.zeros(B, bool)
+    if count:
+        idx, A, h, gaps = unsafe[:count], A[:count], h[:count], gaps[:count]  # h - R^2, max(gaps, 0)
+        if not _kernels.QP_AVAILABLE:  # a QP solver build whose routine the kernel does not know: team by team
+            b = np.empty((count, A.shape[1]))
+            b[:, :h.shape[1]] = pair_alpha(h, barrier)
+            b[:, h.shape[1]:h.shape[1] + 4 * n] = barrier.wall_gamma * gaps ** 3
+            b[:, h.shape[1] + 4 * n:] = robot.wheel_radius * robot.wheel_speed_max
+            for i, t in enumerate(idx.tolist()):
+                res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(A[i], b[i]))
+                u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
+            return BatchBarrier(u, ~safe, infeasible)
+        b, sol, status = np.empty((count, A.shape[1])), np.empty((count, 2 * n)), np.empty(count, np.int32)
+        # numpy's h ** 3 (its SIMD pow: no bit-equal compiled twin), on arrays shaped as before
+        _kernels.barrier_solve(u_nom, idx, A, h, h ** 3, gaps ** 3, _bound_constants(barrier, robot), b, sol, status)
+        _kernels.barrier_certify(np.matmul(A, sol[..., None])[..., 0], b, sol, status, idx, tol, u, infeasible)
+    return BatchBarrier(u, ~safe, infeasible)
+
+
+@functools.lru_cache(maxsize=16)
+def _bound_constants(barrier: Barrier, robot: Robot) -> np.ndarray:
+    """(gamma, recovery_rate, wall_gamma, r w_max): the rows' bounds as
+    :func:`lfo.world.kernels.barrier_solve` reads them (one read-only array)."""
+    out = np.array([barrier.gamma, barrier.recovery_rate, barrier.wall_gamma,
+                    robot.wheel_radius * robot.wheel_speed_max])
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _check_constants(barrier: Barrier, arena: Arena, robot: Robot) -> np.ndarray:
+    """The scalars :func:`lfo.world.kernels.barrier_check` reads, in its order (those of
+    :func:`projected_nominal_batch`): k, cap, 1 + k^2, wall_gamma, the wall limits, d, R^2,
+    gamma, recovery_rate; one read-only array (one kernel argument, not twelve)."""
+    d = robot.projection_distance
+    k, cap = robot.base_length / (2.0 * d), robot.wheel_radius * robot.wheel_speed_max
+    x1, x0, y1, y0 = _wall_limits(barrier, arena).tolist()
+    out = np.array([k, cap, 1.0 + k * k, barrier.wall_gamma, x1, x0, y1, y0, d, barrier.safety_radius ** 2,
+                    barrier.gamma, barrier.recovery_rate])
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _drive_constants(robot: Robot) -> np.ndarray:
+    """(r, kw, step, turn, lim) of :func:`drive`, for its kernel (one read-only array)."""
+    r, half = robot.wheel_radius, robot.base_length / 2.0
+    step = robot.dt * r / 2.0
+    out = np.array([r, half / (robot.projection_distance * r), step, step / half, float(robot.wheel_speed_max)])
+    out.flags.writeable = False
+    return out
