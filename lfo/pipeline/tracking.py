@@ -329,4 +329,9 @@ def _agent_main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(_agent_main())
+    # the run is ended and the reply sent: leave without the interpreter's teardown of
+    # MLflow's modules (~0.5 s the stage would wait for)
+    import sys
+    code = _agent_main()
+    sys.stderr.flush()
+    os._exit(code)

@@ -51,6 +51,9 @@ def run(args) -> int:
         seconds = time.perf_counter() - t0
         policy_file = Path(args.out) / catalog.POLICY_FILE
         save_policy(policy_file, res, layout, cfg.train, variant)
+        # the tracking agent logs the model (its longest job) while this process scores and plots
+        serving.log(tracker, policy_file, ds.X[:5], f"phi_{variant}")  # the whole policy
+        tracker.log_artifact(policy_file)
         pol = MLPPolicy(policy_file, layout)
         pred = pol.choose(ds.X)
         report = {"variant": variant, "policy": by_variant(variant).label, "rows": int(len(ds.y)),
@@ -84,8 +87,6 @@ def run(args) -> int:
         tracker.log_artifact(args.report)
         tracker.log_artifact(catalog.detail_path(args.report))
         tracker.log_artifact(args.curve)
-        serving.log(tracker, policy_file, ds.X[:5], f"phi_{variant}")  # the whole policy
-        tracker.log_artifact(policy_file)
     print(f"train {variant}: accuracy train {report['train_accuracy']:.3f}, validation {report['validation_accuracy']:.3f}, "
           f"test {report['test_accuracy']:.3f} (vs truth {report['test_accuracy_vs_truth']:.3f}), "
           f"{report['epochs_run']} epochs, {seconds:.1f} s -> {args.out}")
