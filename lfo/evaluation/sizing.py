@@ -76,10 +76,13 @@ def _counts(cfg, models, missions: list[int], workers: int | None):
     from ..parallel import batches, imap_ordered
     from .closed_loop import _run
     from functools import partial
-    runs = [(p, m) for p in ("expert", "phi_imm") for m in missions]
+
+    from ..world import policies
+    pair = (policies.EXPERT, policies.entry("phi_imm").name)
+    runs = [(p, m) for p in pair for m in missions]
     tasks = batches(runs, workers)
     run = partial(_run, cfg=cfg, models=models, rate=0.0, record=False)
-    out = {"expert": ([], []), "phi_imm": ([], [])}
+    out = {p: ([], []) for p in pair}
     for batch, results in zip(tasks, imap_ordered(run, tasks, workers, desc="sizing", size=len)):
         for (name, _), res in zip(batch, results):
             s = res.summary
@@ -105,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     models = {"imm": (str(path), read_policy_bytes(path))}
     missions = list(range(SIZING_OFFSET, SIZING_OFFSET + args.missions))
     c = _counts(cfg, models, missions, args.workers)
-    spread = paired_spread(*c["phi_imm"], *c["expert"], cfg.evaluate.bootstrap_samples, cfg.evaluate.bootstrap_seed)
+    from ..world import policies
+    spread = paired_spread(*c[policies.entry("phi_imm").name], *c[policies.EXPERT], cfg.evaluate.bootstrap_samples, cfg.evaluate.bootstrap_seed)
     per = cfg.evaluate.episodes_per_mission
     rows = []
     for m in sorted({6, 12, 16, 18, 20, 24, 30, 36, cfg.evaluate.n_missions}):

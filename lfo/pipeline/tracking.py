@@ -276,7 +276,7 @@ def _agent_main() -> int:
     import sys
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    reply = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    reply = os.dup(1)  # the stage's pipe: one line, ok or the error, when the work is done
     os.dup2(2, 1)  # MLflow's own prints ("Registered model ...") go with the stage's log
     sys.stdout = sys.stderr
     status, error = "KILLED", None
@@ -321,8 +321,7 @@ def _agent_main() -> int:
         for _ in sys.stdin:  # whatever the stage still sends
             pass
     try:
-        reply.write("ok\n" if error is None else error + "\n")
-        reply.flush()
+        os.write(reply, ("ok\n" if error is None else error + "\n").encode("utf-8"))
     except BrokenPipeError:  # the stage is gone (killed): nobody to tell
         pass
     return 0 if error is None else 1

@@ -119,7 +119,7 @@ def rows(m: dict[str, dict]) -> list[tuple[str, str]]:
                     _num(_get(pol, p, "mission_performance")) + counts + _interval(_get(pol, p, "ci95_wilson"))
                     + _interval(_get(pol, p, "ci95_bootstrap"))))
     for p, eq in ev.get("equivalence", {}).items():
-        out.append((f"{PRETTY.get(p, p)} - F on the equivalence test's {eq.get('missions')} missions (bootstrap 95%), "
+        out.append((f"equivalence test: {PRETTY.get(p, p)} - F on {eq.get('missions')} missions (bootstrap 95%), "
                     f"inside ±{eq.get('margin')}?",
                     _num(eq.get("difference"), "{:+.3f}") + _interval(eq.get("ci95_bootstrap"), "{:+.3f}")
                     + (" yes" if eq.get("equivalent") else " no")))
