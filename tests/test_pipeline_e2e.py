@@ -34,8 +34,12 @@ def copy_repository(dst: Path, overrides: dict) -> dict:
     updated with ``overrides`` (section -> keys), committed in a fresh git repository;
     returns the environment to run its stages in."""
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    # lfo/ itself as a link to this checkout's package: the stages run this very code, and
+    # find its numba kernels already compiled in its __pycache__ (a copied package would
+    # compile them again in every copy, ~20 s each)
+    (dst / "lfo").symlink_to(ROOT / "lfo", target_is_directory=True)
     for f in files:
-        if f.startswith(("data/", "reports/")) or f == "dvc.lock":
+        if f.startswith(("data/", "reports/", "lfo/")) or f == "dvc.lock":
             continue
         (dst / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, dst / f)
