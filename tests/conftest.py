@@ -40,3 +40,14 @@ def with_sixth(cfg):
 @pytest.fixture(scope="session")
 def six_cfg(cfg):
     return with_sixth(cfg)
+
+
+#: the test files that take longest (seconds on 2 cores, 2026-12-18), started first so that
+#: the two workers finish together: pytest-xdist hands out whole files (--dist loadfile) in
+#: the order collected (--no-loadscope-reorder); the others keep their order after these
+SLOW_FILES = {"test_pipeline_e2e.py": 90, "test_sixth_controller.py": 35, "test_scaling.py": 35,
+              "test_tracking.py": 25, "test_testbed.py": 25, "test_batch_engine.py": 20, "test_safety_long.py": 20}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=lambda item: -SLOW_FILES.get(item.path.name, 0))  # stable: file order kept within
