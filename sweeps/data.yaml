@@ -7,6 +7,7 @@ stages: [evaluate]
 base:
   mission.episodes_per_mission: 10   # 10 episodes per mission, so that n_missions x 10 = 50 ... 500
   evaluate.n_missions: 6             # 120 evaluation episodes per policy
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 points:
   - {label: "50 episodes", set: {mission.n_missions: 5}}
   - {label: "100 episodes", set: {mission.n_missions: 10}}

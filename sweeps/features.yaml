@@ -6,6 +6,7 @@ stages: [evaluate]
 base:
   mission.n_missions: 25
   evaluate.n_missions: 6
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 points:
   - {label: "team + intruders", set: {train.features: [team, intruders]}}
   - {label: "+ distances (default)", set: {train.features: [team, intruders, intruder_distances]}}

@@ -5,6 +5,7 @@ stages: [evaluate]
 base:
   mission.n_missions: 25
   evaluate.n_missions: 6
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 points:
   - {label: "independent (default)", set: {noise.imitator_view: independent}}
   - {label: "shared", set: {noise.imitator_view: shared}}

@@ -6,6 +6,7 @@ stages: [evaluate]
 base:
   mission.n_missions: 25
   evaluate.n_missions: 6
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 points:
   - {label: "nominal (paper)", set: {imm.motion_model: nominal}}
   - {label: "safety-filtered (default)", set: {imm.motion_model: safety_filtered}}

@@ -7,6 +7,7 @@ stages: [label]
 base:
   mission.n_missions: 25
   evaluate.n_missions: 6
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 vary:
   imm.process_std: [0.001, 0.002, 0.004, 0.008, 0.016, 0.032]   # m per step; the default is 0.004
 columns:

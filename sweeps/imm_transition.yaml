@@ -6,6 +6,7 @@ stages: [label]
 base:
   mission.n_missions: 25
   evaluate.n_missions: 6
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 points:
   - {label: "stay 0.9 (default)", set: {imm.stay_probability: 0.9}}
   - {label: "stay 0.97", set: {imm.stay_probability: 0.97}}

@@ -5,6 +5,7 @@ stages: [evaluate]
 base:                          # the studies' common scale: 25 x 20 = 500 demonstration episodes,
   mission.n_missions: 25       # 6 x 20 = 120 evaluation episodes per policy (the paper's count)
   evaluate.n_missions: 6
+  evaluate.equivalence_missions: 6     # no equivalence runs beyond them: no sweep reports the test
 vary:
   noise.sigma_z: [0.0025, 0.01, 0.02, 0.04]   # m; the default is 0.01
 columns:

@@ -168,10 +168,11 @@ with tracking.stage_run("simulate", {}) as t:
     t.log_metrics({"started": 1})
     time.sleep(600)
 """
-    stage = subprocess.Popen([sys.executable, "-c", code], cwd=store, stdout=subprocess.PIPE, text=True)
-    agent = int(stage.stdout.readline())
     import mlflow
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{store / 'mlflow.db'}")
+    client.search_experiments()  # the store made here first: the test's polling never races its creation
+    stage = subprocess.Popen([sys.executable, "-c", code], cwd=store, stdout=subprocess.PIPE, text=True)
+    agent = int(stage.stdout.readline())
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # until the agent has the run and the metric
         exp = client.get_experiment_by_name(tracking.EXPERIMENT) if (store / "mlflow.db").exists() else None
@@ -189,3 +190,56 @@ with tracking.stage_run("simulate", {}) as t:
     assert not os.path.exists(f"/proc/{agent}") or open(f"/proc/{agent}/stat").read().split()[2] == "Z"
     (run,) = client.search_runs([exp.experiment_id])
     assert run.info.status == "KILLED"
+
+
+def test_a_killed_stage_with_workers_leaves_no_agent_and_a_killed_run(store):
+    """The pool's workers are forked after the agent started: they must not hold its stdin
+    open (else a SIGKILLed stage's agent waits on them forever); and the agent ends the run
+    when its stage is gone, whoever still holds the pipe."""
+    import signal
+    import sys
+    import time
+    code = """
+import time
+from lfo.parallel import executor
+from lfo.pipeline import tracking
+with tracking.stage_run("extract", {}) as t:
+    with executor(2) as (ex, n):
+        busy = [ex.submit(time.sleep, 600) for _ in range(2)]
+        time.sleep(1.0)
+        print(t.proc.pid, *[p.pid for p in ex._processes.values()], flush=True)
+        t.log_metrics({"started": 1})
+        time.sleep(600)
+"""
+    import mlflow
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{store / 'mlflow.db'}")
+    client.search_experiments()  # the store made here first: the test's polling never races its creation
+    stage = subprocess.Popen([sys.executable, "-c", code], cwd=store, stdout=subprocess.PIPE, text=True)
+    agent, *workers = (int(x) for x in stage.stdout.readline().split())
+    assert len(workers) == 2
+    try:
+        deadline = time.monotonic() + 60
+        runs = []
+        while time.monotonic() < deadline and not (runs and runs[0].data.metrics):
+            time.sleep(0.2)
+            exp = client.get_experiment_by_name(tracking.EXPERIMENT) if (store / "mlflow.db").exists() else None
+            runs = client.search_runs([exp.experiment_id]) if exp else []
+        for w in workers:  # the workers do not hold the agent's pipe
+            fds = {os.readlink(f"/proc/{w}/fd/{fd}") for fd in os.listdir(f"/proc/{w}/fd")}
+            agent_stdin = os.readlink(f"/proc/{agent}/fd/0")
+            assert agent_stdin not in fds, (w, agent_stdin)
+        stage.send_signal(signal.SIGKILL)
+        stage.wait()
+        deadline = time.monotonic() + 20
+        alive = lambda pid: os.path.exists(f"/proc/{pid}") and open(f"/proc/{pid}/stat").read().split()[2] != "Z"  # noqa
+        while time.monotonic() < deadline and alive(agent):
+            time.sleep(0.1)
+        assert not alive(agent)
+        (run,) = client.search_runs([exp.experiment_id])
+        assert run.info.status == "KILLED"
+    finally:
+        for pid in workers:  # orphaned pool workers: issue 26's to prevent
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass

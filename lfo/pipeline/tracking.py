@@ -215,6 +215,25 @@ def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = c
     agent.end("FINISHED")
 
 
+#: the stage's ends of its agents' pipes (file descriptors)
+_AGENT_PIPES: list[int] = []
+
+
+def _release_agent_pipes() -> None:
+    """In a process forked from the stage (a pool worker): close the stage's ends of the
+    agents' pipes, which the child never uses.  A worker holding the write end of the
+    agent's stdin would keep the agent waiting after the stage itself was killed."""
+    for fd in _AGENT_PIPES:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _AGENT_PIPES.clear()
+
+
+os.register_at_fork(after_in_child=_release_agent_pipes)
+
+
 class _Agent:
     """The stage's side of the tracking agent: each call one JSON line on the agent's stdin."""
 
@@ -226,6 +245,8 @@ class _Agent:
         self.uri = tracking_uri()
         self.proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, encoding="utf-8")
+        self._fds = [self.proc.stdin.fileno(), self.proc.stdout.fileno()]
+        _AGENT_PIPES.extend(self._fds)
         self._send({"stage": stage, "params": dict(params), "params_path": params_path})
 
     def _send(self, message: Mapping[str, Any]) -> None:
@@ -253,6 +274,9 @@ class _Agent:
                     "code_paths": [str(Path(p).resolve()) for p in code_paths]})
 
     def end(self, status: str, raise_error: bool = True) -> None:
+        for fd in self._fds:
+            if fd in _AGENT_PIPES:
+                _AGENT_PIPES.remove(fd)
         self._send({"op": "end", "status": status})
         try:
             self.proc.stdin.close()
@@ -264,6 +288,26 @@ class _Agent:
             from ..errors import LfoError
             raise LfoError(f"MLflow tracking at {self.uri}: {reply or f'the tracking agent exited with {code}'} "
                            "(LFO_TRACKING=0 runs a stage without tracking; DVC still records it)")
+
+
+def _lines_from_stage(fd: int, stage_pid: int) -> Iterator[str]:
+    """The lines the stage writes on ``fd``, until it closes it or is gone (the agent's
+    parent is no longer ``stage_pid``: killed, whoever still holds the pipe)."""
+    import select
+    buf = b""
+    while True:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if not ready:
+            if os.getppid() != stage_pid:
+                return
+            continue
+        chunk = os.read(fd, 1 << 16)
+        if not chunk:
+            return
+        buf += chunk
+        *done, buf = buf.split(b"\n")
+        for line in done:
+            yield line.decode("utf-8")
 
 
 def _agent_main() -> int:
@@ -280,8 +324,9 @@ def _agent_main() -> int:
     os.dup2(2, 1)  # MLflow's own prints ("Registered model ...") go with the stage's log
     sys.stdout = sys.stderr
     status, error = "KILLED", None
+    lines = _lines_from_stage(sys.stdin.fileno(), os.getppid())
     try:
-        spec = json.loads(sys.stdin.readline())
+        spec = json.loads(next(lines))
         import mlflow
         root, _ = _open_store(mlflow)
         tags = {"stage": spec["stage"], "git_commit": git_commit(root),
@@ -296,7 +341,7 @@ def _agent_main() -> int:
             mlflow.log_params(dict(items[i:i + 100]))
         run = _Run(mlflow, {k: tags[k] for k in ("stage", "experiment", "git_commit", "pipeline", "dvc_exp")
                             if k in tags})
-        for line in sys.stdin:
+        for line in lines:
             cmd = json.loads(line)
             op = cmd.pop("op")
             if op == "end":
@@ -318,7 +363,7 @@ def _agent_main() -> int:
                 sys.modules["mlflow"].end_run(status)
             except Exception as exc:  # noqa: BLE001
                 error = error or f"{type(exc).__name__}: {exc}".splitlines()[0]
-        for _ in sys.stdin:  # whatever the stage still sends
+        for _ in lines:  # whatever the stage still sends
             pass
     try:
         os.write(reply, ("ok\n" if error is None else error + "\n").encode("utf-8"))
