@@ -549,16 +549,9 @@ def _update_one(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gam
         if np.isnan(ll):
             ok = False
         log_lik[j] = ll
-    mx = -np.inf
     for j in range(M):
         post[j] = log_lik[j] + log_cbar[j]
-        mx = max(mx, post[j])
-    if not np.isfinite(mx):
-        mx = 0.0
-    acc = 0.0
-    for j in range(M):
-        acc += math.exp(post[j] - mx)
-    lse = math.log(acc) + mx if acc > 0.0 else -np.inf
+    lse = _lse(post, M)
     for j in range(M):
         log_mu[j] = post[j] - lse
         mu[0, j] = math.exp(log_mu[j])
