@@ -118,6 +118,19 @@ def test_the_robots_of_a_batch_move_as_each_team_alone(cfg):
     assert np.array_equal(drive(pose[:1], u[:1], cfg.robot), batch[:1])
 
 
+def random_intruders(rng: np.random.Generator, B: int = 7):
+    """(IntruderState, team centres [B, 5, 2], a waypoint-stream seed per mission) of B
+    missions in random modes, with an intruder arriving at its waypoint (mission 0), one
+    breaching (1) and one caught (2)."""
+    st = intr.IntruderState(rng.uniform(-1.4, 1.4, (B, 3, 2)), rng.integers(0, 3, (B, 3)).astype(np.int8),
+                            rng.uniform(-1.4, 1.4, (B, 3, 2)))
+    st.pos[0, 0] = st.target[0, 0] + 0.001  # arrives
+    st.pos[1, 1], st.mode[1, 1] = (0.1, 0.05), intr.ATTACK  # breaches
+    centres = rng.uniform(-1, 1, (B, 5, 2))
+    centres[2, 0], st.mode[2, 0] = st.pos[2, 0] * 0.97, intr.ATTACK  # caught
+    return st, centres, rng.integers(1 << 30, size=B)
+
+
 def test_the_intruders_of_a_batch_move_as_each_missions_alone(cfg):
     """step_intruders_batch vs step_intruders mission by mission, with every mode, arrivals,
     captures and breaches, and the waypoint draws from each mission's own stream."""
@@ -125,13 +138,7 @@ def test_the_intruders_of_a_batch_move_as_each_missions_alone(cfg):
     outcomes = set()
     for _ in range(150):
         B = 7
-        st = intr.IntruderState(rng.uniform(-1.4, 1.4, (B, 3, 2)), rng.integers(0, 3, (B, 3)).astype(np.int8),
-                                rng.uniform(-1.4, 1.4, (B, 3, 2)))
-        st.pos[0, 0] = st.target[0, 0] + 0.001  # arrives
-        st.pos[1, 1], st.mode[1, 1] = (0.1, 0.05), intr.ATTACK  # breaches
-        centres = rng.uniform(-1, 1, (B, 5, 2))
-        centres[2, 0], st.mode[2, 0] = st.pos[2, 0] * 0.97, intr.ATTACK  # caught
-        seeds = rng.integers(1 << 30, size=B)
+        st, centres, seeds = random_intruders(rng, B)
         got, events = intr.step_intruders_batch(st, centres, cfg, [np.random.default_rng(s) for s in seeds])
         for b in range(B):
             one, ev = intr.step_intruders(intr.IntruderState(st.pos[b], st.mode[b], st.target[b]), centres[b], cfg,

@@ -12,6 +12,8 @@ from lfo.world import intruders as intr
 from lfo.world import kernels
 from lfo.world.controllers import Library
 
+from .test_batch_engine import random_intruders
+
 
 def _bits(a):
     return np.ascontiguousarray(a, float).view(np.int64)
@@ -93,15 +95,8 @@ def test_the_compiled_intruder_moves_equal_numpys(cfg, monkeypatch):
     rng = np.random.default_rng(14)
     outcomes, arrivals = set(), 0
     for _ in range(150):
-        B = 7
-        st = intr.IntruderState(rng.uniform(-1.4, 1.4, (B, 3, 2)), rng.integers(0, 3, (B, 3)).astype(np.int8),
-                                rng.uniform(-1.4, 1.4, (B, 3, 2)))
-        st.pos[0, 0] = st.target[0, 0] + 0.001  # arrives
-        st.pos[1, 1], st.mode[1, 1] = (0.1, 0.05), intr.ATTACK  # breaches
+        st, centres, seeds = random_intruders(rng)
         st.pos[3, 2], st.mode[3, 2] = (0.001, -0.002), intr.ATTACK  # reaches c_B
-        centres = rng.uniform(-1, 1, (B, 5, 2))
-        centres[2, 0], st.mode[2, 0] = st.pos[2, 0] * 0.97, intr.ATTACK  # caught
-        seeds = rng.integers(1 << 30, size=B)
         runs, calls = [], []
         for kernel in ("numba", "numpy"):
             monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
