@@ -106,8 +106,15 @@ def paired_bootstrap(thwarted_a, decided_a, thwarted_b, decided_b, samples: int 
     est = thwart_rate(th_a, dec_a) - thwart_rate(th_b, dec_b)
     if not len(th_a):
         return Interval(est, float("nan"), float("nan"))
+    return Interval(est, *_percentiles(paired_resamples(th_a, dec_a, th_b, dec_b, samples, seed)))
+
+
+def paired_resamples(th_a, dec_a, th_b, dec_b, samples: int, seed: int) -> np.ndarray:
+    """[sample] the difference a - b of thwart rates in each mission-level resample, the
+    same missions drawn for both policies (the bootstrap :func:`paired_bootstrap` takes
+    its interval from)."""
     idx = _resample(len(th_a), samples, seed)
-    return Interval(est, *_percentiles(_ratio(th_a, dec_a, idx) - _ratio(th_b, dec_b, idx)))
+    return _ratio(th_a, dec_a, idx) - _ratio(th_b, dec_b, idx)
 
 
 def mission_performance(thwarted, breached, censored, samples: int = 10000, seed: int = 0) -> dict[str, Any]:

@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .metrics import _ratio, _resample, thwart_rate
+from .metrics import paired_resamples, thwart_rate
 
 #: first evaluation-mission index of the sizing missions (reports use 0 .. n_missions - 1)
 SIZING_OFFSET = 1000
@@ -45,8 +45,7 @@ def paired_spread(thwarted_a, decided_a, thwarted_b, decided_b, samples: int = 1
     error: the spread of the difference over mission-level resamples (the bootstrap that
     :func:`~lfo.evaluation.metrics.paired_bootstrap` takes its interval from)."""
     th_a, dec_a, th_b, dec_b = (np.asarray(x, np.int64) for x in (thwarted_a, decided_a, thwarted_b, decided_b))
-    idx = _resample(len(th_a), samples, seed)
-    d = _ratio(th_a, dec_a, idx) - _ratio(th_b, dec_b, idx)
+    d = paired_resamples(th_a, dec_a, th_b, dec_b, samples, seed)
     return PairedSpread(thwart_rate(th_a, dec_a) - thwart_rate(th_b, dec_b), float(np.nanstd(d, ddof=1)), len(th_a))
 
 
