@@ -19,8 +19,12 @@ a bounded number of results however many missions it runs.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import signal
+import sys
+import threading
+import time
 from collections import deque
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -64,24 +68,64 @@ def executor(workers: int | None = None) -> Iterator[tuple[Executor | None, int]
     if workers <= 1:
         yield None, 1
         return
-    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_signals)
+    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_signals, initargs=(os.getpid(),))
     try:
         yield ex, workers
     except BaseException:  # a failed task, a stopped stage: end the tasks in flight now
-        # Kill the workers, then shut down waiting: the pool's manager thread sees its
-        # workers gone, fails what is pending and ends, and is joined here.  (Python
-        # 3.11's shutdown(wait=False) left that thread running into the interpreter's
-        # exit hook, which raced it: "Bad file descriptor", or a hang, under load.)
-        # SIGKILL, not SIGTERM: a worker forked just before the stop still runs the
-        # stage's handler until its initializer replaces it, and that handler ignores
-        # a second stop (measured: an orphan worker holding the stage's pipes open).
-        # Workers hold nothing to save: the stage process writes every file.
-        for proc in list((getattr(ex, "_processes", None) or {}).values()):
-            proc.kill()
-        ex.shutdown(wait=True, cancel_futures=True)
+        _end_pool(ex)
         raise
     else:
         ex.shutdown(wait=True)
+
+
+def _end_pool(ex: ProcessPoolExecutor) -> None:
+    """End a pool whose tasks are no longer wanted, now.
+
+    Kill the workers, then shut down waiting: the pool's manager thread sees its workers
+    gone, fails what is pending and ends, and is joined here.  (Python 3.11's
+    shutdown(wait=False) left that thread running into the interpreter's exit hook, which
+    raced it: "Bad file descriptor", or a hang, under load.)  SIGKILL, not SIGTERM: a worker
+    forked just before the stop still runs the stage's handler until its initializer
+    replaces it, and that handler ignores a second stop (measured: an orphan worker holding
+    the stage's pipes open).  Workers hold nothing to save: the stage process writes every
+    file.
+
+    A worker killed while it was sending a result leaves half a message in the result pipe;
+    the manager thread, reading it, would wait for the rest forever (and the stage with it,
+    in the join: the Ctrl-C hang).  So if the thread has not ended a second after the kill,
+    :func:`_unblock_manager` ends its read."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    for proc in procs:
+        proc.kill()
+    for proc in procs:
+        proc.join(timeout=5)
+    manager = getattr(ex, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(timeout=1.0)
+        if manager.is_alive():
+            _unblock_manager(ex)
+    ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _unblock_manager(ex: ProcessPoolExecutor) -> None:
+    """End the manager thread's read of a half-sent result (its workers are dead): the read
+    end of the result pipe becomes /dev/null, and one byte written into the pipe returns
+    the read under way; the thread's next read meets end of file, it fails the pool as
+    broken and ends.  (CPython's private attributes; where they are missing, nothing.)"""
+    queue = getattr(ex, "_result_queue", None)
+    reader, writer = getattr(queue, "_reader", None), getattr(queue, "_writer", None)
+    if reader is None or writer is None or reader.closed or writer.closed:
+        return
+    null = os.open(os.devnull, os.O_RDONLY)
+    try:
+        os.dup2(null, reader.fileno())
+    finally:
+        os.close(null)
+    try:
+        os.set_blocking(writer.fileno(), False)
+        os.write(writer.fileno(), b"\0")
+    except OSError:  # no read under way (the pipe's read end is gone): nothing to return
+        pass
 
 
 def _result(future: Future) -> R:
@@ -95,11 +139,41 @@ def _result(future: Future) -> R:
             continue
 
 
-def _worker_signals() -> None:
+def _worker_signals(parent: int) -> None:
     """In a pool worker: SIGTERM ends it (a stopping stage process kills it outright);
-    SIGINT, which a terminal sends to the whole group, is the stage process's to handle."""
+    SIGINT, which a terminal sends to the whole group, is the stage process's to handle;
+    and it ends with its stage process, however that ended (:func:`_end_with`)."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _end_with(parent)
+
+
+#: Linux's prctl option: the signal a process gets when its parent ends
+_PR_SET_PDEATHSIG = 1
+
+
+def _end_with(parent: int) -> None:
+    """End this process when process ``parent`` (its parent) ends, SIGKILL included: on
+    Linux the kernel sends it SIGKILL then (``PR_SET_PDEATHSIG``); elsewhere a daemon
+    thread looks every half second.  A parent already gone (it died between the fork and
+    this call) ends it now.  Without this a killed stage's workers live on as orphans,
+    holding memory and cores."""
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent:
+        os._exit(1)
+    if not armed:
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="lfo-parent-watch", daemon=True).start()
 
 
 #: most missions the engine steps in one batch (a batch's records and MCAP bytes are held together)

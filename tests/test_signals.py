@@ -139,3 +139,77 @@ def test_a_lost_stop_ends_the_process_pool_map_and_its_workers():
     _, alive = psutil.wait_procs(pool, timeout=10)
     assert not alive, f"worker processes outlived the map: {alive}"
 
+
+
+_POOL_SCRIPT = """
+import sys, time
+from lfo.parallel import imap_ordered
+
+def wait(i):
+    time.sleep(60)
+    return i
+
+if __name__ == "__main__":
+    for _ in imap_ordered(wait, range(4), workers=2):
+        pass
+"""
+
+
+def test_workers_end_with_a_stage_killed_by_sigkill(tmp_path):
+    """SIGKILL runs no handler in the stage: its pool's workers must still end (the kernel's
+    parent-death signal), within seconds, not live on as orphans."""
+    script = tmp_path / "stage.py"
+    script.write_text(_POOL_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        stage, deadline = psutil.Process(proc.pid), time.monotonic() + 30
+        while len(stage.children()) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        workers = stage.children()
+        assert len(workers) == 2, "the pool did not start: the test proves nothing"
+        time.sleep(0.3)  # the workers are past their initializer, in their tasks
+        proc.kill()
+        proc.wait(timeout=10)
+        _, alive = psutil.wait_procs(workers, timeout=5)
+        assert not alive, f"workers outlived their killed stage: {alive}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+_HALF_SENT_SCRIPT = """
+import gc, os, signal, struct, sys, time
+from multiprocessing.queues import SimpleQueue
+from lfo.parallel import imap_ordered
+
+def half_sent(i):
+    # what a worker killed mid-send leaves: a result message's header and part of its body
+    queue = next(o for o in gc.get_objects() if isinstance(o, SimpleQueue))  # the pool's result queue
+    os.write(queue._writer.fileno(), struct.pack("!i", 1 << 20) + b"part of a result")
+    time.sleep(60)
+
+def stop(signum, frame):
+    raise KeyboardInterrupt
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGALRM, stop)
+    signal.alarm(2)  # the stop, while the pool's manager thread reads the half-sent result
+    try:
+        list(imap_ordered(half_sent, range(2), workers=2))
+    except KeyboardInterrupt:
+        print("ended")
+"""
+
+
+def test_a_stop_while_a_worker_is_half_way_through_a_result_does_not_hang(tmp_path):
+    """The Ctrl-C hang: the stop kills the workers, one of which was sending a result; the
+    pool's manager thread waited for the rest of that message forever, and the stage in its
+    shutdown.  The map must end and the process exit."""
+    script = tmp_path / "stage.py"
+    script.write_text(_HALF_SENT_SCRIPT)
+    try:
+        out = subprocess.run([sys.executable, str(script)], env={**os.environ, "PYTHONPATH": str(ROOT)},
+                             capture_output=True, text=True, timeout=40)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the stopped map hung on the half-sent result")
+    assert out.stdout.strip() == "ended" and out.returncode == 0, out.stderr
