@@ -11,10 +11,19 @@ weakref callbacks): a stop raised there would be lost and the stage would finish
 if never stopped.  So a received stop is remembered, :func:`raise_if_stopped` raises it
 again (the parallel map calls it between tasks), every commit of an output calls it
 first, and :func:`stoppable` keeps the lost raise from printing a traceback.
+
+SIGKILL (or a power cut) runs no clean-up: its temp files stay.  So every temp file and
+folder is named ``.<name>.tmp.<random>`` and held under an exclusive ``flock`` by the
+process writing it, for as long as it exists; the first time a process makes a temp in a
+folder it sweeps that folder's temps whose lock it can take (their writer is gone: the
+kernel drops a dead process's locks).  A temp that a live writer holds is never touched,
+so two stages may write into one folder.  DVC ignores the pattern (.dvcignore), so a
+stray that no later run swept is never cached as part of an output.
 """
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import shutil
 import signal
@@ -123,12 +132,104 @@ def uninterrupted() -> Iterator[None]:
         _stop(signum)
 
 
+#: a temp's name: ``.<stem>.tmp.<random><suffix>`` (files) or ``.<name>.tmp.<random>`` (folders)
+TEMP_MARK = ".tmp."
+
+#: the temps this process holds: path -> the descriptor holding its lock
+_held_temps: dict[Path, int] = {}
+#: the folders this process has swept
+_swept: set[Path] = set()
+
+
+def is_temp(name: str) -> bool:
+    """Whether a file or folder name is one of this module's temps."""
+    return name.startswith(".") and TEMP_MARK in name
+
+
+def _hold(path: Path) -> None:
+    """Take the exclusive lock that marks ``path`` as being written (kept until
+    :func:`_release`; the kernel releases it when this process dies, however)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BaseException:
+        os.close(fd)
+        raise
+    _held_temps[path] = fd
+
+
+def _release(path: Path) -> None:
+    fd = _held_temps.pop(path, None)
+    if fd is not None:
+        os.close(fd)
+
+
+def _after_fork_in_child() -> None:
+    """A forked process (a pool worker) writes none of its parent's temps: it must not keep
+    their locks alive (or a sweep would take a dead stage's temp for a live one)."""
+    for fd in _held_temps.values():
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _held_temps.clear()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def sweep(folder: str | Path) -> list[Path]:
+    """Remove the temps in ``folder`` that no live process holds (left by a writer killed
+    before it could clean up); the removed paths, sorted."""
+    folder = Path(folder)
+    removed = []
+    try:
+        names = sorted(os.listdir(folder))
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    for name in names:
+        path = folder / name
+        if not is_temp(name) or path in _held_temps:
+            continue
+        try:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0))
+        except OSError:  # gone meanwhile, a symlink, unreadable: not ours to judge
+            continue
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:  # its writer is alive
+                continue
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            removed.append(path)
+        finally:
+            os.close(fd)
+    return removed
+
+
+def _sweep_once(folder: Path) -> None:
+    if folder not in _swept:
+        sweep(folder)
+        _swept.add(folder)
+
+
 def _temp_beside(target: Path) -> Path:
-    """A new empty temp file in target's directory, with the permissions a plain
-    ``open(target, 'w')`` would give (mkstemp's are 0600)."""
+    """A new empty temp file in target's directory, held (:func:`_hold`), with the
+    permissions a plain ``open(target, 'w')`` would give (mkstemp's are 0600).  The
+    directory's stale temps are swept first (once per process)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.tmp.", suffix=target.suffix, dir=target.parent)
-    os.fchmod(fd, _MODE)
+    _sweep_once(target.parent.resolve())
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}{TEMP_MARK}", suffix=target.suffix, dir=target.parent)
+    try:
+        os.fchmod(fd, _MODE)
+        _hold(Path(tmp))
+    except BaseException:
+        os.close(fd)
+        os.unlink(tmp)
+        raise
     os.close(fd)
     return Path(tmp)
 
@@ -145,9 +246,11 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
         with uninterrupted():
             raise_if_stopped()  # a stop that was lost: the output must not appear
             os.replace(tmp_path, target)
+            _release(tmp_path)
     except BaseException:
         if tmp_path is not None:
             tmp_path.unlink(missing_ok=True)
+            _release(tmp_path)
         raise
 
 
@@ -179,11 +282,13 @@ class AtomicGroup:
             raise_if_stopped()
             for target, tmp in self._pending.items():
                 os.replace(tmp, target)
+                _release(tmp)
             self._pending.clear()
 
     def abort(self) -> None:
         for tmp in self._pending.values():
             tmp.unlink(missing_ok=True)
+            _release(tmp)
         self._pending.clear()
 
     def __enter__(self) -> "AtomicGroup":
@@ -212,10 +317,12 @@ def write_folder(target: str | Path, files: Mapping[str, str | bytes], mode: int
     failed."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
+    _sweep_once(target.parent.resolve())
     tmp = None
     try:
         with uninterrupted():
-            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{TEMP_MARK}", dir=target.parent))
+            _hold(tmp)
         for name, content in files.items():
             path = tmp / name
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -229,7 +336,9 @@ def write_folder(target: str | Path, files: Mapping[str, str | bytes], mode: int
             if target.exists():
                 shutil.rmtree(target)
             os.replace(tmp, target)
+            _release(tmp)
     except BaseException:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+            _release(tmp)
         raise

@@ -1,0 +1,108 @@
+"""Temps a killed writer leaves behind (SIGKILL runs no clean-up) are swept by the next
+write into their folder, never while a live writer holds them, and DVC never counts them
+as part of an output."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from lfo.io import atomic
+
+from .conftest import ROOT
+
+_WRITER = """
+import sys, time
+from pathlib import Path
+from lfo.io import atomic
+target, kind = Path(sys.argv[1]), sys.argv[2]
+if kind == "file":
+    with atomic.atomic_path(target) as tmp:
+        tmp.write_text("half")
+        print(tmp, flush=True)
+        time.sleep(60)
+else:
+    class Slow(dict):  # a folder whose second file never comes: the writer is killed first
+        def items(self):
+            yield "a", "x"
+            print("folder", flush=True)
+            time.sleep(60)
+    atomic.write_folder(target, Slow())
+"""
+
+
+def _writer(tmp_path, target, kind):
+    script = tmp_path / "writer.py"
+    script.write_text(_WRITER)
+    proc = subprocess.Popen([sys.executable, str(script), str(target), kind], stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc.stdout.readline()  # the temp exists and is held
+    return proc
+
+
+def _temps(folder):
+    return sorted(p.name for p in folder.iterdir() if atomic.is_temp(p.name))
+
+
+def test_a_killed_writers_temp_is_swept_by_the_next_write_and_a_live_ones_kept(tmp_path):
+    out = tmp_path / "out"
+    live = _writer(tmp_path, out / "live.parquet", "file")
+    dead = _writer(tmp_path, out / "dead.parquet", "file")
+    try:
+        dead.send_signal(signal.SIGKILL)
+        dead.wait(timeout=10)
+        assert len(_temps(out)) == 2, "the writers' temps did not appear: the test proves nothing"
+        atomic.write_text(out / "other.json", "{}")  # the next stage's first write here sweeps
+        left = _temps(out)
+        assert len(left) == 1 and left[0].startswith(".live.tmp."), left
+        assert live.poll() is None
+    finally:
+        live.kill()
+        live.wait(timeout=10)
+    assert sorted(atomic.sweep(out)) == [out / left[0]], "a dead writer's temp must be swept on request"
+    assert sorted(p.name for p in out.iterdir()) == ["other.json"]
+
+
+def test_a_killed_writers_temp_folder_is_swept(tmp_path):
+    dead = _writer(tmp_path, tmp_path / "report", "folder")
+    dead.send_signal(signal.SIGKILL)
+    dead.wait(timeout=10)
+    assert [p.name for p in tmp_path.iterdir() if atomic.is_temp(p.name)], "no temp folder appeared"
+    atomic.write_folder(tmp_path / "report", {"a": "x"})
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "writer.py") == ["report"]
+
+
+def test_a_process_forked_by_the_writer_does_not_keep_its_temps_alive(tmp_path):
+    """A pool worker forked while the stage holds a temp must not hold the temp's lock: after
+    the stage's death the worker (until it too ends) would make a stray look live."""
+    with atomic.atomic_path(tmp_path / "x.parquet") as tmp:
+        tmp.write_text("half")
+        pid = os.fork()
+        if pid == 0:  # the forked child: the stage's temp must look free of it
+            os._exit(0 if not atomic._held_temps else 1)
+        _, status = os.waitpid(pid, 0)
+        assert os.waitstatus_to_exitcode(status) == 0
+    assert not atomic._held_temps
+
+
+def test_dvc_ignores_the_temp_pattern(tmp_path):
+    """DVC's own ignore matcher (what it applies when it hashes and caches a folder output)
+    skips every temp name this module makes."""
+    pytest.importorskip("dvc")
+    from dvc.repo import Repo
+    names = []
+    for make in (lambda: atomic._temp_beside(tmp_path / "t" / "observations.parquet"),):
+        path = make()
+        names.append(path.name)
+        atomic._release(path)
+    repo = Repo(str(ROOT))
+    try:
+        ignore = repo.dvcignore
+        for name in names:
+            probe = os.path.join(str(ROOT), "data", "labels", name)
+            assert ignore.is_ignored_file(probe), f"DVC would cache {name}"
+        assert not ignore.is_ignored_file(os.path.join(str(ROOT), "data", "labels", "labels.parquet"))
+    finally:
+        repo.close()
