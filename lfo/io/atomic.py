@@ -23,6 +23,7 @@ stray that no later run swept is never cached as part of an output.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import os
 import shutil
@@ -33,6 +34,8 @@ import tempfile
 import threading
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
+
+from ..errors import LfoError
 
 
 def _umask() -> int:
@@ -132,11 +135,36 @@ def uninterrupted() -> Iterator[None]:
         _stop(signum)
 
 
+#: the errnos of an exhausted resource: no space left, a file-size limit (RLIMIT_FSIZE, the
+#: file system's own), a disk quota
+RESOURCE_ERRNOS = frozenset({errno.ENOSPC, errno.EFBIG, errno.EDQUOT})
+
+
+class ResourceError(LfoError):
+    """An output (or its temp file) could not be written: the disk is full or a size limit
+    was hit.  One line naming the output and the errno; nothing was left."""
+
+
+def resource_error(exc: BaseException, target: str | Path) -> ResourceError | None:
+    """``exc`` as the :class:`ResourceError` of writing ``target`` (a temp path: its target),
+    if it is an exhausted resource; else None."""
+    if isinstance(exc, ResourceError):
+        return exc
+    if not isinstance(exc, OSError) or exc.errno not in RESOURCE_ERRNOS:
+        return None
+    target = _targets.get(Path(target), Path(target))
+    code = errno.errorcode.get(exc.errno, str(exc.errno))
+    return ResourceError(f"{target}: {os.strerror(exc.errno)} ({code}, errno {exc.errno}) while writing it: "
+                         "nothing was written; free space on its disk (or raise the file-size limit) and re-run")
+
+
 #: a temp's name: ``.<stem>.tmp.<random><suffix>`` (files) or ``.<name>.tmp.<random>`` (folders)
 TEMP_MARK = ".tmp."
 
 #: the temps this process holds: path -> the descriptor holding its lock
 _held_temps: dict[Path, int] = {}
+#: the temps' targets: temp path -> the output it becomes
+_targets: dict[Path, Path] = {}
 #: the folders this process has swept
 _swept: set[Path] = set()
 
@@ -159,6 +187,7 @@ def _hold(path: Path) -> None:
 
 
 def _release(path: Path) -> None:
+    _targets.pop(path, None)
     fd = _held_temps.pop(path, None)
     if fd is not None:
         os.close(fd)
@@ -173,6 +202,7 @@ def _after_fork_in_child() -> None:
         except OSError:
             pass
     _held_temps.clear()
+    _targets.clear()
 
 
 os.register_at_fork(after_in_child=_after_fork_in_child)
@@ -220,9 +250,15 @@ def _temp_beside(target: Path) -> Path:
     """A new empty temp file in target's directory, held (:func:`_hold`), with the
     permissions a plain ``open(target, 'w')`` would give (mkstemp's are 0600).  The
     directory's stale temps are swept first (once per process)."""
-    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise resource_error(exc, target.parent) or exc
     _sweep_once(target.parent.resolve())
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}{TEMP_MARK}", suffix=target.suffix, dir=target.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}{TEMP_MARK}", suffix=target.suffix, dir=target.parent)
+    except OSError as exc:  # no space even for an empty file (the inodes are gone)
+        raise resource_error(exc, target) or exc
     try:
         os.fchmod(fd, _MODE)
         _hold(Path(tmp))
@@ -231,6 +267,7 @@ def _temp_beside(target: Path) -> Path:
         os.unlink(tmp)
         raise
     os.close(fd)
+    _targets[Path(tmp)] = target
     return Path(tmp)
 
 
@@ -247,10 +284,13 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
             raise_if_stopped()  # a stop that was lost: the output must not appear
             os.replace(tmp_path, target)
             _release(tmp_path)
-    except BaseException:
+    except BaseException as exc:
         if tmp_path is not None:
             tmp_path.unlink(missing_ok=True)
             _release(tmp_path)
+        full = resource_error(exc, target)
+        if full is not None and full is not exc:
+            raise full from exc
         raise
 
 
@@ -297,8 +337,13 @@ class AtomicGroup:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.commit()
-        else:
-            self.abort()
+            return
+        pending = list(self._pending)
+        self.abort()
+        if isinstance(exc, OSError) and len(pending) == 1:  # the one output it can only be
+            full = resource_error(exc, pending[0])
+            if full is not None:
+                raise full from exc
 
 
 def write_texts(files: Iterable[tuple[str | Path, str]]) -> None:
@@ -306,7 +351,11 @@ def write_texts(files: Iterable[tuple[str | Path, str]]) -> None:
     (:class:`AtomicGroup`); an :class:`OSError` passes through, nothing written."""
     with AtomicGroup() as group:
         for target, text in files:
-            group.path(target).write_text(text)
+            tmp = group.path(target)
+            try:
+                tmp.write_text(text)
+            except OSError as exc:
+                raise resource_error(exc, target) or exc
 
 
 def write_folder(target: str | Path, files: Mapping[str, str | bytes], mode: int = 0o755) -> None:
@@ -325,11 +374,14 @@ def write_folder(target: str | Path, files: Mapping[str, str | bytes], mode: int
             _hold(tmp)
         for name, content in files.items():
             path = tmp / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if isinstance(content, bytes):
-                path.write_bytes(content)
-            else:
-                path.write_text(content)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                if isinstance(content, bytes):
+                    path.write_bytes(content)
+                else:
+                    path.write_text(content)
+            except OSError as exc:
+                raise resource_error(exc, target / name) or exc
         os.chmod(tmp, mode)
         with uninterrupted():
             raise_if_stopped()

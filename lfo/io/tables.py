@@ -5,6 +5,7 @@ zstd (smaller and faster than the defaults here); one row group per mission.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Mapping, NamedTuple
@@ -74,19 +75,32 @@ class TableWriter:
     """Streams row groups (one per mission) of one table to a parquet file."""
 
     def __init__(self, path: Path, cols: list[Column], metadata: dict[str, str]):
+        self.path = path
         self.schema = arrow_schema(cols, metadata)
         floats = [c.name for c in cols if pa.types.is_floating(c.dtype)]
         others = [c.name for c in cols if not pa.types.is_floating(c.dtype)]
-        self.writer = pq.ParquetWriter(
-            path, self.schema, compression="zstd", use_dictionary=others,
-            column_encoding={name: "BYTE_STREAM_SPLIT" for name in floats}, write_statistics=True)
+        with self._full():
+            self.writer = pq.ParquetWriter(
+                path, self.schema, compression="zstd", use_dictionary=others,
+                column_encoding={name: "BYTE_STREAM_SPLIT" for name in floats}, write_statistics=True)
+
+    @contextlib.contextmanager
+    def _full(self):
+        """A full disk or a size limit: one line naming the output (lfo.io.atomic)."""
+        from .atomic import resource_error
+        try:
+            yield
+        except OSError as exc:
+            raise resource_error(exc, self.path) or exc
 
     def write(self, columns: dict[str, np.ndarray]) -> None:
         arrays = [pa.array(columns[f.name], type=f.type) for f in self.schema]
-        self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+        with self._full():
+            self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
 
     def close(self) -> None:
-        self.writer.close()
+        with self._full():
+            self.writer.close()
 
 
 def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:

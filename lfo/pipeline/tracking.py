@@ -15,7 +15,14 @@
   experiment name), so that the UI finds them together (search ``tags.pipeline = '...'``).
 * ``lfo compare`` adds one run per sweep experiment (tag ``stage = sweep``, ``study``,
   ``dvc_exp``) with all its params and the study's metrics.
-* ``LFO_TRACKING=0`` turns tracking off (the stage still writes its outputs).
+* ``LFO_TRACKING=0`` turns tracking off (the stage still writes its outputs; DVC stays the
+  record).
+* Before a stage computes anything, :func:`probe` checks the store within
+  ``LFO_TRACKING_TIMEOUT`` seconds (default 3): a server that does not answer, a sqlite store
+  that another process keeps locked, is not a database, or sits on a full disk or beyond the
+  file-size limit, an unwritable folder: one :class:`~lfo.errors.LfoError` naming the URI.
+* Stores are opened (created, migrated, the experiment made) under an exclusive lock on the
+  store's folder, so that two stages (a queued sweep's jobs) can share a new sqlite store.
 """
 from __future__ import annotations
 
@@ -31,6 +38,15 @@ from ..io.files import read_bytes
 
 EXPERIMENT = "lfo"
 
+#: what every tracking error ends with
+OFF_HINT = "(LFO_TRACKING=0 runs a stage without tracking; DVC still records it)"
+#: seconds a store has to answer the probe (``LFO_TRACKING_TIMEOUT``)
+PROBE_TIMEOUT = 3.0
+#: seconds the stage waits, at its end, for the agent to finish what it was sent
+END_TIMEOUT = 300.0
+#: the least free space and file-size headroom a sqlite store needs to take a run (bytes)
+STORE_HEADROOM = 1 << 20
+
 
 def repo_root() -> Path:
     if os.environ.get("DVC_ROOT"):
@@ -44,6 +60,142 @@ def repo_root() -> Path:
 
 def tracking_uri() -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / catalog.MLFLOW_DB}"
+
+
+def _timeout() -> float:
+    raw = os.environ.get("LFO_TRACKING_TIMEOUT", "")
+    try:
+        value = float(raw) if raw else PROBE_TIMEOUT
+    except ValueError:
+        value = -1.0
+    if not value > 0:
+        from ..errors import LfoError
+        raise LfoError(f"LFO_TRACKING_TIMEOUT = {raw!r}: not a positive number of seconds")
+    return value
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI (None for other stores)."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    path = uri[len("sqlite:///"):].split("?", 1)[0]
+    return None if path in ("", ":memory:") else Path(path)
+
+
+def probe(uri: str | None = None, timeout: float | None = None) -> None:
+    """Check, without MLflow and within ``timeout`` seconds, that the store at ``uri`` can
+    take a run; raise one :class:`~lfo.errors.LfoError` naming the URI when it cannot.
+
+    * ``sqlite:///<file>``: its folder exists (or can be made) and is writable; an existing
+      file is a SQLite database that gives a write lock within ``timeout`` (another process
+      holding it longer: *locked*); its disk has at least :data:`STORE_HEADROOM` free and
+      the file-size limit (``ulimit -f``) leaves that much above the file's size.
+    * ``http(s)://``: the server answers ``/health`` (any HTTP status) within ``timeout``.
+    * ``file:`` or a plain path: its folder is writable.
+    Other schemes (databricks, ...) are left to MLflow."""
+    from ..errors import LfoError
+    uri = tracking_uri() if uri is None else uri
+    timeout = _timeout() if timeout is None else timeout
+    hint = OFF_HINT
+
+    def refuse(problem: str) -> None:
+        raise LfoError(f"MLflow tracking at {uri}: {problem} {hint}")
+
+    db = sqlite_path(uri)
+    if db is not None:
+        _probe_sqlite(db, timeout, refuse)
+    elif uri.startswith(("http://", "https://")):
+        _probe_http(uri, timeout, refuse)
+    elif uri.startswith("file:") or "://" not in uri:
+        from urllib.parse import urlparse
+        from urllib.request import url2pathname
+        folder = Path(url2pathname(urlparse(uri).path)) if uri.startswith("file:") else Path(uri)
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        if not os.access(folder, os.W_OK):
+            refuse(f"{folder}: not writable")
+
+
+def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
+    import errno
+    import resource
+    import sqlite3
+    folder = db.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        refuse(f"{folder}: not a writable folder for the store {db.name}")
+    size = db.stat().st_size if db.exists() else 0
+    if db.exists() and not db.is_file():
+        refuse(f"{db}: not a file")
+    st = os.statvfs(folder)
+    if st.f_bavail * st.f_frsize < STORE_HEADROOM:
+        refuse(f"{db}: {os.strerror(errno.ENOSPC)} (ENOSPC, errno {errno.ENOSPC}): "
+               f"{st.f_bavail * st.f_frsize} bytes free on its disk")
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if soft != resource.RLIM_INFINITY and soft < size + STORE_HEADROOM:
+        refuse(f"{db}: {os.strerror(errno.EFBIG)} (EFBIG, errno {errno.EFBIG}): the file-size limit "
+               f"({soft} bytes, ulimit -f) leaves less than {STORE_HEADROOM} bytes above the store's {size}")
+    if not size:
+        return  # MLflow creates it
+    with open(db, "rb") as fh:
+        if fh.read(16) != b"SQLite format 3\x00":
+            refuse(f"{db}: not a SQLite database")
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=rw", uri=True, timeout=timeout, isolation_level=None)
+    except sqlite3.Error as exc:
+        refuse(f"{db}: cannot open it ({exc})")
+    try:
+        con.execute("BEGIN IMMEDIATE")  # the write lock a run's first write needs
+        con.execute("ROLLBACK")
+    except sqlite3.OperationalError as exc:
+        if "locked" in str(exc) or "busy" in str(exc):
+            refuse(f"{db}: locked by another process for more than {timeout:g} s")
+        refuse(f"{db}: {exc}")
+    except sqlite3.DatabaseError as exc:
+        refuse(f"{db}: {exc}")
+    finally:
+        con.close()
+
+
+def _probe_http(uri: str, timeout: float, refuse) -> None:
+    import socket
+    import urllib.error
+    import urllib.request
+    url = uri.rstrip("/") + "/health"
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as resp:
+            resp.read(64)
+    except urllib.error.HTTPError as exc:
+        if exc.code in (401, 403):  # a server behind authentication: MLflow sends the credentials
+            return
+        refuse(f"{url} answered HTTP {exc.code} ({exc.reason}): not an MLflow tracking server, or a proxy "
+               "that cannot reach one")
+    except (urllib.error.URLError, socket.timeout, TimeoutError, OSError) as exc:
+        reason = getattr(exc, "reason", exc)
+        if isinstance(reason, (socket.timeout, TimeoutError)) or "timed out" in str(reason):
+            refuse(f"no answer from {url} within {timeout:g} s")
+        refuse(f"cannot reach {url} ({reason})")
+
+
+@contextlib.contextmanager
+def store_lock(uri: str) -> Iterator[None]:
+    """Hold an exclusive lock on a sqlite store's folder (a no-op for other stores): MLflow
+    creating and migrating a new store, or making the experiment, in two processes at once
+    races (alembic's migrations, "experiment already exists")."""
+    import fcntl
+    db = sqlite_path(uri)
+    if db is None:
+        yield
+        return
+    folder = db.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def git_commit(root: Path) -> str:
@@ -151,11 +303,12 @@ def _open_store(mlflow) -> tuple[Path, str]:
     # from whether MLFLOW_TRACKING_URI is set: MLflow 3's set_tracking_uri exports it
     own_store = uri == f"sqlite:///{root / catalog.MLFLOW_DB}"
     _quiet_store_logs()
-    mlflow.set_tracking_uri(uri)
-    if mlflow.get_experiment_by_name(EXPERIMENT) is None:
-        art = (root / catalog.MLARTIFACTS).as_uri() if own_store else None
-        mlflow.create_experiment(EXPERIMENT, artifact_location=art)
-    return root, mlflow.set_experiment(EXPERIMENT).experiment_id
+    with store_lock(uri):
+        mlflow.set_tracking_uri(uri)
+        if mlflow.get_experiment_by_name(EXPERIMENT) is None:
+            art = (root / catalog.MLARTIFACTS).as_uri() if own_store else None
+            mlflow.create_experiment(EXPERIMENT, artifact_location=art)
+        return root, mlflow.set_experiment(EXPERIMENT).experiment_id
 
 
 def _quiet_store_logs() -> None:
@@ -164,9 +317,14 @@ def _quiet_store_logs() -> None:
     stage's own progress only)."""
     import logging
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
-    for name in ("alembic", "alembic.runtime.migration", "mlflow.store.db.utils", "mlflow.store.db",
-                 "mlflow.pyfunc"):
+    # a server that went away mid-stage: a few short tries, not MLflow's 7 retries of 120 s
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "2")
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR", "1")
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "20")
+    for name in ("alembic", "alembic.runtime.migration", "mlflow.store.db", "mlflow.pyfunc"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    # its database errors come back as the stage's one line; not as a logged traceback too
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
 
 
 def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mapping[str, Any],
@@ -177,6 +335,7 @@ def log_sweep_point(study: str, experiment: str, rev: str | None, params: Mappin
     once per (experiment, commit); returns whether a run was written."""
     if os.environ.get("LFO_TRACKING", "1") == "0":
         return False
+    probe()
     import mlflow
     _, exp_id = _open_store(mlflow)
     key = f"{experiment}@{rev or 'unknown'}"
@@ -200,12 +359,15 @@ def stage_run(stage: str, params: Mapping[str, Any], params_path: str | Path = c
     computes (about 4 s of imports and store set-up that the stage no longer waits for), then
     does what the stage's tracker asks, in order, and ends the run when the stage leaves this
     block: FINISHED, or FAILED when the block raised.  The stage process itself never imports
-    MLflow, so nothing but its own threads runs when it forks its workers.  A failure of the
-    agent (a store it cannot open, a write it cannot do) is raised here, at the block's end,
-    as one :class:`~lfo.errors.LfoError` naming the tracking URI."""
+    MLflow, so nothing but its own threads runs when it forks its workers.  The store is
+    probed first (:func:`probe`: a few seconds at most, before any work); a failure of the
+    agent later (a write it cannot do: a full disk, a server gone) is raised here, at the
+    block's end, as one :class:`~lfo.errors.LfoError` naming the tracking URI, the stage's
+    outputs being whole by then.  The agent has :data:`END_TIMEOUT` seconds to finish."""
     if os.environ.get("LFO_TRACKING", "1") == "0":
         yield _Off()
         return
+    probe()  # a store that cannot take the run: said now, before the stage computes
     agent = _Agent(stage, params_flat(params), str(params_path))
     try:
         yield agent
@@ -282,12 +444,29 @@ class _Agent:
             self.proc.stdin.close()
         except (BrokenPipeError, ValueError):
             pass
-        reply = self.proc.stdout.read().strip()
+        reply = self._reply(END_TIMEOUT)
         code = self.proc.wait()
         if (code != 0 or reply != "ok") and raise_error:
             from ..errors import LfoError
             raise LfoError(f"MLflow tracking at {self.uri}: {reply or f'the tracking agent exited with {code}'} "
-                           "(LFO_TRACKING=0 runs a stage without tracking; DVC still records it)")
+                           f"{OFF_HINT}")
+
+
+    def _reply(self, timeout: float) -> str:
+        """The agent's last word, or after ``timeout`` seconds a note that it had none (and
+        the agent killed: a store that stopped answering must not hang the stage)."""
+        import select
+        import time
+        fd, chunks, deadline = self.proc.stdout.fileno(), [], time.monotonic() + timeout
+        while True:
+            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                self.proc.kill()
+                return f"the tracking agent did not finish within {timeout:g} s (killed)"
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                return b"".join(chunks).decode("utf-8", "replace").strip()
+            chunks.append(chunk)
 
 
 def _lines_from_stage(fd: int, stage_pid: int) -> Iterator[str]:
@@ -308,6 +487,30 @@ def _lines_from_stage(fd: int, stage_pid: int) -> Iterator[str]:
         *done, buf = buf.split(b"\n")
         for line in done:
             yield line.decode("utf-8")
+
+
+def _store_error(exc: BaseException) -> str:
+    """One line for what went wrong in the store; a sqlite store that could not be written
+    (SQLite says only "disk I/O error" or "disk is full") named with the errno that explains
+    it: the disk's free space, the file-size limit."""
+    import errno
+    import resource
+    line = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    db = sqlite_path(tracking_uri())
+    text = str(exc)
+    if db is None or not ("disk I/O error" in text or "disk is full" in text):
+        return line
+    size = db.stat().st_size if db.exists() else 0
+    st = os.statvfs(db.parent) if db.parent.exists() else None
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if soft != resource.RLIM_INFINITY and soft <= size + STORE_HEADROOM:
+        why = (f"{os.strerror(errno.EFBIG)} (EFBIG, errno {errno.EFBIG}): the file-size limit ({soft} bytes, "
+               f"ulimit -f) is at the store's size ({size} bytes)")
+    elif st is not None and st.f_bavail * st.f_frsize < STORE_HEADROOM:
+        why = f"{os.strerror(errno.ENOSPC)} (ENOSPC, errno {errno.ENOSPC}): its disk is full"
+    else:
+        why = "SQLite could not write it"
+    return f"{db}: {why} ({line}); free space (or raise the limit) and re-run"
 
 
 def _agent_main() -> int:
@@ -356,13 +559,13 @@ def _agent_main() -> int:
                 ex = cmd.pop("example")
                 run.log_pyfunc(example=pd.DataFrame(ex["data"], columns=ex["columns"], dtype="float64"), **cmd)
     except Exception as exc:  # noqa: BLE001 - reported to the stage, which raises it
-        status, error = "FAILED", f"{type(exc).__name__}: {exc}".splitlines()[0]
+        status, error = "FAILED", _store_error(exc)
     finally:
         if "mlflow" in sys.modules and sys.modules["mlflow"].active_run() is not None:
             try:
                 sys.modules["mlflow"].end_run(status)
             except Exception as exc:  # noqa: BLE001
-                error = error or f"{type(exc).__name__}: {exc}".splitlines()[0]
+                error = error or _store_error(exc)
         for _ in lines:  # whatever the stage still sends
             pass
     try:

@@ -1,0 +1,201 @@
+"""Hard faults end a stage cleanly: an exhausted disk or file-size limit is one line naming
+the file and the errno, with nothing partial left; a tracking store that cannot take the
+run (unreachable, silent, locked, not a database, out of room) is refused before the stage
+computes anything; two stages can share a new sqlite store."""
+import os
+import socket
+import sqlite3
+import subprocess
+import sys
+import threading
+from http.server import BaseHTTPRequestHandler, HTTPServer
+
+import pytest
+import yaml
+
+from lfo.errors import LfoError
+from lfo.pipeline import tracking
+
+from .conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def missions(tiny_cfg, tmp_path_factory):
+    from lfo.world.demonstrations import simulate
+    root = tmp_path_factory.mktemp("faults")
+    (root / "params.yaml").write_text(yaml.safe_dump(tiny_cfg.to_dict()))
+    simulate(tiny_cfg, root / "episodes", workers=1)
+    return root
+
+
+def _limited(argv, limit_bytes, env=None, cwd=None):
+    """``argv`` in a child whose file-size limit (RLIMIT_FSIZE, how a full disk fails a write)
+    is ``limit_bytes``."""
+    import resource
+    return subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=cwd,
+                          env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
+                          preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes)))
+
+
+def _one_line_error(out, *words):
+    err = out.stderr.replace("\r", "\n")
+    lines = [ln for ln in err.splitlines() if ln.startswith("lfo ")]
+    assert out.returncode == 2, err
+    assert "Traceback" not in err and "ERROR" not in err, err
+    assert len(lines) == 1 and all(w in lines[0] for w in words), lines
+    return lines[0]
+
+
+def test_a_file_size_limit_on_an_output_is_one_line_naming_it(missions, tmp_path):
+    out = tmp_path / "obs"
+    res = _limited([sys.executable, str(ROOT / "stages" / "extract.py"), "--params", str(missions / "params.yaml"),
+                    "--episodes", str(missions / "episodes"), "--out", str(out), "--metrics",
+                    str(tmp_path / "m.json"), "--workers", "1"], 64 << 10, env={"LFO_TRACKING": "0"})
+    line = _one_line_error(res, "EFBIG", "errno 27", str(out / ""))
+    assert ".parquet" in line and ".tmp." not in line, "the output, not its temp file, is named"
+    assert sorted(os.listdir(out)) == [], "a partial or temp file was left"
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_a_file_size_limit_on_a_report_is_one_line_naming_it(tmp_path):
+    code = ("from lfo.io.atomic import write_text\nfrom lfo.pipeline.command import execute\n"
+            f"execute('x', lambda a: write_text({str(tmp_path / 'r.json')!r}, 'x' * 100000), None)\n")
+    res = _limited([sys.executable, "-c", code], 4096)
+    err = res.stderr.strip()
+    assert "Traceback" not in err and err.count("\n") == 0, err
+    assert str(tmp_path / "r.json") in err and "EFBIG" in err
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_store_beyond_the_file_size_limit_is_refused_before_work(tmp_path):
+    db = tmp_path / "mlflow.db"
+    sqlite3.connect(db).execute("create table t (x)").connection.close()
+    code = (f"from lfo.pipeline import tracking\ntracking.probe('sqlite:///{db}')\nprint('passed')\n")
+    res = _limited([sys.executable, "-c", code], db.stat().st_size + 1000)
+    assert "passed" not in res.stdout
+    assert "EFBIG" in res.stderr and str(db) in res.stderr
+
+
+def _refused(uri, *words, timeout=0.5):
+    ran = []
+    with pytest.raises(LfoError) as err:
+        with tracking.stage_run("extract", {}):
+            ran.append(1)
+    msg = str(err.value)
+    assert not ran, "the stage computed before the store was refused"
+    assert uri in msg and "LFO_TRACKING=0" in msg and "\n" not in msg, msg
+    assert all(w in msg for w in words), msg
+    return msg
+
+
+@pytest.fixture
+def tracked(monkeypatch, tmp_path):
+    monkeypatch.setenv("LFO_TRACKING", "1")
+    monkeypatch.setenv("LFO_TRACKING_TIMEOUT", "0.5")
+    monkeypatch.chdir(tmp_path)
+    return monkeypatch
+
+
+def test_a_server_nobody_listens_on_is_refused(tracked):
+    with socket.socket() as s:  # a port just freed: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    uri = f"http://127.0.0.1:{port}"
+    tracked.setenv("MLFLOW_TRACKING_URI", uri)
+    _refused(uri, "cannot reach")
+
+
+def test_a_server_that_never_answers_is_refused_after_the_timeout(tracked):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(8)  # connections are accepted by the kernel, never answered
+        uri = f"http://127.0.0.1:{s.getsockname()[1]}"
+        tracked.setenv("MLFLOW_TRACKING_URI", uri)
+        _refused(uri, "no answer", "within 0.5 s")
+
+
+class _Health(BaseHTTPRequestHandler):
+    status = 200
+
+    def do_GET(self):
+        self.send_response(self.status if self.path == "/health" else 404)
+        self.end_headers()
+        self.wfile.write(b"OK")
+
+    def log_message(self, *args):
+        pass
+
+
+@pytest.mark.parametrize("status, passes", [(200, True), (401, True), (404, False), (502, False)])
+def test_a_server_is_taken_by_its_health_answer(status, passes):
+    handler = type("H", (_Health,), {"status": status})
+    server = HTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    uri = f"http://127.0.0.1:{server.server_address[1]}"
+    try:
+        if passes:
+            tracking.probe(uri, timeout=2)
+        else:
+            with pytest.raises(LfoError, match=f"HTTP {status}"):
+                tracking.probe(uri, timeout=2)
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_a_store_another_process_keeps_locked_is_refused(tracked, tmp_path):
+    db = tmp_path / "mlflow.db"
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("create table t (x)")
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        uri = f"sqlite:///{db}"
+        tracked.setenv("MLFLOW_TRACKING_URI", uri)
+        _refused(uri, "locked by another process")
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    tracking.probe(uri, timeout=0.5)  # released: the store takes runs again
+
+
+def test_a_store_that_is_no_database_is_refused(tracked, tmp_path):
+    (tmp_path / "notes.db").write_text("not a database, but somebody's notes\n")
+    uri = f"sqlite:///{tmp_path / 'notes.db'}"
+    tracked.setenv("MLFLOW_TRACKING_URI", uri)
+    _refused(uri, "not a SQLite database")
+    assert (tmp_path / "notes.db").read_text().startswith("not a database"), "the file was touched"
+
+
+def test_a_bad_probe_timeout_is_refused(tracked):
+    tracked.setenv("LFO_TRACKING_TIMEOUT", "soon")
+    with pytest.raises(LfoError, match="LFO_TRACKING_TIMEOUT = 'soon'"):
+        tracking.probe("sqlite:////nonexistent/x.db")
+
+
+def test_the_store_lock_lets_one_process_open_a_store_at_a_time(tmp_path):
+    """Two stages opening one new sqlite store take turns (MLflow creating and migrating it
+    in two processes at once raced: "table runs already exists"; the real two-stage run is
+    a case of benchmarks/faults.py).  flock locks per open file, so two threads show it."""
+    uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
+    inside, release, second = threading.Event(), threading.Event(), threading.Event()
+
+    def first():
+        with tracking.store_lock(uri):
+            inside.set()
+            release.wait(10)
+
+    def other():
+        with tracking.store_lock(uri):
+            second.set()
+
+    a = threading.Thread(target=first)
+    a.start()
+    assert inside.wait(10)
+    b = threading.Thread(target=other)
+    b.start()
+    assert not second.wait(0.3), "a second opener got in while the first held the store"
+    release.set()
+    assert second.wait(10), "the second opener never got the store"
+    a.join(), b.join()
+    with tracking.store_lock("http://example.invalid"):  # other stores: no lock, no folder made
+        pass
