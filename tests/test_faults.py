@@ -46,11 +46,13 @@ def _one_line_error(out, *words):
     return lines[0]
 
 
-def test_a_file_size_limit_on_an_output_is_one_line_naming_it(missions, tmp_path):
+@pytest.mark.parametrize("limit", [4 << 10, 64 << 10], ids=["on-close", "on-write"])
+def test_a_file_size_limit_on_an_output_is_one_line_naming_it(missions, tmp_path, limit):
+    """At 4 KiB parquet's footer (written on close) is what fails, at 64 KiB a row group."""
     out = tmp_path / "obs"
     res = _limited([sys.executable, str(ROOT / "stages" / "extract.py"), "--params", str(missions / "params.yaml"),
                     "--episodes", str(missions / "episodes"), "--out", str(out), "--metrics",
-                    str(tmp_path / "m.json"), "--workers", "1"], 64 << 10, env={"LFO_TRACKING": "0"})
+                    str(tmp_path / "m.json"), "--workers", "1"], limit, env={"LFO_TRACKING": "0"})
     line = _one_line_error(res, "EFBIG", "errno 27", str(out / ""))
     assert ".parquet" in line and ".tmp." not in line, "the output, not its temp file, is named"
     assert sorted(os.listdir(out)) == [], "a partial or temp file was left"

@@ -63,7 +63,20 @@ def extract(cfg: Config, episodes_dir: str | Path, out_dir: str | Path,
                 for table, cols in mission_columns(rec, cfg).items():
                     writers[table].write(cols)
                     rows[table] += len(next(iter(cols.values())))
-        finally:
-            for w in writers.values():
-                w.close()
+        except BaseException:
+            _close_all(writers.values(), raise_first=False)
+            raise
+        _close_all(writers.values(), raise_first=True)
     return {"missions": len(paths), **{f"rows_{t}": n for t, n in rows.items()}}
+
+
+def _close_all(writers, raise_first: bool) -> None:
+    """Close every writer; the first failure (a full disk) raised if ``raise_first``."""
+    first = None
+    for w in writers:
+        try:
+            w.close()
+        except Exception as exc:  # noqa: BLE001
+            first = first or exc
+    if first is not None and raise_first:
+        raise first

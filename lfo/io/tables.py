@@ -99,8 +99,13 @@ class TableWriter:
             self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
 
     def close(self) -> None:
-        with self._full():
-            self.writer.close()
+        """Finish the file; the writer is closed after this, whatever happened (a failed
+        close must not be retried by pyarrow's finaliser, which prints its error)."""
+        try:
+            with self._full():
+                self.writer.close()
+        finally:
+            self.writer.is_open = False
 
 
 def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
