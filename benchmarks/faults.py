@@ -211,6 +211,66 @@ def case_kill(ws: Workspace, stage: str, signum: int, trials: int, rng: random.R
     return row
 
 
+def case_dask_kill(ws: Workspace, trials: int, rng: random.Random) -> Row:
+    """SIGKILL of extract running on a Dask cluster: the cluster is the user's (its workers
+    live on), but the dead stage's tasks must leave it: the scheduler forgets a client whose
+    connection closed.  *processes left* counts the stage's own processes; the notes say how
+    long the scheduler still held tasks."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        row = Row("SIGKILL of extract on a Dask cluster")
+        row.notes.append("dask.distributed not installed: case skipped")
+        return row
+    row = Row("SIGKILL of extract on a Dask cluster (2 worker processes)", refused=None)
+    with contextlib.redirect_stderr(io.StringIO()):
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        env = _env(LFO_DASK_SCHEDULER=cluster.scheduler_address)
+        t0 = time.monotonic()
+        res = subprocess.run(stage_argv("extract", ws, ws.root / "dask-clean"), env=env, capture_output=True, text=True)
+        clean = time.monotonic() - t0
+        if res.returncode or digest(ws.root / "dask-clean", {f"{t}.parquet" for t in TABLES}) != ws.ref_obs:
+            row.notes.append(f"the clean Dask run differs or failed: {res.stderr.strip().splitlines()[-1:]}")
+        held, at_kill = [], []
+        for i in range(trials):
+            mark = uuid.uuid4().hex
+            out = ws.root / f"dask-kill-{i}"
+            proc = subprocess.Popen(stage_argv("extract", ws, out), env={**env, MARK: mark},
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + 2 * clean  # until the stage's tasks are on the cluster
+            while not client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)) and \
+                    proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            busy = client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
+            time.sleep(rng.uniform(0.0, 0.5))
+            proc.kill()
+            proc.communicate()
+            row.trials += 1
+            row.left += left_after(mark)
+            t1 = time.monotonic()
+            at_kill.append(busy)
+            while client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)) and \
+                    time.monotonic() - t1 < 60:
+                time.sleep(0.1)
+            left = client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
+            held.append(time.monotonic() - t1)
+            if left:
+                row.notes.append(f"trial {i}: the scheduler still held {left} tasks after 60 s")
+                row.left += left
+            same, strays = ws.recovered_extract(out, env=env)
+            row.recovered += same
+            row.strays += strays
+        row.notes.append(f"the stage's tasks on the scheduler just before each kill: {at_kill}; all gone within "
+                         f"{max(held, default=0):.1f} s")
+    finally:
+        with contextlib.redirect_stderr(io.StringIO()):
+            client.close()
+            cluster.close()
+    return row
+
+
 # ----------------------------------------------------------------------------- exhausted resources
 
 def _fsize(limit: int):
@@ -454,7 +514,7 @@ def case_truncation(ws: Workspace) -> Row:
 
 # ----------------------------------------------------------------------------- main
 
-CASES = ("sigkill", "stops", "fsize", "disk", "tracking", "shared", "flips", "truncation")
+CASES = ("sigkill", "dask", "stops", "fsize", "disk", "tracking", "shared", "flips", "truncation")
 
 
 def main() -> int:
@@ -481,6 +541,8 @@ def main() -> int:
         if "sigkill" in cases:
             steps += [lambda: case_kill(ws, "extract", signal.SIGKILL, kills, rng),
                       lambda: case_kill(ws, "simulate", signal.SIGKILL, max(3, kills // 3), rng)]
+        if "dask" in cases:
+            steps += [lambda: case_dask_kill(ws, max(3, kills // 4), rng)]
         if "stops" in cases:
             steps += [lambda: case_kill(ws, "extract", signal.SIGTERM, max(3, kills // 2), rng),
                       lambda: case_kill(ws, "extract", signal.SIGINT, max(3, kills // 2), rng, group=True)]

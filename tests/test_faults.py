@@ -78,6 +78,62 @@ def test_a_store_beyond_the_file_size_limit_is_refused_before_work(tmp_path):
     assert "EFBIG" in res.stderr and str(db) in res.stderr
 
 
+def _extract(missions, out, **env):
+    argv = [sys.executable, str(ROOT / "stages" / "extract.py"), "--params", str(missions / "params.yaml"),
+            "--episodes", str(missions / "episodes"), "--out", str(out), "--metrics", str(out.parent / "m.json"),
+            "--workers", "2"]
+    return argv, {**os.environ, "PYTHONPATH": str(ROOT), "LFO_TRACKING": "0", **env}
+
+
+def _marked(mark):
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            environ = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if f"LFO_TEST_MARK={mark}".encode() in environ and state != "Z":
+            found.append(int(pid))
+    return found
+
+
+def test_a_stage_killed_at_random_moments_leaves_no_process_and_its_rerun_no_stray(missions, tmp_path):
+    """SIGKILL of extract (2 workers) at seeded random moments: within 5 s no process it
+    started is alive; the next run into the same folder leaves no temp file and writes the
+    clean run's bytes."""
+    import hashlib
+    import random
+    import time
+    import uuid
+
+    def tables(out):
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())}
+
+    argv, env = _extract(missions, tmp_path / "clean")
+    t0 = time.monotonic()
+    subprocess.run(argv, env=env, check=True, capture_output=True)
+    clean, span = tables(tmp_path / "clean"), time.monotonic() - t0
+    rng = random.Random(7)
+    killed_mid_work = 0
+    for trial in range(2):
+        mark, out = uuid.uuid4().hex, tmp_path / f"out{trial}"
+        argv, env = _extract(missions, out, LFO_TEST_MARK=mark)
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.4, 0.8) * span)
+        killed_mid_work += bool(len(_marked(mark)) > 1)
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 5
+        while _marked(mark) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _marked(mark), f"trial {trial}: processes outlived the killed stage"
+        argv, env = _extract(missions, out)
+        subprocess.run(argv, env=env, check=True, capture_output=True)
+        assert tables(out) == clean, f"trial {trial}: a stray file or different tables after the re-run"
+    assert killed_mid_work, "no kill landed while the workers were alive: the test proves nothing"
+
+
 def _refused(uri, *words, timeout=0.5):
     ran = []
     with pytest.raises(LfoError) as err:
