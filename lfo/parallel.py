@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from .errors import LfoError
 from .io.atomic import raise_if_stopped, uninterrupted
+from .io.files import point_at_null
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -116,11 +117,7 @@ def _unblock_manager(ex: ProcessPoolExecutor) -> None:
     reader, writer = getattr(queue, "_reader", None), getattr(queue, "_writer", None)
     if reader is None or writer is None or reader.closed or writer.closed:
         return
-    null = os.open(os.devnull, os.O_RDONLY)
-    try:
-        os.dup2(null, reader.fileno())
-    finally:
-        os.close(null)
+    point_at_null(reader.fileno())
     try:
         os.set_blocking(writer.fileno(), False)
         os.write(writer.fileno(), b"\0")

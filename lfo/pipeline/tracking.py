@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from ..io import catalog
-from ..io.files import read_bytes
+from ..io.files import folder_lock, read_bytes, read_head
 
 EXPERIMENT = "lfo"
 
@@ -138,9 +138,8 @@ def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
                f"({soft} bytes, ulimit -f) leaves less than {STORE_HEADROOM} bytes above the store's {size}")
     if not size:
         return  # MLflow creates it
-    with open(db, "rb") as fh:
-        if fh.read(16) != b"SQLite format 3\x00":
-            refuse(f"{db}: not a SQLite database")
+    if read_head(db, 16) != b"SQLite format 3\x00":
+        refuse(f"{db}: not a SQLite database")
     try:
         con = sqlite3.connect(f"file:{db}?mode=rw", uri=True, timeout=timeout, isolation_level=None)
     except sqlite3.Error as exc:
@@ -183,19 +182,12 @@ def store_lock(uri: str) -> Iterator[None]:
     """Hold an exclusive lock on a sqlite store's folder (a no-op for other stores): MLflow
     creating and migrating a new store, or making the experiment, in two processes at once
     races (alembic's migrations, "experiment already exists")."""
-    import fcntl
     db = sqlite_path(uri)
     if db is None:
         yield
         return
-    folder = db.parent
-    folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+    with folder_lock(db.parent):
         yield
-    finally:
-        os.close(fd)  # releases the lock
 
 
 def git_commit(root: Path) -> str:
