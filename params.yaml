@@ -42,7 +42,7 @@ regions:                    # discs about c_B = (0, 0), metres
 
 intruders:
   n_intruders: 3
-  capture_radius: 0.17      # m, eps_d: an attacker with a defender centre this close is thwarted
+  capture_radius: 0.17      # m, eps_d: an attacker with a defender centre within this (<=) is thwarted
   speed_loiter: 0.04        # m/s
   speed_attack: 0.2         # m/s, straight at c_B
   speed_retreat: 0.25       # m/s, towards a uniform point of S

@@ -4,9 +4,11 @@ Each intruder is a point agent in one of three modes:
 
 * LOITER: wanders in S (points of the arena, ``s_margin`` from the walls, farther
   than r_S from c_B) towards waypoints drawn within ``loiter_step`` of itself;
-* ATTACK: heads straight for c_B at ``speed_attack``; a defender centre closer than
-  ``capture_radius`` (eps_d) *thwarts* it, reaching r_B is a *breach*; either way it
-  switches to RETREAT;
+* ATTACK: heads straight for c_B at ``speed_attack``; a defender centre within
+  ``capture_radius`` (eps_d) of it after its step *thwarts* it, reaching r_B is a
+  *breach*; either way it switches to RETREAT.  "Within" is a closed disc, as for every
+  radius of lfo (r_B, r_r, r_R, r_gather): a centre at exactly eps_d captures
+  (``d^2 <= eps_d^2``), and capture is tested before the breach;
 * RETREAT: heads to a uniform point of S at ``speed_retreat``, then LOITERs.
 
 Attack initiations are Poisson instants (:func:`next_initiation`) at which a uniformly
@@ -137,7 +139,7 @@ def step_intruders(state: IntruderState, centres: np.ndarray, cfg: Config,
         else:
             x, y, _ = _toward(x, y, 0.0, 0.0, ic.speed_attack * dt)
             pos[m] = x, y
-            if any((a - x) ** 2 + (b - y) ** 2 < cap2 for a, b in zip(cx, cy)):
+            if any((a - x) ** 2 + (b - y) ** 2 <= cap2 for a, b in zip(cx, cy)):
                 outcome = THWARTED
             elif math.hypot(x, y) <= rB:
                 outcome = BREACHED
@@ -196,7 +198,7 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
     outcome = np.full(mode.shape, -1, np.int8)
     if attack.any():
         ex = (centres[:, None, :, 0] - nx[..., None]) ** 2 + (centres[:, None, :, 1] - ny[..., None]) ** 2
-        caught = attack & (ex < ic.capture_radius ** 2).any(axis=-1)
+        caught = attack & (ex <= ic.capture_radius ** 2).any(axis=-1)
         rows, cols = np.nonzero(attack & ~caught)
         breach = np.zeros(mode.shape, bool)
         breach[rows, cols] = _hypot(nx[rows, cols], ny[rows, cols]) <= cfg.regions.r_B

@@ -300,7 +300,7 @@ def intruder_moves(pos, mode, target, centres, consts, new_pos, new_mode, outcom
             if attack:
                 for r in range(n):
                     ex, ey = centres[b, r, 0] - nx, centres[b, r, 1] - ny
-                    if ex * ex + ey * ey < cap2:
+                    if ex * ex + ey * ey <= cap2:  # within eps_d: a closed disc
                         outcome[b, q] = 0
                         break
                 if outcome[b, q] < 0 and py_hypot(nx, ny) <= r_B:
