@@ -101,3 +101,121 @@ def test_initiation_instants_are_a_poisson_process(cfg):
         mean_s = steps.mean() * cfg.robot.dt - after_s
         expected = 1.0 / cfg.intruders.attack_rate + cfg.robot.dt / 2  # ceil adds half a step on average
         assert abs(mean_s - expected) < 4 * (1.0 / cfg.intruders.attack_rate) / np.sqrt(len(steps))
+
+
+# ------------------------------------------------- the capture rule and the waypoint draws
+import pytest  # noqa: E402
+
+#: the three implementations of the intruders' step: one mission in plain floats, a batch in
+#: numpy, a batch by the engine's compiled kernel (lfo.world.kernels.intruder_moves)
+PATHS = ["one", "numpy", "kernel"]
+
+
+def _step(path, state, centres, cfg, rng, monkeypatch):
+    """One step of ``state`` (one mission) by ``path``: (new state, events as (intruder, outcome))."""
+    if path == "one":
+        return intr.step_intruders(state, centres, cfg, rng)
+    monkeypatch.setenv("LFO_ENGINE_KERNEL", "numpy" if path == "numpy" else "numba")
+    two = intr.IntruderState(*(np.stack([a, a]) for a in state))  # a batch of two missions
+    new, events = intr.step_intruders_batch(two, np.stack([centres, centres]), cfg, [rng, np.random.default_rng(99)])
+    return intr.IntruderState(*(a[0] for a in new)), [(m, o) for b, m, o in events if b == 0]
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_a_defender_at_exactly_the_capture_radius_captures(cfg, monkeypatch, path):
+    """docs/design.md: "within capture_radius" is the closed disc, d^2 <= eps_d^2 after the
+    intruder's step.  The defender is put at exactly eps_d (dx = 0, dy = eps_d: its squared
+    distance is eps_d^2 to the bit), then a hair beyond, then a hair inside."""
+    eps = cfg.intruders.capture_radius
+    x_new, y_new, _ = intr._toward(0.8, 0.0, 0.0, 0.0, cfg.intruders.speed_attack * cfg.robot.dt)
+    assert y_new == 0.0
+    far = [[-1.2, -0.8]] * 4
+    for dy, want in ((eps, [(0, intr.THWARTED)]), (np.nextafter(eps, 1.0), []), (np.nextafter(eps, 0.0),
+                                                                                  [(0, intr.THWARTED)])):
+        assert (dy == eps) == ((0.0 - 0.0) ** 2 + dy ** 2 == eps ** 2)
+        s2, events = _step(path, _one([0.8, 0.0], intr.ATTACK), np.array([[x_new, dy]] + far), cfg,
+                           np.random.default_rng(0), monkeypatch)
+        assert events == want, (dy, events)
+        assert s2.mode[0] == (intr.RETREAT if want else intr.ATTACK)
+
+
+def _S_cells(cfg, bins=(8, 5), grid=801):
+    """Brute-force reference: the probability of each cell of a bins grid over the arena
+    under the uniform distribution on S, from a fine grid of points (in_S, the spec's S)."""
+    a = cfg.arena
+    xs, ys = np.linspace(a.x_min, a.x_max, grid), np.linspace(a.y_min, a.y_max, grid // 2)
+    q = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    q = q[intr.in_S(q, cfg)]
+    ref, xe, ye = np.histogram2d(q[:, 0], q[:, 1], bins=bins, range=[[a.x_min, a.x_max], [a.y_min, a.y_max]])
+    return ref / ref.sum(), xe, ye
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_retreat_points_are_uniform_in_S(cfg, monkeypatch, path):
+    """The retreat waypoint after a capture (and after a breach) is a uniform point of S,
+    not one near the intruder: 600 draws (fixed seed) against the brute-force cell
+    probabilities of S (chi-square over 40 cells, and no excess within loiter_step)."""
+    rng = np.random.default_rng(2024)
+    eps, step = cfg.intruders.capture_radius, cfg.intruders.speed_attack * cfg.robot.dt
+    start = np.array([1.1, 0.3])  # in the band, far from most of S
+    x_new, y_new, _ = intr._toward(*start, 0.0, 0.0, step)
+    catch = np.array([[x_new + 0.3 * eps, y_new]] + [[-1.2, -0.8]] * 4)
+    targets, n = [], 600
+    for k in range(n):
+        breach = k % 4 == 3  # some breaches: the same rule
+        s = _one([0.1, 0.0] if breach else start, intr.ATTACK)
+        s2, events = _step(path, s, np.full((5, 2), -1.2) if breach else catch, cfg, rng, monkeypatch)
+        assert events == [(0, intr.BREACHED if breach else intr.THWARTED)] and s2.mode[0] == intr.RETREAT
+        targets.append(s2.target[0])
+    targets = np.array(targets)
+    assert intr.in_S(targets, cfg).all()
+    p, xe, ye = _S_cells(cfg)
+    counts = np.histogram2d(targets[:, 0], targets[:, 1], bins=(xe, ye))[0]
+    used = p > 0
+    assert counts[~used].sum() == 0
+    chi2 = ((counts[used] - n * p[used]) ** 2 / (n * p[used])).sum()
+    dof = used.sum() - 1
+    assert chi2 < dof + 5 * np.sqrt(2 * dof), (chi2, dof)  # ~ 5 sigma of chi2(dof)
+    near = np.hypot(*(targets - start).T) <= cfg.intruders.loiter_step
+    q = np.stack(np.meshgrid(np.linspace(-1.6, 1.6, 801), np.linspace(-1, 1, 401), indexing="ij"), -1).reshape(-1, 2)
+    q = q[intr.in_S(q, cfg)]
+    p_near = (np.hypot(*(q - start).T) <= cfg.intruders.loiter_step).mean()
+    assert abs(near.mean() - p_near) < 5 * np.sqrt(p_near * (1 - p_near) / n) + 0.01, (near.mean(), p_near)
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_loiter_waypoints_are_drawn_near_the_intruder(cfg, monkeypatch, path):
+    """A loiterer (or a retreater) that reaches its waypoint gets a new one in S within
+    loiter_step of where it is (and a retreater switches to LOITER)."""
+    rng = np.random.default_rng(5)
+    for mode in (intr.LOITER, intr.RETREAT):
+        for k in range(30):
+            pos = intr.sample_S(rng, cfg)
+            tgt = pos + [0.001, 0.0]  # reached in this step
+            s2, events = _step(path, _one(pos, mode, tgt), np.full((5, 2), -1.2), cfg, rng, monkeypatch)
+            assert events == [] and s2.mode[0] == intr.LOITER
+            np.testing.assert_array_equal(s2.pos[0], tgt)
+            assert np.hypot(*(s2.target[0] - tgt)) <= cfg.intruders.loiter_step and intr.in_S(s2.target[0], cfg)
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_an_attacker_landing_exactly_on_r_B_has_breached(cfg, monkeypatch, path):
+    """Reaching r_B is a breach: the closed disc, |q| <= r_B after the step (a start is
+    searched, ulp by ulp, whose step lands on r_B to the bit; one landing a hair outside
+    has not breached)."""
+    rB, step = cfg.regions.r_B, cfg.intruders.speed_attack * cfg.robot.dt
+    x0 = rB + step
+    for _ in range(200):
+        x1 = intr._toward(x0, 0.0, 0.0, 0.0, step)[0]
+        if x1 == rB:
+            break
+        x0 = np.nextafter(x0, np.inf if x1 < rB else 0.0)
+    assert intr._toward(x0, 0.0, 0.0, 0.0, step)[0] == rB
+    far = np.full((5, 2), -1.2)
+    _, events = _step(path, _one([x0, 0.0], intr.ATTACK), far, cfg, np.random.default_rng(0), monkeypatch)
+    assert events == [(0, intr.BREACHED)]
+    outside = x0
+    while intr._toward(outside, 0.0, 0.0, 0.0, step)[0] <= rB:
+        outside = np.nextafter(outside, np.inf)
+    s2, events = _step(path, _one([outside, 0.0], intr.ATTACK), far, cfg, np.random.default_rng(0), monkeypatch)
+    assert events == [] and s2.mode[0] == intr.ATTACK
