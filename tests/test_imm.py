@@ -221,3 +221,86 @@ def test_safety_filter_events_are_counted(cfg, sequences):
     np.testing.assert_array_equal(short.filter_counts[0], within.filter_counts[0, 1:101].sum(axis=0))
     nominal = imm.imm_filter(sequences.z, sequences.e_hat, model._replace(barrier=None), keep_covariance=False)
     assert nominal.filter_counts.sum() == 0
+
+
+def _lopsided_pi(M, seed):
+    """A random asymmetric transition matrix (rows sum to 1), as Baum-Welch estimates them."""
+    rng = np.random.default_rng(seed)
+    pi = rng.uniform(0.02, 1.0, (M, M)) + np.diag(rng.uniform(1.0, 4.0, M))
+    pi /= pi.sum(axis=1, keepdims=True)
+    assert np.abs(pi - pi.T).max() > 0.1
+    return pi
+
+
+def _filterpy_steps(model, pi, z, e):
+    """filterpy's IMM over one sequence z [T, n]: mu after each z(k) (row 0: the prior),
+    the per-mode log-likelihoods of z(k) (row 0: zeros) and the prediction cbar into a frame
+    after the last (with the last e_hat), as label_sequence's appended frame."""
+    f = filterpy_imm(model.library, model.dt, pi, model.Q, model.R, z[0], model.barrier)
+    T, M = len(z), pi.shape[0]
+    mu, ll = np.empty((T, M)), np.zeros((T, M))
+    mu[0] = f.mu
+    for k in range(1, T):
+        for m in f.filters:
+            m.e_hat = e[k - 1]
+        f.predict()
+        f.update(z[k])
+        mu[k], ll[k] = f.mu, [m.log_likelihood for m in f.filters]
+    for m in f.filters:
+        m.e_hat = e[T - 1]
+    f.predict()
+    return mu, ll, f.cbar.copy()
+
+
+@pytest.mark.parametrize("kernel", ["numpy", "fused"])
+def test_asymmetric_pi_matches_filterpy(cfg, sequences, kernel):
+    """Mixing reads Pi[i, j] = P(j now | i before): with a lopsided Pi (every other test of
+    the filter uses the symmetric default) both kernels give filterpy's mu and x_hat; with
+    Pi transposed mu moves by tenths."""
+    model = build_model(config.replace(cfg, **{"imm.motion_model": "nominal"}), pi=_lopsided_pi(5, 1))
+    pi = np.exp(model.log_pi)
+    z, e = sequences.z[:1, :60], sequences.e_hat[:1, :60]
+    res = imm.imm_filter(z, e, model, kernel=kernel)
+    mu_f, x_f = run_filterpy(model.library, model.dt, pi, model.Q, model.R, z[0], e[0])
+    np.testing.assert_allclose(res.mu[0], mu_f, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(res.x_hat[0], x_f, rtol=0, atol=1e-10)
+    # one step at a time (imm_step: the numpy path, or the fused step without the whole-run kernel)
+    state = imm.initial_state(z[:, 0], model)
+    for k in range(1, 20):
+        step = imm.imm_step(state, z[:, k], e[:, k - 1], model, kernel=kernel)
+        state = step.state
+        np.testing.assert_allclose(np.exp(state.log_mu[0]), mu_f[k], rtol=0, atol=1e-10)
+    transposed = imm.imm_filter(z, e, model._replace(log_pi=model.log_pi.T.copy()), kernel=kernel)
+    assert np.abs(transposed.mu - res.mu).max() > 0.05
+
+
+@pytest.mark.parametrize("kernel", ["numpy", "fused"])
+def test_label_alignment_by_hand(cfg, sequences, kernel):
+    """label_sequence's per-step posteriors of controller(k) against filterpy run by hand
+    (docs/inference.md): online = mu after z(k) (row 0: the prior), lagged = mu after
+    z(k+1) and, for the last step, the prediction into the appended frame; smoothed and
+    Viterbi = brute force over every mode path with emissions e(k) = log Lambda(z(k+1))
+    (0 for the appended frame), prior uniform before m_0."""
+    model = build_model(config.replace(cfg, **{"imm.motion_model": "nominal"}), pi=_lopsided_pi(5, 2))
+    pi = np.exp(model.log_pi)
+    T = 6
+    z, e = sequences.z[:1, 40:40 + T], sequences.e_hat[:1, 40:40 + T]
+    lab = imm.label_sequence(z, e, model, kernel=kernel)
+    mu_f, ll_f, cbar = _filterpy_steps(model, pi, z[0], e[0])
+    np.testing.assert_allclose(lab.mu_online[0], mu_f, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(lab.mu_lagged[0, :-1], mu_f[1:], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(lab.mu_lagged[0, -1], cbar, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(lab.online[0], mu_f.argmax(-1))
+    np.testing.assert_array_equal(lab.lagged[0], np.vstack([mu_f[1:], cbar]).argmax(-1))
+    assert np.abs(np.diff(mu_f, axis=0)).max() > 1e-3  # a shift by one step would show
+    emis = np.vstack([ll_f[1:], np.zeros((1, 5))])
+    best, joint = _brute_force(emis, model.log_pi, np.full(5, -np.log(5)))
+    logs = np.array(list(joint.values()))
+    Z = imm.logsumexp(logs, axis=0)
+    marg = np.zeros((T, 5))
+    for path, lp in joint.items():
+        marg[np.arange(T), path] += np.exp(lp - Z)
+    np.testing.assert_allclose(lab.mu_smoothed[0], marg, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(lab.viterbi[0], best)
+    np.testing.assert_allclose(lab.x_hat[0, 1:], run_filterpy(model.library, model.dt, pi, model.Q, model.R, z[0],
+                                                              e[0])[1][1:], rtol=0, atol=1e-10)
