@@ -125,3 +125,25 @@ def test_paired_spread_is_the_paired_bootstraps_spread():
     iv = paired_bootstrap(th_a, dec, th_b, dec)
     assert s.difference == pytest.approx(iv.estimate, abs=1e-15) and s.missions == 200
     assert (iv.hi - iv.lo) / 2 == pytest.approx(1.96 * s.se, rel=0.05)
+
+
+def test_accuracy_report_against_counting_by_hand():
+    """Confusion C[true, predicted], pooled accuracy, recall per controller and the
+    class-balanced accuracy (mean recall over the controllers that occur), counted by loops."""
+    from lfo.evaluation.metrics import accuracy_report, confusion
+    rng = np.random.default_rng(3)
+    names = ("a", "b", "c", "d")
+    true = rng.choice(3, size=500, p=[0.7, 0.2, 0.1])  # "d" never occurs
+    pred = np.where(rng.uniform(size=500) < 0.6, true, rng.integers(0, 4, 500))
+    C = np.zeros((4, 4), int)
+    for t, p in zip(true, pred):
+        C[t, p] += 1
+    np.testing.assert_array_equal(confusion(true, pred, 4), C)
+    rep = accuracy_report(true, pred, names)
+    assert rep["confusion"] == C.tolist()
+    assert rep["accuracy"] == pytest.approx(np.mean(true == pred), abs=1e-15)
+    recall = [np.mean(pred[true == i] == i) for i in range(3)]
+    assert rep["per_controller"] == pytest.approx({"a": recall[0], "b": recall[1], "c": recall[2], "d": None})
+    assert rep["balanced_accuracy"] == pytest.approx(np.mean(recall), abs=1e-15)
+    assert rep["occurrences"] == {n: int((true == i).sum()) for i, n in enumerate(names)}
+    assert rep["correct"] == {n: int(((true == i) & (pred == i)).sum()) for i, n in enumerate(names)}
