@@ -304,3 +304,51 @@ def test_label_alignment_by_hand(cfg, sequences, kernel):
     np.testing.assert_array_equal(lab.viterbi[0], best)
     np.testing.assert_allclose(lab.x_hat[0, 1:], run_filterpy(model.library, model.dt, pi, model.Q, model.R, z[0],
                                                               e[0])[1][1:], rtol=0, atol=1e-10)
+
+
+def test_em_step_equals_brute_force_expected_counts():
+    """One Baum-Welch M-step: the expected transition counts sum_k P(m_k = i, m_k+1 = j | all)
+    over the valid consecutive steps, by enumeration of every mode path, normalised per row
+    ("from" i); floored at 1e-6 before normalising."""
+    rng = np.random.default_rng(8)
+    M, T = 3, 6
+    log_pi = np.log(rng.dirichlet(np.ones(M) * 2, size=M))
+    log_prior = np.log(rng.dirichlet(np.ones(M)))
+    log_lik = rng.normal(0, 2, (1, T, M))
+    mask = np.ones((1, T), bool)
+    mask[0, 4] = False  # the transitions into and out of step 4 are not counted
+    _, joint = _brute_force(log_lik[0], log_pi, log_prior)
+    Z = imm.logsumexp(np.array(list(joint.values())), axis=0)
+    counts = np.zeros((M, M))
+    for path, lp in joint.items():
+        for k in range(T - 1):
+            if mask[0, k] and mask[0, k + 1]:
+                counts[path[k], path[k + 1]] += np.exp(lp - Z)
+    counts = np.maximum(counts, 1e-6)
+    want = counts / counts.sum(axis=1, keepdims=True)
+    for kernel in ("numpy", "fused"):
+        got = imm.em_transition(log_lik, log_pi, log_prior, mask, kernel=kernel)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.abs(want.sum(axis=0) - 1).max() > 0.05  # rows, not columns, sum to 1
+
+
+def test_an_unreachable_mode_has_probability_zero_in_the_smoother():
+    """A Pi with a zero column (a mode no mode switches to; Baum-Welch can drive counts
+    there): logsumexp over all -inf is -inf, not NaN, so that mode has probability 0 in the
+    forward pass, the smoother and Viterbi, on both kernels."""
+    rng = np.random.default_rng(4)
+    pi = imm.transition_matrix(4, 0.7)
+    pi[:, 3] = 0.0
+    pi /= pi.sum(axis=1, keepdims=True)
+    with np.errstate(divide="ignore"):
+        log_pi = np.log(pi)
+    ll = rng.normal(-5.0, 2.0, (2, 30, 4))
+    prior = np.full(4, -np.log(4))
+    for kernel in ("numpy", "fused"):
+        post = imm.forward_backward(ll, log_pi, prior, kernel=kernel)
+        for f in (post.filtered, post.smoothed):
+            assert np.isfinite(f).all() and (f[..., 3] == 0).all()
+        assert np.isfinite(post.log_evidence).all()
+        assert (imm.viterbi(ll, log_pi, prior, kernel=kernel) != 3).all()
+        em = imm.em_transition(ll, log_pi, prior, kernel=kernel)
+        assert np.isfinite(em).all() and (em[:3, 3] <= 1e-6).all()  # only the floor's mass
