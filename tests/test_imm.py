@@ -332,6 +332,7 @@ def test_em_step_equals_brute_force_expected_counts():
     assert np.abs(want.sum(axis=0) - 1).max() > 0.05  # rows, not columns, sum to 1
 
 
+@pytest.mark.filterwarnings("ignore:divide by zero encountered in log:RuntimeWarning")  # log 0 = -inf
 def test_an_unreachable_mode_has_probability_zero_in_the_smoother():
     """A Pi with a zero column (a mode no mode switches to; Baum-Welch can drive counts
     there): logsumexp over all -inf is -inf, not NaN, so that mode has probability 0 in the
