@@ -209,6 +209,14 @@ def test_compiled_viterbi_breaks_ties_like_numpy():
     path = imm.viterbi(ll, log_pi, prior, kernel="numpy")
     np.testing.assert_array_equal(imm.viterbi(ll, log_pi, prior, kernel="fused"), path)
     assert (path[0] == 0).all() and (path[1, 10:] == 2).all()
+    # ties inside the recursion too: a uniform Pi, equal emissions up to step 20 (every
+    # back-pointer a tie among all modes: the lowest), mode 3 favoured after it
+    log_pi = np.log(imm.transition_matrix(4, 0.25))
+    ll = np.zeros((1, 30, 4))
+    ll[0, 20:, 3] = 1.0
+    path = imm.viterbi(ll, log_pi, prior, kernel="numpy")
+    np.testing.assert_array_equal(imm.viterbi(ll, log_pi, prior, kernel="fused"), path)
+    np.testing.assert_array_equal(path[0], [0] * 20 + [3] * 10)
 
 
 @pytest.mark.parametrize("kernel", ["fused", "numpy"])
