@@ -160,3 +160,15 @@ def test_one_or_two_workers_give_identical_bytes(small, pipeline, tmp_path):
     extract(small, tmp_path / "episodes", tmp_path / "obs", workers=2)
     assert _digest(tmp_path / "episodes") == _digest(pipeline / "episodes")
     assert _digest(tmp_path / "obs") == _digest(pipeline / "obs")
+
+
+def test_remove_stale_missions_keeps_the_wanted_ones(tmp_path):
+    """Mission files beyond the first n are removed; the first n and other files stay."""
+    from lfo.io.episodes import remove_stale_missions
+    from lfo.io.catalog import mission_path
+    for m in range(5):
+        mission_path(tmp_path, m).write_bytes(b"x")
+    (tmp_path / "notes.txt").write_text("keep")
+    remove_stale_missions(tmp_path, 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [mission_path(tmp_path, m).name for m in range(3)] + ["notes.txt"])

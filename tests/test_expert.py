@@ -56,3 +56,23 @@ def test_boundaries_and_batching(cfg):
     batch_e = np.stack([_at(0.7), _at(0.4, 0.5)])
     np.testing.assert_array_equal(expert_policy(batch_p, batch_e, cfg), [STAR, CIRCLE])
     assert gathered(_ring(cfg.expert.r_gather - 1e-9), cfg.expert.r_gather)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_radii_are_closed_at_exact_equality(cfg, batch):
+    """docs/design.md: "within r_r" and "within r_R" are closed discs; intruders placed
+    exactly on them (d^2 == r^2 to the bit), on the one-state path and the batch's."""
+    r = cfg.regions
+    p = _ring(0.3)
+
+    def on(*radii):
+        e = np.array([FAR, [-1.3, 0.0], [0.0, 0.97]])
+        for i, rad in enumerate(radii):
+            e[i] = [rad, 0.0] if i % 2 == 0 else [0.0, -rad]
+        return e
+    cases = [(on(r.r_r), LEADER_FOLLOWER), (on(r.r_R), STAR), (on(r.r_R, r.r_R), WEDGE),
+             (on(r.r_r, r.r_r), CYCLIC_PURSUIT), (on(np.nextafter(r.r_R, 2.0)), CIRCLE),
+             (on(np.nextafter(r.r_r, 2.0)), STAR)]
+    for e, want in cases:
+        got = expert_policy(np.stack([p] * batch), np.stack([e] * batch), cfg)
+        np.testing.assert_array_equal(got, [want] * batch)

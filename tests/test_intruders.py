@@ -139,13 +139,21 @@ def test_a_defender_at_exactly_the_capture_radius_captures(cfg, monkeypatch, pat
         assert s2.mode[0] == (intr.RETREAT if want else intr.ATTACK)
 
 
+def _spec_S(q, cfg):
+    """S as docs/design.md states it, written here apart from lfo.world.intruders.in_S: the
+    arena less s_margin from the walls, farther than r_S from c_B."""
+    a, m = cfg.arena, cfg.regions.s_margin
+    box = (q[:, 0] >= a.x_min + m) & (q[:, 0] <= a.x_max - m) & (q[:, 1] >= a.y_min + m) & (q[:, 1] <= a.y_max - m)
+    return box & (q[:, 0] ** 2 + q[:, 1] ** 2 > cfg.regions.r_S ** 2)
+
+
 def _S_cells(cfg, bins=(8, 5), grid=801):
     """Brute-force reference: the probability of each cell of a bins grid over the arena
-    under the uniform distribution on S, from a fine grid of points (in_S, the spec's S)."""
+    under the uniform distribution on S, from a fine grid of points of the spec's S."""
     a = cfg.arena
     xs, ys = np.linspace(a.x_min, a.x_max, grid), np.linspace(a.y_min, a.y_max, grid // 2)
     q = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
-    q = q[intr.in_S(q, cfg)]
+    q = q[_spec_S(q, cfg)]
     ref, xe, ye = np.histogram2d(q[:, 0], q[:, 1], bins=bins, range=[[a.x_min, a.x_max], [a.y_min, a.y_max]])
     return ref / ref.sum(), xe, ye
 
@@ -168,7 +176,7 @@ def test_retreat_points_are_uniform_in_S(cfg, monkeypatch, path):
         assert events == [(0, intr.BREACHED if breach else intr.THWARTED)] and s2.mode[0] == intr.RETREAT
         targets.append(s2.target[0])
     targets = np.array(targets)
-    assert intr.in_S(targets, cfg).all()
+    assert _spec_S(targets, cfg).all() and intr.in_S(targets, cfg).all()
     p, xe, ye = _S_cells(cfg)
     counts = np.histogram2d(targets[:, 0], targets[:, 1], bins=(xe, ye))[0]
     used = p > 0
@@ -178,7 +186,7 @@ def test_retreat_points_are_uniform_in_S(cfg, monkeypatch, path):
     assert chi2 < dof + 5 * np.sqrt(2 * dof), (chi2, dof)  # ~ 5 sigma of chi2(dof)
     near = np.hypot(*(targets - start).T) <= cfg.intruders.loiter_step
     q = np.stack(np.meshgrid(np.linspace(-1.6, 1.6, 801), np.linspace(-1, 1, 401), indexing="ij"), -1).reshape(-1, 2)
-    q = q[intr.in_S(q, cfg)]
+    q = q[_spec_S(q, cfg)]
     p_near = (np.hypot(*(q - start).T) <= cfg.intruders.loiter_step).mean()
     assert abs(near.mean() - p_near) < 5 * np.sqrt(p_near * (1 - p_near) / n) + 0.01, (near.mean(), p_near)
 
@@ -195,7 +203,7 @@ def test_loiter_waypoints_are_drawn_near_the_intruder(cfg, monkeypatch, path):
             s2, events = _step(path, _one(pos, mode, tgt), np.full((5, 2), -1.2), cfg, rng, monkeypatch)
             assert events == [] and s2.mode[0] == intr.LOITER
             np.testing.assert_array_equal(s2.pos[0], tgt)
-            assert np.hypot(*(s2.target[0] - tgt)) <= cfg.intruders.loiter_step and intr.in_S(s2.target[0], cfg)
+            assert np.hypot(*(s2.target[0] - tgt)) <= cfg.intruders.loiter_step and _spec_S(s2.target[:1], cfg)[0]
 
 
 @pytest.mark.parametrize("path", PATHS)

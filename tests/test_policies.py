@@ -89,3 +89,24 @@ def test_fitted_rate_recovers_an_exponential_rate():
     rng = np.random.default_rng(2)
     iv = rng.exponential(1 / 0.7, 20000)
     assert fit_switch_rate(iv) == pytest.approx(0.7, rel=0.03)
+
+
+def test_fit_switch_rate_is_the_exponential_mle():
+    """n complete intervals summing to S: lambda = n / S (the log-likelihood's maximum,
+    checked against a grid of rates)."""
+    from lfo.world.policies import fit_switch_rate
+    iv = np.array([1.0, 2.0, 3.0, 0.5])
+    grid = np.linspace(0.05, 3.0, 59001)
+    loglik = len(iv) * np.log(grid) - grid * iv.sum()
+    assert fit_switch_rate(iv) == pytest.approx(4 / 6.5, abs=1e-15)
+    assert abs(grid[np.argmax(loglik)] - fit_switch_rate(iv)) < 1e-4
+
+
+def test_mixed_routes_by_slot_not_by_position():
+    """A batch whose missions 0 and 3 have ended: the running rows are slots 1 and 2, at
+    positions 0 and 1; each runs its own slot's policy."""
+    from lfo.world.policies import FixedPolicy, Mixed, PolicyInput
+    a, b = FixedPolicy(0, "a", 5), FixedPolicy(4, "b", 5)
+    mixed = Mixed([a, b, a, b])
+    inp = PolicyInput(7, np.zeros((2, 5, 2)), np.zeros((2, 3, 2)), np.array([0, 4]), np.array([1, 2]))
+    np.testing.assert_array_equal(mixed(inp, [np.random.default_rng(0)] * 2), [4, 0])

@@ -147,3 +147,14 @@ def test_accuracy_report_against_counting_by_hand():
     assert rep["balanced_accuracy"] == pytest.approx(np.mean(recall), abs=1e-15)
     assert rep["occurrences"] == {n: int((true == i).sum()) for i, n in enumerate(names)}
     assert rep["correct"] == {n: int(((true == i) & (pred == i)).sum()) for i, n in enumerate(names)}
+
+
+@pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (47, 50), (120, 240), (240, 240)])
+def test_wilson_interval_is_the_score_tests_acceptance_region(k, n):
+    """Wilson's interval is the set of p whose score test accepts k of n:
+    (k/n - p)^2 <= z^2 p (1 - p) / n, i.e. the roots of a quadratic in p (solved here by
+    numpy.roots, apart from the closed form the module uses)."""
+    z, ph = 1.959963984540054, k / n
+    roots = np.sort(np.roots([1 + z * z / n, -(2 * ph + z * z / n), ph * ph]).real)
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(roots[0], abs=1e-12) and hi == pytest.approx(roots[1], abs=1e-12)
