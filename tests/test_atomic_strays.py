@@ -88,21 +88,25 @@ def test_a_process_forked_by_the_writer_does_not_keep_its_temps_alive(tmp_path):
 
 
 def test_dvc_ignores_the_temp_pattern(tmp_path):
-    """DVC's own ignore matcher (what it applies when it hashes and caches a folder output)
-    skips every temp name this module makes."""
+    """DVC's own ignore matcher (what it applies when it hashes and caches a folder output),
+    with the project's .dvcignore, skips every temp name this module makes (file and folder)."""
     pytest.importorskip("dvc")
     from dvc.repo import Repo
-    names = []
-    for make in (lambda: atomic._temp_beside(tmp_path / "t" / "observations.parquet"),):
-        path = make()
-        names.append(path.name)
-        atomic._release(path)
-    repo = Repo(str(ROOT))
+    repo_dir = tmp_path / "repo"
+    Repo.init(str(repo_dir), no_scm=True).close()
+    (repo_dir / ".dvcignore").write_text((ROOT / ".dvcignore").read_text())
+    out = repo_dir / "data" / "labels"
+    out.mkdir(parents=True)
+    made = atomic._temp_beside(out / "labels.parquet")
+    atomic._release(made)
+    folder = out / ".report.tmp.x1y2"  # write_folder's name for a temp folder
+    folder.mkdir()
+    (out / "labels.parquet").write_bytes(b"x")
+    repo = Repo(str(repo_dir))
     try:
         ignore = repo.dvcignore
-        for name in names:
-            probe = os.path.join(str(ROOT), "data", "labels", name)
-            assert ignore.is_ignored_file(probe), f"DVC would cache {name}"
-        assert not ignore.is_ignored_file(os.path.join(str(ROOT), "data", "labels", "labels.parquet"))
+        assert ignore.is_ignored_file(str(made)), f"DVC would cache {made.name}"
+        assert ignore.is_ignored_dir(str(folder)), f"DVC would cache {folder.name}"
+        assert not ignore.is_ignored_file(str(out / "labels.parquet"))
     finally:
         repo.close()
