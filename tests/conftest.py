@@ -46,7 +46,7 @@ def six_cfg(cfg):
 #: the two workers finish together: pytest-xdist hands out whole files (--dist loadfile) in
 #: the order collected (--no-loadscope-reorder); the others keep their order after these
 SLOW_FILES = {"test_pipeline_e2e.py": 90, "test_sixth_controller.py": 35, "test_scaling.py": 35,
-              "test_tracking.py": 25, "test_testbed.py": 25, "test_batch_engine.py": 20, "test_safety_long.py": 20}
+              "test_tracking.py": 12, "test_faults.py": 15, "test_testbed.py": 25, "test_batch_engine.py": 20, "test_safety_long.py": 20}
 
 
 def pytest_collection_modifyitems(session, config, items):

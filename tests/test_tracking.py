@@ -8,10 +8,22 @@ import pytest
 from lfo.pipeline import tracking
 
 
+@pytest.fixture(scope="module")
+def empty_store(tmp_path_factory):
+    """An MLflow sqlite store with its tables made and no experiment of lfo's: migrating a new
+    store takes seconds, once per file here (creating one is tests/test_faults.py's and
+    benchmarks/faults.py's)."""
+    import mlflow
+    path = tmp_path_factory.mktemp("store") / "mlflow.db"
+    mlflow.MlflowClient(tracking_uri=f"sqlite:///{path}").search_experiments()
+    return path.read_bytes()
+
+
 @pytest.fixture
-def store(tmp_path, monkeypatch):
-    """A scratch repository (its own dvc.yaml, a git commit) with tracking on."""
+def store(tmp_path, monkeypatch, empty_store):
+    """A scratch repository (its own dvc.yaml, a git commit, a migrated store) with tracking on."""
     (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    (tmp_path / "mlflow.db").write_bytes(empty_store)
     git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
     subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
     subprocess.run(git + ["add", "-A"], cwd=tmp_path, check=True)
