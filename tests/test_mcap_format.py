@@ -3,11 +3,13 @@ against 983cde5's, which built protobuf objects and used mcap's Writer and reade
 (tests/mcap_reference.py): the same messages, the same decoded record; every CRC
 written and checked; the same bytes for the same record; the documented channels."""
 import io
+import re
 import struct
 import zlib
 
 import numpy as np
 import pytest
+import zstandard
 from google.protobuf import message_factory
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.descriptor_pool import DescriptorPool
@@ -164,3 +166,82 @@ def test_varints_and_templates_are_protobufs():
     filled = t.fill(np.array([[0.0, -2.5], [np.pi, 1e-300]]))
     assert msg.Observation.FromString(filled[0].tobytes()) == msg.Observation(step=3, z=[0.0, 1.0], e_hat=[-2.5])
     assert msg.Observation.FromString(filled[1].tobytes()) == msg.Observation(step=3, z=[np.pi, 1.0], e_hat=[1e-300])
+
+
+# ---------------------------------------------------------------- hostile files
+def _mcap_file(*records: bytes) -> bytes:
+    """An MCAP file of ``records`` (the data section after the header), every CRC right
+    (as a hostile writer would make them) and an empty summary."""
+    from lfo.io.mcapfile import MAGIC, _record
+    from mcap.records import DataEnd, Header
+    data = MAGIC + _record(Header(profile="", library="hostile")) + b"".join(records)
+    data += _record(DataEnd(data_section_crc=zlib.crc32(data)))
+    head = struct.pack("<BQQQ", 0x02, 20, len(data), len(data))  # footer: summary_start = its own offset
+    return data + head + struct.pack("<I", zlib.crc32(head)) + MAGIC
+
+
+def _chunk(records: bytes, packed: bytes, size: int | None = None, crc: int | None = None) -> bytes:
+    """A chunk record claiming ``size`` uncompressed bytes (default: len(records)) and holding ``packed``."""
+    size = len(records) if size is None else size
+    content = struct.pack("<QQQI", 0, 0, size, zlib.crc32(records) if crc is None else crc) \
+        + struct.pack("<I", 4) + b"zstd" + struct.pack("<Q", len(packed))
+    return struct.pack("<BQ", 0x06, len(content) + len(packed)) + content + packed
+
+
+def _refused_within(tmp_path, data: bytes, match: str, limit: int = 8 << 20) -> str:
+    """read_mission refuses ``data`` in one line naming the file and matching ``match``,
+    its Python allocations (tracemalloc: bytes, numpy) peaking under ``limit``."""
+    import tracemalloc
+    bad = tmp_path / "hostile.mcap"
+    tracemalloc.start()
+    try:
+        with pytest.raises(EpisodeFileError) as err:
+            read_mission(bad, None, data)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    text = str(err.value)
+    assert text.startswith(f"{bad}: ") and "\n" not in text, text
+    assert re.search(match, text), text
+    assert peak < limit, (peak, text)
+    return text
+
+
+def test_records_and_chunks_claiming_terabytes_are_refused_unallocated(tmp_path):
+    message = struct.pack("<BQHIQQ", 0x05, 2 ** 62, 1, 0, 0, 0)  # a message record claiming 2**62 bytes
+    _refused_within(tmp_path, _mcap_file(message + b"\0" * 64),
+                    r"record 0x05 at byte 32 claims 4\.6 EB, 4\.6 EB past the end of the data section \(file is")
+    inner = message + b"\0" * 64  # the same inside a chunk (whose CRC is right)
+    _refused_within(tmp_path, _mcap_file(_chunk(inner, zstandard.ZstdCompressor().compress(inner))),
+                    r"record 0x05 at byte 0 of a chunk claims 4\.6 EB, .* past the end of its chunk")
+    tiny = zstandard.ZstdCompressor().compress(b"x" * 100)
+    text = _refused_within(tmp_path, _mcap_file(_chunk(b"x" * 100, tiny, size=2 * 10 ** 12)),
+                           r"chunk at byte 32 claims 2\.0 TB uncompressed, over the 67\.1 MB a chunk may hold")
+    assert re.search(r"\(file is \d+ bytes\)", text)
+
+
+def test_a_zstd_frame_that_decompresses_past_its_chunk_is_refused_unallocated(tmp_path):
+    bomb = b"\0" * (64 << 20)  # 64 MiB of zeros: a 2 kB zstd frame
+    declared = bomb[:4096]
+    with_size = zstandard.ZstdCompressor().compress(bomb)  # the frame says 64 MiB; the chunk 4 kB
+    _refused_within(tmp_path, _mcap_file(_chunk(declared, with_size)),
+                    r"chunk at byte 32: its zstd frame claims 67\.1 MB uncompressed, the chunk 4\.1 kB")
+    no_size = zstandard.ZstdCompressor(write_content_size=False).compress(bomb)  # the frame does not say
+    _refused_within(tmp_path, _mcap_file(_chunk(declared, no_size)),
+                    r"chunk at byte 32: its zstd frame decompresses past the 4\.1 kB the chunk claims")
+    # a chunk claiming 60 MB (under the limit) of a frame holding 100 bytes: never 60 MB allocated
+    short = zstandard.ZstdCompressor(write_content_size=False).compress(b"x" * 100)
+    _refused_within(tmp_path, _mcap_file(_chunk(b"x" * 100, short, size=60 << 20)),
+                    r"chunk at byte 32: 100 bytes uncompressed, it says 62914560")
+
+
+def test_metadata_claiming_more_steps_than_the_file_holds_is_refused_unallocated(mission, tmp_path, monkeypatch):
+    """A file lfo's own writer made, but for its metadata's step count (every CRC right)."""
+    from lfo.io.mcapfile import McapBuilder
+    cfg, rec = mission
+    add = McapBuilder.add_metadata
+    monkeypatch.setattr(McapBuilder, "add_metadata",
+                        lambda self, name, d: add(self, name, {**d, "n_steps": str(10 ** 12)}))
+    data = encode_mission(rec, cfg)
+    _refused_within(tmp_path, data, rf"metadata n_steps = {10 ** 12}, but channel /lfo/team has {len(rec.t)} "
+                                    r"messages \(one a step\)")

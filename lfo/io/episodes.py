@@ -45,7 +45,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from .. import __version__
 from ..config import SIMULATION, Config
 from ..world.controllers import names
-from ..errors import LfoError
+from ..errors import LfoError, size_text
 from ..world.intruders import BREACHED, CENSORED, OUTCOMES, THWARTED
 from ..world.mission import DEMONSTRATION, EVALUATION, IMM_VALIDATION, MissionRecord
 from . import messages as msg
@@ -429,6 +429,7 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
             raise _fail(path, f"written under other params (first difference: {key}); re-run simulate")
         n = int(meta["n_steps"])
         n_rob, n_int = params["team"]["n_robots"], params["intruders"]["n_intruders"]
+        _check_claims(path, n, n_rob, n_int, content, by_topic)
         arrays = _Arrays(n, n_rob, n_int)
         fields = _fields((n_rob, n_int))
         for topic in REQUIRED:
@@ -446,6 +447,23 @@ def read_mission(path: str | Path, cfg: Config | None = None, data: bytes | None
     seed = _seed(path, meta)
     return MissionFile(arrays.record(path, int(meta["mission"]), seed, params["robot"]["dt"]),
                        meta["policy"], meta)
+
+
+def _check_claims(path: Path, n: int, n_rob: int, n_int: int, content, by_topic: dict[str, list[int]]) -> None:
+    """The step count and team size the metadata claims, against the messages the file
+    holds, before arrays of that size are made: one ``/lfo/team`` message a step, and
+    room in the records for every step's poses and intruder positions."""
+    team = sum(len(content.payloads[cid][0]) for cid in by_topic["/lfo/team"])
+    if n != team:
+        raise _fail(path, f"metadata n_steps = {n}, but channel /lfo/team has {team} messages (one a step)")
+    if not (type(n_rob) is int and type(n_int) is int and n_rob > 0 and n_int >= 0):
+        raise _fail(path, f"metadata params team.n_robots = {n_rob!r}, intruders.n_intruders = {n_int!r}: "
+                          f"not a team size")
+    need = n * 8 * (3 * n_rob + 2 * n_int)
+    if need > len(content.buffer):
+        raise _fail(path, f"metadata claims {n} steps of {n_rob} robots and {n_int} intruders "
+                          f"({size_text(need)} of poses and positions), but the file's records hold "
+                          f"{size_text(len(content.buffer))}")
 
 
 def _seed(path: Path, meta: dict[str, str]) -> tuple[int, int, int]:

@@ -12,6 +12,13 @@ thread.
 and every chunk in it (each CRC checked), and returns the channels, the metadata and,
 per channel, where each message's payload is in one buffer of the decompressed chunks:
 the payloads are then read in bulk (:mod:`lfo.io.protowire`), never one object each.
+
+Nothing a file claims is allocated before it is checked against what the file holds
+(docs/data.md, Hostile files): a record's length against the bytes left in its section,
+a chunk's uncompressed size against :data:`MAX_CHUNK`, and its zstd frame's own content
+size against the chunk's; a chunk is decompressed in one call only when the frame says
+the size the chunk does and that is at most :data:`ONE_CALL_RATIO` times its compressed
+bytes (every chunk lfo writes), else in pieces, never past the size the chunk claims.
 """
 from __future__ import annotations
 
@@ -26,6 +33,8 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema,
                           Statistics, SummaryOffset)
 
+from ..errors import size_text
+
 MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 4 << 20  #: bytes of records (uncompressed) per chunk, about
 ZSTD_LEVEL = 1  #: 1: 2.7 us/step and 12 MB for mission 0, level 3 4.7 us/step and 12 MB (issue 25)
@@ -35,8 +44,13 @@ _CHANNEL_ID = struct.Struct("<H")
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start time, end time, uncompressed size, uncompressed CRC
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
-#: largest chunk a reader decompresses (a corrupted size must not exhaust the memory)
-MAX_CHUNK = 1 << 30
+#: largest chunk a reader decompresses (a corrupted or hostile size must not exhaust the
+#: memory): 16 times the writer's (a chunk it writes is CHUNK_SIZE plus at most one record)
+MAX_CHUNK = 64 << 20
+#: a chunk claiming at most this many times its compressed bytes is decompressed in one
+#: call (which allocates the claimed size at once); lfo's own chunks are about 2.7 times
+ONE_CALL_RATIO = 32
+_PIECE = 1 << 20  #: bytes decompressed at a time otherwise
 
 
 class McapFormatError(ValueError):
@@ -197,10 +211,36 @@ class _Slice:
         return out
 
 
+def _inflate(decompressor: zstandard.ZstdDecompressor, packed, size: int, where: str) -> bytes:
+    """The zstd frame ``packed`` decompressed, refused (:class:`McapFormatError`, naming
+    ``where``) if it does not hold exactly ``size`` bytes; at most ``size`` bytes (plus a
+    piece) are ever allocated, and ``size`` at once only if it is at most
+    :data:`ONE_CALL_RATIO` times the compressed bytes."""
+    try:
+        claimed = zstandard.get_frame_parameters(packed).content_size
+        if claimed != zstandard.CONTENTSIZE_UNKNOWN and claimed != size:
+            raise McapFormatError(f"{where}: its zstd frame claims {size_text(claimed)} uncompressed, the chunk "
+                                  f"{size_text(size)} (file is corrupted or hostile)")
+        if claimed == size and size <= ONE_CALL_RATIO * len(packed):
+            return decompressor.decompress(packed)  # libzstd refuses a frame of another length
+        reader = decompressor.stream_reader(packed, read_across_frames=False)
+        parts, got = [], 0
+        while got <= size:
+            piece = reader.read(min(_PIECE, size + 1 - got))
+            if not piece:
+                break
+            parts.append(piece)
+            got += len(piece)
+    except zstandard.ZstdError as exc:
+        raise McapFormatError(f"{where}: cannot decompress its zstd frame ({exc})") from exc
+    if got > size:
+        raise McapFormatError(f"{where}: its zstd frame decompresses past the {size_text(size)} the chunk claims")
+    return b"".join(parts)
+
+
 def read_messages(data: bytes, data_end: int) -> McapMessages:
     """Every record of ``data[8:data_end]`` (the data section: its CRC is the caller's
-    to check), chunks decompressed (each CRC checked).  Raises :class:`McapFormatError`
-    (or zstandard's error for a chunk it cannot decompress)."""
+    to check), chunks decompressed (each CRC checked).  Raises :class:`McapFormatError`."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     metadata: list[tuple[str, dict[str, str]]] = []
@@ -222,8 +262,10 @@ def read_messages(data: bytes, data_end: int) -> McapMessages:
             op, length = _RECORD.unpack_from(block, pos)
             body, nxt = pos + 9, pos + 9 + length
             if nxt > end:
-                raise McapFormatError(f"record 0x{op:02x} at byte {pos} ({length} bytes) runs past "
-                                      f"{'the data section' if top else 'its chunk'}")
+                where = "the data section" if top else f"its chunk ({size_text(end)} uncompressed)"
+                raise McapFormatError(f"record 0x{op:02x} at byte {pos}{'' if top else ' of a chunk'} claims "
+                                      f"{size_text(length)}, {size_text(nxt - end)} past the end of {where} "
+                                      f"(file is {size_text(len(data))})")
             if op == Opcode.MESSAGE:
                 if length < 22:
                     raise McapFormatError(f"message record at byte {pos} has {length} bytes, fewer than its fields")
@@ -262,10 +304,11 @@ def read_messages(data: bytes, data_end: int) -> McapMessages:
         if first + packed_size != end:
             raise McapFormatError(f"chunk at byte {body - 9}: its records ({packed_size} bytes) do not end the record")
         if size > MAX_CHUNK:
-            raise McapFormatError(f"chunk at byte {body - 9} says {size} bytes uncompressed, over {MAX_CHUNK}")
+            raise McapFormatError(f"chunk at byte {body - 9} claims {size_text(size)} uncompressed, over the "
+                                  f"{size_text(MAX_CHUNK)} a chunk may hold (file is {size_text(len(data))})")
         packed = block[first:end]
         if compression == b"zstd":
-            records = decompressor.decompress(packed, max_output_size=size)
+            records = _inflate(decompressor, packed, size, f"chunk at byte {body - 9}")
         elif compression == b"":
             records = bytes(packed)
         else:
