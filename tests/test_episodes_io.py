@@ -160,3 +160,30 @@ def test_one_or_two_workers_give_identical_bytes(small, pipeline, tmp_path):
     extract(small, tmp_path / "episodes", tmp_path / "obs", workers=2)
     assert _digest(tmp_path / "episodes") == _digest(pipeline / "episodes")
     assert _digest(tmp_path / "obs") == _digest(pipeline / "obs")
+
+
+def test_every_page_carries_a_checksum_and_every_read_verifies_it(small, pipeline, tmp_path):
+    """A byte flipped inside a page's data: pyarrow without verification reads other
+    values without a word; lfo's readers refuse the file, naming the row group and column."""
+    from lfo.io.tables import ObservationReader, TableError, read_table
+    path = pipeline / "obs" / "observations.parquet"
+    meta = pq.ParquetFile(path).metadata
+    group, column = 1, "z_x_2"
+    chunk = meta.row_group(group).column(pq.ParquetFile(path).schema_arrow.names.index(column))
+    assert chunk.dictionary_page_offset is None  # a float column: data pages only
+    data = bytearray(path.read_bytes())
+    data[chunk.data_page_offset + chunk.total_compressed_size - 3] ^= 0x04  # in the page's data, past its header
+    bad = tmp_path / "observations.parquet"
+    bad.write_bytes(bytes(data))
+    try:
+        unverified = pq.read_table(bad, columns=[column])
+        assert not unverified.equals(pq.read_table(path, columns=[column]))  # the flip matters
+    except OSError:
+        pass  # (or zstd itself noticed)
+    message = rf"^{bad}: row group {group}, column {column}: a page fails its checksum \(the file is corrupted"
+    with pytest.raises(TableError, match=message):
+        read_table(bad)
+    reader = ObservationReader(bad, small.team.n_robots, small.intruders.n_intruders)  # reads only `mission`
+    with pytest.raises(TableError, match=message) as err:
+        reader.read(reader.missions)
+    assert "\n" not in str(err.value)

@@ -1,7 +1,10 @@
 """Parquet I/O for the extracted tables (columns in :mod:`lfo.io.schema`).
 
 Float columns are written without dictionary encoding, with BYTE_STREAM_SPLIT and
-zstd (smaller and faster than the defaults here); one row group per mission.
+zstd (smaller and faster than the defaults here); one row group per mission.  Every
+page carries its CRC (parquet's page checksum) and every read verifies it: a corrupted
+page is refused in one line naming the file, the row group and the column
+(docs/data.md, Hostile files).
 """
 from __future__ import annotations
 
@@ -82,7 +85,8 @@ class TableWriter:
         with self._full():
             self.writer = pq.ParquetWriter(
                 path, self.schema, compression="zstd", use_dictionary=others,
-                column_encoding={name: "BYTE_STREAM_SPLIT" for name in floats}, write_statistics=True)
+                column_encoding={name: "BYTE_STREAM_SPLIT" for name in floats}, write_statistics=True,
+                write_page_checksum=True)
 
     @contextlib.contextmanager
     def _full(self):
@@ -114,12 +118,33 @@ def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
             "lfo.n_robots": str(cfg.team.n_robots), "lfo.n_intruders": str(cfg.intruders.n_intruders)}
 
 
-def read_table(path: str | Path, columns: list[str] | None = None) -> pa.Table:
+def _unreadable(path: Path, exc: Exception) -> TableError:
+    """The error for a table pyarrow could not read; for a page that fails its checksum,
+    naming the first row group and column that does (each read alone to find it)."""
+    if "checksum verification failed" not in str(exc):
+        return TableError(f"{path}: cannot read parquet table: {exc}")
+    try:
+        with pq.ParquetFile(path, page_checksum_verification=True) as f:
+            for group in range(f.metadata.num_row_groups):
+                for column in f.schema_arrow.names:
+                    try:
+                        f.read_row_group(group, columns=[column])
+                    except (OSError, pa.ArrowException):
+                        return TableError(f"{path}: row group {group}, column {column}: a page fails its "
+                                          f"checksum (the file is corrupted; re-run the stage that writes it)")
+    except (OSError, pa.ArrowException):
+        pass
+    return TableError(f"{path}: a page fails its checksum (the file is corrupted; re-run the stage that writes it)")
+
+
+def read_table(path: str | Path, columns: list[str] | None = None, filters=None) -> pa.Table:
+    """The table (or some of its ``columns``, the rows ``filters`` keeps), every page's
+    checksum verified."""
     path = Path(path)
     try:
-        return pq.read_table(path, columns=columns)
+        return pq.read_table(path, columns=columns, filters=filters, page_checksum_verification=True)
     except (OSError, pa.ArrowException) as exc:
-        raise TableError(f"{path}: cannot read parquet table: {exc}") from exc
+        raise _unreadable(path, exc) from exc
 
 
 def read_schema(path: str | Path) -> pa.Schema:
@@ -215,10 +240,7 @@ class ObservationReader:
 
     def read(self, missions: list[int]) -> list[MissionObservations]:
         """The given missions, in file order."""
-        try:
-            tbl = pq.read_table(self.path, filters=[("mission", "in", [int(x) for x in missions])])
-        except (OSError, pa.ArrowException) as exc:
-            raise TableError(f"{self.path}: cannot read parquet table: {exc}") from exc
+        tbl = read_table(self.path, filters=[("mission", "in", [int(x) for x in missions])])
         return _observations(tbl, self.n_robots, self.n_intruders)
 
 
