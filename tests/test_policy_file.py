@@ -4,6 +4,7 @@ naming the file and the problem."""
 import dataclasses
 import io
 import json
+import re
 
 import numpy as np
 import pytest
@@ -91,7 +92,8 @@ def test_bad_files_are_refused_naming_the_file_and_the_problem(trained, tmp_path
         (bad("width.npz", mean=good["mean"][:-1]), r"width.npz: mean, std of shapes"),
         (bad("ints.npz", b0=good["b0"].astype(np.int64)), r"ints.npz: entry b0 is int64"),
         (bad("nan.npz", W0=np.full_like(good["W0"], np.nan)), r"nan.npz: entry W0 holds non-finite values"),
-        (bad("pickle.npz", W0=np.array([{"a": 1}], dtype=object)), r"pickle.npz: cannot load policy"),
+        (bad("pickle.npz", W0=np.array([{"a": 1}], dtype=object)),
+         r"pickle.npz: entry W0: dtype object: Python objects, a pickle: refused, never unpickled"),
     ]
     for file, message in cases:
         with pytest.raises(PolicyFileError, match=message):
@@ -112,3 +114,53 @@ def test_a_torch_policy_file_of_the_old_format_is_refused(trained, tmp_path):
     torch.save({"format": "lfo-policy-1", "state_dict": {}}, tmp_path / "policy.pt")
     with pytest.raises(PolicyFileError, match=r"policy.pt: not an lfo policy file \(format 'lfo-policy-2'\)"):
         MLPPolicy(tmp_path / "policy.pt")
+
+
+def _zip(entries: dict[str, bytes]) -> bytes:
+    """A zip of raw ``<name>.npy`` entries (deflated), as np.savez lays them out."""
+    import zipfile
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in entries.items():
+            zf.writestr(f"{name}.npy", data)
+    return buf.getvalue()
+
+
+def test_hostile_policy_files_run_nothing_and_allocate_nothing_claimed(trained, tmp_path):
+    """A pickle (bare, or as an object entry, in meta or in a weight) is refused and never
+    unpickled: its payload, which creates a marker file when loaded, never runs.  An entry
+    whose header or zip record claims terabytes is refused before anything that size is
+    allocated."""
+    import struct
+    from .hostile import assert_payload_is_live, npy_claiming, object_npy, peak_bytes, pickled
+    path = trained[0]
+    good = _entries(path)
+    raw = {k: io.BytesIO() for k in good}
+    for k, v in good.items():
+        np.lib.format.write_array(raw[k], v, allow_pickle=False)
+    raw = {k: b.getvalue() for k, b in raw.items()}
+    marker = tmp_path / "payload_ran"
+    huge = npy_claiming((2 ** 40, 2 ** 4), "<f4")
+    lying = bytearray(_zip(raw))  # W0's central-directory record claims 4.3 GB
+    cd = [i for i in range(len(lying)) if lying.startswith(b"PK\x01\x02", i)]
+    w0 = next(i for i in cd if lying[i + 46:i + 46 + 6] == b"W0.npy")
+    struct.pack_into("<I", lying, w0 + 24, 0xFFFFFFF0)  # uncompressed size
+    cases = [
+        ("bare.npz", pickled(marker), r"bare.npz: not an lfo policy file \(format 'lfo-policy-2'\): a pickle: "
+                                      r"refused, never unpickled"),
+        ("meta.npz", _zip({**raw, "meta": object_npy(marker)}), r"meta.npz: entry meta: dtype object: Python "
+                                                                r"objects, a pickle: refused, never unpickled"),
+        ("weight.npz", _zip({**raw, "W1": object_npy(marker)}), r"weight.npz: entry W1: dtype object"),
+        ("huge.npz", _zip({**raw, "W0": huge}), r"huge.npz: entry W0: header claims shape \(1099511627776, 16\) "
+                                                r"of float32 \(70\.4 TB\), but 16 bytes follow it"),
+        ("lying.npz", bytes(lying), r"lying.npz: entry W0: header claims shape \(\d+, \d+\) of float32 "
+                                    r"\(\d+\.\d kB\), but 4\.3 GB follow it"),
+    ]
+    for name, data, message in cases:
+        (tmp_path / name).write_bytes(data)
+        peak, err = peak_bytes(lambda: read_policy(tmp_path / name, controllers=CONTROLLERS))
+        assert isinstance(err, PolicyFileError) and re.search(message, str(err)), (name, err)
+        assert str(err).startswith(str(tmp_path / name)) and "\n" not in str(err), err
+        assert peak < 4 << 20, (name, peak)
+        assert not marker.exists(), name
+    assert_payload_is_live(tmp_path / "live")

@@ -3,6 +3,7 @@ lfo (quadprog's barrier, the torch model, the expert), the exported folder in rp
 lfo, torch, quadprog, yaml, pandas and mlflow unimportable, the current simulator's (V2)
 interface, the recording back into an MCAP extract accepts, bad inputs."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -353,6 +354,32 @@ def test_import_names_the_bad_file(short_cfg, tmp_path):
     with pytest.raises(testbed.TestbedError, match="run.json: missing field 'format'"):
         testbed.read_run(tmp_path / "run")
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_hostile_recording_arrays_run_nothing_and_allocate_nothing_claimed(short_cfg, tmp_path):
+    """An object array (a pickle whose loading creates a marker file) is refused and never
+    unpickled; a header claiming terabytes is refused before anything that size exists."""
+    from .hostile import assert_payload_is_live, npy_claiming, object_npy, peak_bytes
+    ecfg, spec = testbed.plan(short_cfg, "expert", 1, 0, None)
+    rec = tx.run_experiment(tx.ModelRobotarium, ecfg, spec._replace(max_steps=20))
+    meta = {"format": testbed.FORMAT, "spec": spec._replace(max_steps=20)._asdict(), "params": ecfg.to_dict(),
+            "steps": 20}
+    run = tmp_path / "run"
+    tx.save_recording(str(run), rec, json.loads(json.dumps(meta)))
+    marker = tmp_path / "payload_ran"
+    for name, data, message in (
+            ("poses", object_npy(marker), r"poses.npy: dtype object: Python objects, a pickle: refused, never unpickled"),
+            ("z", npy_claiming((2 ** 40, 5, 2)), r"z.npy: header claims shape \(1099511627776, 5, 2\) of float64 "
+                                                 r"\(88\.0 TB\), but 16 bytes follow it")):
+        good = (run / f"{name}.npy").read_bytes()
+        (run / f"{name}.npy").write_bytes(data)
+        peak, err = peak_bytes(lambda: testbed.import_run(run, tmp_path / "x.mcap"))
+        assert isinstance(err, testbed.TestbedError) and re.search(message, str(err)), err
+        assert str(err).startswith(str(run / f"{name}.npy")) and "\n" not in str(err), err
+        assert peak < 4 << 20 and not marker.exists() and not (tmp_path / "x.mcap").exists(), (name, peak)
+        (run / f"{name}.npy").write_bytes(good)
+    testbed.import_run(run, tmp_path / "ok.mcap")  # the recording itself was fine
+    assert_payload_is_live(tmp_path / "live")
 
 
 def test_an_export_that_does_not_end_in_the_time_limit_is_refused_by_its_dry_run(short_cfg, tmp_path):

@@ -5,9 +5,8 @@
 runtime (lfo/testbed/export.py copies the file and this module into an export) all
 read it here.
 
-The file is numpy's ``.npz`` layout, without pickles (read with ``allow_pickle=False``),
-written deterministically (entries sorted, fixed entry times: the same arrays give the
-same bytes):
+The file is numpy's ``.npz`` layout, without pickles, written deterministically
+(entries sorted, fixed entry times: the same arrays give the same bytes):
 
 * ``meta``: a 0-d unicode array, the JSON metadata: ``format`` (:data:`FORMAT`),
   ``variant``, ``layout`` (``features``, ``sort_intruders``, ``n_robots``,
@@ -17,7 +16,11 @@ same bytes):
 * ``W0``, ``b0``, ``W1``, ``b1``, ...: the linear layers (``h @ W.T + b``), as trained
   (float32 from torch).
 
-The reader gives every array as float64 (exact from float32).  Numpy and the standard
+The reader (:func:`read_policy`) opens the zip itself and reads each entry's ``.npy``
+header (:func:`npy_header`) before its data: an object dtype (a pickle) is refused, never
+unpickled, and a shape claiming more or fewer bytes than the entry holds is refused before
+anything of that size is allocated; nothing in the file is ever executed.  It gives every
+array as float64 (exact from float32).  Numpy and the standard
 library only, and the package imported only where it is one (``__package__``): this
 file runs as it is in lfo, in MLflow's model (beside serving.py) and on the Robotarium.
 """
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import zipfile
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
@@ -32,9 +36,12 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 if __package__:
-    from ..errors import LfoError
+    from ..errors import LfoError, size_text
 else:  # this file alone: MLflow's model code imports it from the model's code/ folder
     LfoError = ValueError
+
+    def size_text(n: int) -> str:
+        return f"{n} bytes"
 
 FORMAT = "lfo-policy-2"
 META = "meta"
@@ -45,6 +52,38 @@ _LAYOUT = {"features": list, "sort_intruders": bool, "n_robots": int, "n_intrude
 
 class PolicyFileError(LfoError):
     """A saved policy cannot be used here; the message names the file and the problem."""
+
+
+class ArrayFileError(ValueError):
+    """A ``.npy`` array that is not read (:func:`npy_header`); the caller names the file."""
+
+
+_NPY_HEADERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+
+
+def npy_header(fp, size: int) -> tuple[np.dtype, tuple, bool]:
+    """(dtype, shape, fortran order) of the ``.npy`` array of ``size`` bytes whose header
+    ``fp`` is at; ``fp`` is left at its data.  Raises :class:`ArrayFileError` for an
+    object dtype (a pickle: never unpickled, loading one can run code) and for a shape
+    that claims other than the bytes the array holds after its header: nothing is
+    allocated for a claim before it is checked (docs/data.md, Hostile files)."""
+    try:
+        version = np.lib.format.read_magic(fp)
+        if version not in _NPY_HEADERS:
+            raise ArrayFileError(f"npy format version {version[0]}.{version[1]}, not 1.0 or 2.0")
+        shape, fortran, dtype = _NPY_HEADERS[version](fp)  # numpy's literal parser: no code run
+    except ArrayFileError:
+        raise
+    except (ValueError, OSError, EOFError) as exc:
+        raise ArrayFileError(f"not a numpy array ({exc})") from exc
+    if dtype.hasobject:
+        raise ArrayFileError(f"dtype {dtype}: Python objects, a pickle: refused, never unpickled "
+                             f"(loading one can run code)")
+    claimed, held = math.prod(shape) * dtype.itemsize, size - fp.tell()
+    if claimed != held:
+        raise ArrayFileError(f"header claims shape {shape} of {dtype} ({size_text(claimed)}), but "
+                             f"{size_text(held)} follow it")
+    return dtype, shape, fortran
 
 
 class PolicyFile(NamedTuple):
@@ -100,10 +139,43 @@ def _layout(path, meta) -> dict[str, Any]:
     return lay
 
 
-def _array(path, z, name: str, ndim: int) -> np.ndarray:
-    if name not in z.files:
-        raise PolicyFileError(f"{path}: entry {name} missing")
-    a = z[name]
+def _open(path, data: bytes) -> zipfile.ZipFile:
+    if data[:4] != b"PK\x03\x04":
+        what = "a pickle: refused, never unpickled (loading one can run code)" if data[:1] == b"\x80" \
+            else "not a zip of .npy entries"
+        raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r}): {what}")
+    try:
+        return zipfile.ZipFile(io.BytesIO(data))
+    except Exception as exc:  # noqa: BLE001 - any unreadable zip
+        raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
+
+
+def _entry(path, zf: zipfile.ZipFile, name: str) -> np.ndarray:
+    """Entry ``name`` (its ``.npy``), header checked before its data is read
+    (:func:`npy_header`); the zip's CRC of the entry is checked as it is read."""
+    try:
+        info = zf.getinfo(f"{name}.npy")
+    except KeyError:
+        raise PolicyFileError(f"{path}: entry {name} missing") from None
+    if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+        raise PolicyFileError(f"{path}: entry {name}: zip compression {info.compress_type}, not stored or deflated")
+    try:
+        with zf.open(info) as fp:
+            dtype, shape, fortran = npy_header(fp, info.file_size)
+            want = info.file_size - fp.tell()
+            raw = fp.read(want)  # grows with what the entry really holds, never past the size it claims
+    except ArrayFileError as exc:
+        raise PolicyFileError(f"{path}: entry {name}: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - a corrupted entry (bad CRC, cut short, ...)
+        raise PolicyFileError(f"{path}: cannot load policy: entry {name}: {exc}") from exc
+    if len(raw) != want:
+        raise PolicyFileError(f"{path}: cannot load policy: entry {name} holds {size_text(len(raw))}, "
+                              f"its header claims {size_text(want)}")
+    return np.frombuffer(raw, dtype).reshape(shape, order="F" if fortran else "C")
+
+
+def _array(path, zf: zipfile.ZipFile, name: str, ndim: int) -> np.ndarray:
+    a = _entry(path, zf, name)
     if a.ndim != ndim or a.dtype not in (np.float32, np.float64):
         raise PolicyFileError(f"{path}: entry {name} is {a.dtype} of shape {a.shape}, expected a "
                               f"{ndim}-d float32 or float64 array")
@@ -118,20 +190,19 @@ def read_policy(path: str | Path, data: bytes | None = None, controllers: Sequen
     it).  With ``controllers`` and ``layout`` (a layout's ``as_dict()``), the file must
     have been saved for them.  Anything else than a policy file this code wrote raises
     :class:`PolicyFileError`, one line naming the file and the problem."""
-    try:
-        if data is None:
-            data = Path(path).read_bytes()
-        z = np.load(io.BytesIO(data), allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file
-        raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
-    if not isinstance(z, np.lib.npyio.NpzFile) or META not in z.files:
-        raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
-    with z:
+    if data is None:
         try:
-            text = z[META]
-            meta = json.loads(str(text[()])) if text.dtype.kind == "U" and text.ndim == 0 else None
-        except Exception as exc:  # noqa: BLE001 - a corrupted entry
+            data = Path(path).read_bytes()
+        except OSError as exc:
             raise PolicyFileError(f"{path}: cannot load policy: {exc}") from exc
+    with _open(path, data) as z:
+        if f"{META}.npy" not in z.namelist():
+            raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
+        text = _entry(path, z, META)
+        try:
+            meta = json.loads(str(text[()])) if text.dtype.kind == "U" and text.ndim == 0 else None
+        except ValueError as exc:
+            raise PolicyFileError(f"{path}: cannot load policy: entry {META}: {exc}") from exc
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise PolicyFileError(f"{path}: not an lfo policy file (format {FORMAT!r})")
         missing = [k for k in (*FIELDS, "layers") if k not in meta]

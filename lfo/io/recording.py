@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .atomic import atomic_path
+from .policy_file import ArrayFileError, npy_header  # noqa: F401 - ArrayFileError: read_array's
 
 EXPERIMENT = "experiment.json"
 POLICY = "policy.npz"
@@ -46,5 +47,11 @@ def read_run_meta(run_dir: str) -> dict[str, Any]:
 
 
 def read_array(path: str) -> np.ndarray:
-    """One array of a recording (no pickles); :class:`OSError` or :class:`ValueError` as they come."""
-    return np.load(path, allow_pickle=False)
+    """One array of a recording, its header checked first (:func:`npy_header`: no object
+    dtype, never unpickled; a shape claiming the bytes the file holds, before anything of
+    that size is allocated).  :class:`ArrayFileError` for those, :class:`OSError` or
+    :class:`ValueError` as they come."""
+    with open(path, "rb") as fh:
+        npy_header(fh, os.fstat(fh.fileno()).st_size)
+        fh.seek(0)
+        return np.lib.format.read_array(fh, allow_pickle=False)

@@ -35,7 +35,7 @@ from . import runtime as tx
 from ..config import Config, from_dict, replace
 from ..errors import LfoError
 from ..io import catalog, files
-from ..io.recording import EXPERIMENT, POLICY, RUN_META, read_array, read_run_meta
+from ..io.recording import EXPERIMENT, POLICY, RUN_META, ArrayFileError, read_array, read_run_meta
 from ..world.mission import DEMONSTRATION, EVALUATION, MissionRecord, aggregate, summarize
 
 FORMAT = "lfo-robotarium-1"
@@ -321,6 +321,8 @@ def read_run(run_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
         path = run_dir / f"{name}.npy"
         try:
             arr = read_array(str(path))
+        except ArrayFileError as exc:
+            raise TestbedError(f"{path}: {exc}") from exc
         except OSError as exc:
             raise TestbedError(f"{path}: missing or unreadable ({exc})") from exc
         except ValueError as exc:
