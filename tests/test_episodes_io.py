@@ -187,3 +187,27 @@ def test_every_page_carries_a_checksum_and_every_read_verifies_it(small, pipelin
     with pytest.raises(TableError, match=message) as err:
         reader.read(reader.missions)
     assert "\n" not in str(err.value)
+
+
+def test_a_damaged_footer_is_one_line_naming_the_file(small, pipeline, tmp_path):
+    """The footer (no checksum in parquet): a length claiming 4 GB, a column name that is
+    no longer UTF-8 (pyarrow raised UnicodeDecodeError), a thrift field broken (pyarrow's
+    message ends in a newline): each a TableError of one line naming the file."""
+    import struct
+    from lfo.io.tables import ObservationReader, TableError
+    data = (pipeline / "obs" / "observations.parquet").read_bytes()
+    footer = len(data) - 8 - struct.unpack_from("<I", data, len(data) - 8)[0]
+    claims = bytearray(data)
+    struct.pack_into("<I", claims, len(data) - 8, 0xFFFFFFF0)
+    name = bytearray(data)
+    name[data.index(b"z_x_0", footer) + 1] ^= 0x80  # '_' -> 0xdf: not UTF-8
+    thrift = bytearray(data)
+    thrift[footer] ^= 0xFF
+    for tag, bad, message in (("claims", claims, r"smaller than the size reported by footer's \(4294967280"),
+                              ("name", name, r"cannot read parquet table: .*utf-8"),
+                              ("thrift", thrift, r"cannot read parquet table: Couldn't deserialize thrift")):
+        path = tmp_path / f"{tag}.parquet"
+        path.write_bytes(bytes(bad))
+        with pytest.raises(TableError, match=message) as err:
+            ObservationReader(path, small.team.n_robots, small.intruders.n_intruders)
+        assert str(err.value).startswith(f"{path}: ") and "\n" not in str(err.value), (tag, str(err.value))

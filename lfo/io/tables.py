@@ -15,6 +15,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ..config import Config
@@ -118,32 +119,40 @@ def table_metadata(cfg: Config, params_json: str) -> dict[str, str]:
             "lfo.n_robots": str(cfg.team.n_robots), "lfo.n_intruders": str(cfg.intruders.n_intruders)}
 
 
+#: what pyarrow raises for a damaged file (a flipped byte in a footer's column name is a
+#: UnicodeDecodeError, one in its schema can be a KeyError)
+_ARROW_ERRORS = (OSError, pa.ArrowException, UnicodeDecodeError, KeyError)
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())  # pyarrow's messages may end in, or hold, newlines
+
+
 def _unreadable(path: Path, exc: Exception) -> TableError:
     """The error for a table pyarrow could not read; for a page that fails its checksum,
     naming the first row group and column that does (each read alone to find it)."""
     if "checksum verification failed" not in str(exc):
-        return TableError(f"{path}: cannot read parquet table: {exc}")
+        return TableError(f"{path}: cannot read parquet table: {_one_line(exc)}")
     try:
         with pq.ParquetFile(path, page_checksum_verification=True) as f:
             for group in range(f.metadata.num_row_groups):
                 for column in f.schema_arrow.names:
                     try:
                         f.read_row_group(group, columns=[column])
-                    except (OSError, pa.ArrowException):
+                    except _ARROW_ERRORS:
                         return TableError(f"{path}: row group {group}, column {column}: a page fails its "
                                           f"checksum (the file is corrupted; re-run the stage that writes it)")
-    except (OSError, pa.ArrowException):
+    except _ARROW_ERRORS:
         pass
     return TableError(f"{path}: a page fails its checksum (the file is corrupted; re-run the stage that writes it)")
 
 
-def read_table(path: str | Path, columns: list[str] | None = None, filters=None) -> pa.Table:
-    """The table (or some of its ``columns``, the rows ``filters`` keeps), every page's
-    checksum verified."""
+def read_table(path: str | Path, columns: list[str] | None = None) -> pa.Table:
+    """The table (or some of its ``columns``), every page's checksum verified."""
     path = Path(path)
     try:
-        return pq.read_table(path, columns=columns, filters=filters, page_checksum_verification=True)
-    except (OSError, pa.ArrowException) as exc:
+        return pq.read_table(path, columns=columns, page_checksum_verification=True)
+    except _ARROW_ERRORS as exc:
         raise _unreadable(path, exc) from exc
 
 
@@ -153,13 +162,16 @@ def read_schema(path: str | Path) -> pa.Schema:
         raise TableError(f"{path}: not a file")
     try:
         return pq.read_schema(path)
-    except (OSError, pa.ArrowException) as exc:
-        raise TableError(f"{path}: cannot read parquet table: {exc}") from exc
+    except _ARROW_ERRORS as exc:
+        raise TableError(f"{path}: cannot read parquet table: {_one_line(exc)}") from exc
 
 
 def check_schema(path: str | Path, schema: pa.Schema, cols: list[Column]) -> None:
     """The table has exactly the columns ``cols`` (of :mod:`lfo.io.schema`), each of its
     dtype; else a :class:`TableError` naming the first column that differs."""
+    if len(set(schema.names)) != len(schema.names):
+        dup = next(n for n in schema.names if schema.names.count(n) > 1)
+        raise TableError(f"{path}: column {dup} appears twice")
     names = set(schema.names)
     for c in cols:
         if c.name not in names:
@@ -172,9 +184,6 @@ def check_schema(path: str | Path, schema: pa.Schema, cols: list[Column]) -> Non
     if extra:
         raise TableError(f"{path}: column {extra[0]} is not one of this table's {len(cols)} columns "
                          f"(written for another team size?)")
-    if len(set(schema.names)) != len(schema.names):
-        dup = next(n for n in schema.names if schema.names.count(n) > 1)
-        raise TableError(f"{path}: column {dup} appears twice")
 
 
 def read_checked(path: str | Path, cols: list[Column], columns: list[str] | None = None) -> pa.Table:
@@ -224,23 +233,42 @@ def _observations(tbl: pa.Table, n_robots: int, n_intruders: int) -> list[Missio
 
 
 class ObservationReader:
-    """The observations table, read a few missions at a time (row groups are skipped by
-    their statistics), so that a stage need not hold the whole data set."""
+    """The observations table, read a few missions at a time (only the row groups that
+    hold them, found from the mission column itself: the footer's statistics, which no
+    checksum covers, are not trusted), so that a stage need not hold the whole data set."""
 
     def __init__(self, path: str | Path, n_robots: int, n_intruders: int):
         self.path, self.n_robots, self.n_intruders = Path(path), n_robots, n_intruders
         check_schema(self.path, read_schema(self.path), observation_columns(n_robots, n_intruders))
-        m = read_table(self.path, ["mission"]).column("mission").to_numpy()
+        try:  # (no column chunk's metadata is touched: pyarrow 26 aborts the process on some corrupted ones)
+            with pq.ParquetFile(self.path, page_checksum_verification=True) as f:
+                per_group = [f.read_row_group(g, columns=["mission"]).column("mission").to_numpy()
+                             for g in range(f.metadata.num_row_groups)]
+        except _ARROW_ERRORS as exc:
+            raise _unreadable(self.path, exc) from exc
+        m = np.concatenate(per_group) if per_group else np.zeros(0, np.int32)
         starts, ends = _runs(m) if len(m) else (np.zeros(0, int), np.zeros(0, int))
         #: mission ids in file order, and their numbers of steps
         self.missions = [int(x) for x in m[starts]]
         self.lengths = dict(zip(self.missions, (ends - starts).tolist()))
         if len(set(self.missions)) != len(self.missions):
             raise TableError(f"{path}: the rows of a mission are not contiguous")
+        #: mission -> the row groups holding its rows
+        self._groups: dict[int, list[int]] = {}
+        for g, part in enumerate(per_group):
+            for mission in np.unique(part).tolist():
+                self._groups.setdefault(int(mission), []).append(g)
 
     def read(self, missions: list[int]) -> list[MissionObservations]:
-        """The given missions, in file order."""
-        tbl = read_table(self.path, filters=[("mission", "in", [int(x) for x in missions])])
+        """The given missions, in file order (every page's checksum verified)."""
+        wanted = [int(x) for x in missions]
+        groups = sorted({g for mission in wanted for g in self._groups.get(mission, ())})
+        try:
+            with pq.ParquetFile(self.path, page_checksum_verification=True) as f:
+                tbl = f.read_row_groups(groups)
+        except _ARROW_ERRORS as exc:
+            raise _unreadable(self.path, exc) from exc
+        tbl = tbl.filter(pc.is_in(tbl.column("mission"), value_set=pa.array(wanted, pa.int32())))
         return _observations(tbl, self.n_robots, self.n_intruders)
 
 
