@@ -172,3 +172,54 @@ def test_remove_stale_missions_keeps_the_wanted_ones(tmp_path):
     remove_stale_missions(tmp_path, 3)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [mission_path(tmp_path, m).name for m in range(3)] + ["notes.txt"])
+
+
+def test_every_page_carries_a_checksum_and_every_read_verifies_it(small, pipeline, tmp_path):
+    """A byte flipped inside a page's data: pyarrow without verification reads other
+    values without a word; lfo's readers refuse the file, naming the row group and column."""
+    from lfo.io.tables import ObservationReader, TableError, read_table
+    path = pipeline / "obs" / "observations.parquet"
+    meta = pq.ParquetFile(path).metadata
+    group, column = 1, "z_x_2"
+    chunk = meta.row_group(group).column(pq.ParquetFile(path).schema_arrow.names.index(column))
+    assert chunk.dictionary_page_offset is None  # a float column: data pages only
+    data = bytearray(path.read_bytes())
+    data[chunk.data_page_offset + chunk.total_compressed_size - 3] ^= 0x04  # in the page's data, past its header
+    bad = tmp_path / "observations.parquet"
+    bad.write_bytes(bytes(data))
+    try:
+        unverified = pq.read_table(bad, columns=[column])
+        assert not unverified.equals(pq.read_table(path, columns=[column]))  # the flip matters
+    except OSError:
+        pass  # (or zstd itself noticed)
+    message = rf"^{bad}: row group {group}, column {column}: a page fails its checksum \(the file is corrupted"
+    with pytest.raises(TableError, match=message):
+        read_table(bad)
+    reader = ObservationReader(bad, small.team.n_robots, small.intruders.n_intruders)  # reads only `mission`
+    with pytest.raises(TableError, match=message) as err:
+        reader.read(reader.missions)
+    assert "\n" not in str(err.value)
+
+
+def test_a_damaged_footer_is_one_line_naming_the_file(small, pipeline, tmp_path):
+    """The footer (no checksum in parquet): a length claiming 4 GB, a column name that is
+    no longer UTF-8 (pyarrow raised UnicodeDecodeError), a thrift field broken (pyarrow's
+    message ends in a newline): each a TableError of one line naming the file."""
+    import struct
+    from lfo.io.tables import ObservationReader, TableError
+    data = (pipeline / "obs" / "observations.parquet").read_bytes()
+    footer = len(data) - 8 - struct.unpack_from("<I", data, len(data) - 8)[0]
+    claims = bytearray(data)
+    struct.pack_into("<I", claims, len(data) - 8, 0xFFFFFFF0)
+    name = bytearray(data)
+    name[data.index(b"z_x_0", footer) + 1] ^= 0x80  # '_' -> 0xdf: not UTF-8
+    thrift = bytearray(data)
+    thrift[footer] ^= 0xFF
+    for tag, bad, message in (("claims", claims, r"smaller than the size reported by footer's \(4294967280"),
+                              ("name", name, r"cannot read parquet table: .*utf-8"),
+                              ("thrift", thrift, r"cannot read parquet table: Couldn't deserialize thrift")):
+        path = tmp_path / f"{tag}.parquet"
+        path.write_bytes(bytes(bad))
+        with pytest.raises(TableError, match=message) as err:
+            ObservationReader(path, small.team.n_robots, small.intruders.n_intruders)
+        assert str(err.value).startswith(f"{path}: ") and "\n" not in str(err.value), (tag, str(err.value))
