@@ -512,9 +512,157 @@ def case_truncation(ws: Workspace) -> Row:
     return _damaged(ws, "truncation at every record boundary of an episode file", variants)
 
 
+# ----------------------------------------------------------------------------- hostile files
+
+def _run_measured(argv: list[str], env: dict) -> tuple[int, str, int]:
+    """(exit status, stderr, the command's peak RSS in bytes): its VmHWM, read from /proc while
+    it runs (exec starts a new high-water mark; wait4's ru_maxrss would count the memory it
+    had before its exec, this campaign's)."""
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peak = 0
+    chunks: list[str] = []
+    import threading
+    reader = threading.Thread(target=lambda: chunks.append(proc.stderr.read()), daemon=True)
+    reader.start()
+    while proc.poll() is None:
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            for line in Path(f"/proc/{proc.pid}/status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    peak = max(peak, int(line.split()[1]) * 1024)
+        time.sleep(0.005)
+    reader.join(10)
+    return proc.returncode, "".join(chunks), peak
+
+
+def case_hostile(ws: Workspace) -> Row:
+    """Hostile and huge files through the real commands (extract, label, robotarium import,
+    and the policy reader that evaluate and the export use): each must be refused in one
+    line naming the file, the command's peak memory within 64 MiB of its run on good files
+    (no claimed size allocated), and a pickle's payload (it creates a marker file when
+    loaded) never run."""
+    import zipfile
+
+    import pyarrow.parquet as pq
+    import zstandard
+
+    from lfo.io.catalog import mission_path
+    from tests.hostile import npy_claiming, object_npy, pickled
+    from tests.test_mcap_format import _chunk, _mcap_file
+    row = Row("hostile and huge files through the commands")
+    marker = ws.root / "payload_ran"
+    env = _env()
+    trials = []  # (what, argv, the file the refusal must name, the baseline argv)
+
+    # MCAP: records, chunks and zstd frames claiming far more than they hold
+    message = struct.pack("<BQHIQQ", 0x05, 2 ** 62, 1, 0, 0, 0)
+    bomb = b"\0" * (64 << 20)
+    mcaps = {
+        "a record claiming 4.6 EB": _mcap_file(message + b"\0" * 64),
+        "a chunk claiming 2 TB": _mcap_file(_chunk(b"x" * 100, zstandard.ZstdCompressor().compress(b"x" * 100),
+                                                   size=2 * 10 ** 12)),
+        "a zstd frame of 64 MiB in a 4 kB chunk": _mcap_file(_chunk(bomb[:4096], zstandard.ZstdCompressor().compress(bomb))),
+        "a zstd frame without its size, past its chunk": _mcap_file(_chunk(
+            bomb[:4096], zstandard.ZstdCompressor(write_content_size=False).compress(bomb))),
+    }
+    clean_extract = stage_argv("extract", ws, ws.root / "hostile-clean", workers=1)
+    for i, (what, data) in enumerate(mcaps.items()):
+        episodes = ws.root / f"hostile-episodes-{i}"
+        shutil.copytree(ws.episodes, episodes)
+        mission_path(episodes, 0).write_bytes(data)
+        argv = [*clean_extract]
+        argv[argv.index(str(ws.episodes))] = str(episodes)
+        argv[argv.index(str(ws.root / "hostile-clean"))] = str(ws.root / f"hostile-obs-{i}")
+        trials.append((f"MCAP: {what}", argv, str(mission_path(episodes, 0)), clean_extract))
+
+    # parquet: a corrupted page, a wrong schema, through label
+    obs = ws.root / "ref-obs"
+    label = [sys.executable, str(ROOT / "stages" / "label.py"), "--params", str(ws.params), "--workers", "1",
+             "--truth", str(obs / "truth.parquet"), "--out", str(ws.root / "hostile-labels" / "labels.parquet"),
+             "--metrics", str(ws.root / "hostile-labels" / "m.json"), "--figure", str(ws.root / "hostile-labels" / "f.png"),
+             "--timeline", str(ws.root / "hostile-labels" / "t.png")]
+    meta = pq.ParquetFile(obs / "observations.parquet").metadata
+    names = pq.ParquetFile(obs / "observations.parquet").schema_arrow.names
+    chunk = meta.row_group(0).column(names.index("z_x_0"))
+    data = bytearray((obs / "observations.parquet").read_bytes())
+    data[chunk.data_page_offset + chunk.total_compressed_size - 3] ^= 0x04
+    (ws.root / "corrupt.parquet").write_bytes(bytes(data))
+    table = pq.read_table(obs / "observations.parquet")
+    pq.write_table(table.rename_columns([("z_y_0" if n == "z_x_0" else n) if n != "z_y_0" else "zy0" for n in names]),
+                   ws.root / "schema.parquet")
+    clean_label = [*label, "--observations", str(obs / "observations.parquet")]
+    for what, f in (("a corrupted page", "corrupt.parquet"), ("a wrong schema", "schema.parquet")):
+        trials.append((f"parquet: {what}", [*label, "--observations", str(ws.root / f)], str(ws.root / f), clean_label))
+
+    # the policy reader (evaluate's and the Robotarium export's) and the recording reader
+    snippet = ("import sys\nfrom lfo.pipeline.command import execute\nfrom lfo.io.policy_file import read_policy\n"
+               "from lfo.world.controllers import CONTROLLERS\n"
+               "sys.exit(execute('evaluate', lambda a: read_policy(sys.argv[1], controllers=CONTROLLERS), None))\n")
+    (ws.root / "bare.npz").write_bytes(pickled(marker))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("meta.npy", object_npy(marker))
+    (ws.root / "meta.npz").write_bytes(buf.getvalue())
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("W0.npy", npy_claiming((2 ** 40, 2 ** 4), "<f4"))
+    (ws.root / "huge.npz").write_bytes(buf.getvalue())
+    base_policy = [sys.executable, "-c", snippet.replace("read_policy(sys.argv[1], controllers=CONTROLLERS)", "None")]
+    for what, f in (("a bare pickle", "bare.npz"), ("an object (pickled) entry", "meta.npz"),
+                    ("an entry claiming 70 TB", "huge.npz")):
+        trials.append((f"policy file: {what}", [sys.executable, "-c", snippet, str(ws.root / f)], str(ws.root / f),
+                       [*base_policy, str(ws.root / f)]))
+    run = _recording(ws)
+    for name, payload in (("poses", object_npy(marker)), ("z", npy_claiming((2 ** 40, 5, 2)))):
+        bad = ws.root / f"run-{name}"
+        shutil.copytree(run, bad)
+        (bad / f"{name}.npy").write_bytes(payload)
+        argv = [sys.executable, "-m", "lfo.pipeline.cli", "robotarium", "import", str(bad), str(ws.root / f"{name}.mcap")]
+        clean = [sys.executable, "-m", "lfo.pipeline.cli", "robotarium", "import", str(run), str(ws.root / "ok.mcap")]
+        what = "an object (pickled) array" if name == "poses" else "an array claiming 88 TB"
+        trials.append((f"Robotarium recording: {what}", argv, str(bad / f"{name}.npy"), clean))
+
+    baselines: dict[tuple, int] = {}
+    for what, argv, named, clean in trials:
+        key = tuple(clean)
+        if key not in baselines:
+            rc, err, baselines[key] = _run_measured(clean, env)
+            if rc:
+                row.notes.append(f"the clean run for {what} failed: {err.strip().splitlines()[-1:]}")
+        rc, err, peak = _run_measured(argv, env)
+        row.trials += 1
+        ok = rc == 2 and one_line(err, named) and not marker.exists() and peak < baselines[key] + (64 << 20)
+        row.refused += ok
+        row.recovered += ok  # nothing to recover: the good files were never touched
+        row.silent += rc == 0
+        row.strays += len(temps(ws.root / "hostile-labels", *[ws.root / f"hostile-obs-{i}" for i in range(len(mcaps))]))
+        if not ok:
+            row.notes.append(f"{what}: exit {rc}, peak {peak >> 20} MiB (clean {baselines[key] >> 20}), "
+                             f"marker {marker.exists()}: {err.strip().splitlines()[-1:]}")
+        else:
+            row.notes.append(f"{what}: {peak >> 20} MiB peak (clean {baselines[key] >> 20})")
+    return row
+
+
+def _recording(ws: Workspace) -> Path:
+    """A real 20-step Robotarium recording (the model robot), as `lfo robotarium run` saves one."""
+    import json
+
+    from lfo import config
+    from lfo.testbed import export as testbed
+    from lfo.testbed import runtime as tx
+    cfg = config.replace(config.load(ws.params), **{"mission.n_missions": 1})
+    ecfg, spec = testbed.plan(cfg, "expert", 1, 0, None)
+    rec = tx.run_experiment(tx.ModelRobotarium, ecfg, spec._replace(max_steps=20))
+    meta = {"format": testbed.FORMAT, "spec": spec._replace(max_steps=20)._asdict(), "params": ecfg.to_dict(),
+            "steps": 20}
+    run = ws.root / "run"
+    tx.save_recording(str(run), rec, json.loads(json.dumps(meta)))
+    return run
+
+
 # ----------------------------------------------------------------------------- main
 
-CASES = ("sigkill", "dask", "stops", "fsize", "disk", "tracking", "shared", "flips", "truncation")
+CASES = ("sigkill", "dask", "stops", "fsize", "disk", "tracking", "shared", "hostile", "flips", "truncation")
 
 
 def main() -> int:
@@ -555,6 +703,8 @@ def main() -> int:
             steps += [lambda: case_tracking(ws)]
         if "shared" in cases:
             steps += [lambda: case_shared_store(ws, 1 if args.quick else 3)]
+        if "hostile" in cases:
+            steps += [lambda: case_hostile(ws)]
         if "flips" in cases:
             steps += [lambda: case_flips(ws, flips, args.seed)]
         if "truncation" in cases:
@@ -574,7 +724,7 @@ def main() -> int:
         print(f"| {r.case} | {r.trials} | {refused} | {r.recovered} | {r.silent} | {r.left} | {r.strays} |")
     print()
     for r in rows:
-        print(f"- {r.case}: " + "; ".join(r.notes[:6]))
+        print(f"- {r.case}: " + "; ".join(r.notes[:12]))
     bad = [r.case for r in rows if r.bad()]
     print(f"\n{len(rows)} cases, {time.monotonic() - t_all:.0f} s; "
           + (f"FAILED: {', '.join(bad)}" if bad else "every fault refused cleanly or recovered, nothing silent or left"))
