@@ -59,7 +59,7 @@ TESTS = {
     "metrics": ["tests/test_statistics.py"],
     "atomic": ["tests/test_atomic.py", "tests/test_atomic_strays.py", "tests/test_signals.py"],
     "faults": ["tests/test_faults.py"],
-    "episodes": ["tests/test_episodes_io.py", "tests/test_mcap_integrity.py"],
+    "episodes": ["tests/test_episodes_io.py", "tests/test_mcap_integrity.py", "tests/test_mcap_format.py"],
     "policies": ["tests/test_policies.py"],
 }
 

@@ -245,3 +245,23 @@ def test_metadata_claiming_more_steps_than_the_file_holds_is_refused_unallocated
     data = encode_mission(rec, cfg)
     _refused_within(tmp_path, data, rf"metadata n_steps = {10 ** 12}, but channel /lfo/team has {len(rec.t)} "
                                     r"messages \(one a step\)")
+
+
+def test_a_step_is_taken_once_across_all_channels_of_its_topic(mission):
+    """A hostile file may carry a topic on two channels; a step's message repeated on the
+    second (in a later chunk, every CRC right) must be refused, not silently win.  The
+    reader's accumulator is given the real messages of mission 0 twice."""
+    from lfo.io.episodes import _Arrays, _fields, check_integrity
+    from lfo.io.mcapfile import read_messages
+    cfg, rec = mission
+    data = encode_mission(rec, cfg)
+    content = read_messages(data, check_integrity(None, data))
+    fields = _fields((cfg.team.n_robots, cfg.intruders.n_intruders))
+    for topic in fields:
+        (cid,) = [c for c, ch in content.channels.items() if ch.topic == topic]
+        starts, ends = content.payloads[cid]
+        arrays = _Arrays(len(rec.t), cfg.team.n_robots, cfg.intruders.n_intruders)
+        arrays.add_bulk(topic, content.buffer, starts[:-1], ends[:-1], fields[topic], None)  # all but the last step
+        with pytest.raises(EpisodeFileError, match=rf"channel {topic}: unexpected step 3 "):
+            arrays.add_bulk(topic, content.buffer, starts[3:4], ends[3:4], fields[topic], None)
+        arrays.add_bulk(topic, content.buffer, starts[-1:], ends[-1:], fields[topic], None)  # the last: new, taken
