@@ -132,9 +132,41 @@ def test_projection_kernel_equals_the_numpy_solver(cfg):
         st = fused._safety_filter(dims, u0[k].reshape(n), J0[k].reshape(n, n), p[k].reshape(n), ii, jj, bar.gamma,
                                   bar.recovery_rate, bar.safety_radius ** 2, u, J, qp)
         assert st == (ref.status[k] if ref.intervened[k] else fused.FILTER_UNTOUCHED)
-        np.testing.assert_allclose(u, ref.u[k].reshape(n), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(J, ref.J[k].reshape(n, n), rtol=1e-10, atol=1e-10)
+        uk, Jk = (u0[k].reshape(n), J0[k].reshape(n, n)) if st == fused.FILTER_UNTOUCHED else (u, J)  # untouched: u0, J0 stand
+        np.testing.assert_allclose(uk, ref.u[k].reshape(n), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Jk, ref.J[k].reshape(n, n), rtol=1e-10, atol=1e-10)
     assert ref.intervened.mean() > 0.5
+
+
+def test_safe_screen_implies_the_exact_test(cfg):
+    """fused._clearly_safe (h * h * h, four terms) may say True only where the exact row
+    test (pow, the dense rows) finds no violation above 1e-12: commands scaled so that a
+    row sits just above, at and just below the threshold, and far inside."""
+    from lfo.world.robot import pair_indices
+    rng = np.random.default_rng(5)
+    N, bar = cfg.team.n_robots, cfg.barrier
+    ii, jj = (np.ascontiguousarray(a, np.int64) for a in pair_indices(N))
+    m, n = len(ii), 2 * N
+    A, b, diff, slope = np.empty((m, n)), np.empty(m), np.empty((m, 2)), np.empty(m)
+    s = np.empty(m)
+    said, exact_safe = [], []
+    for _ in range(400):
+        x = rng.uniform(-0.6, 0.6, n)
+        u0 = rng.normal(0, 0.1, n)
+        fused._pair_rows(x, ii, jj, bar.gamma, bar.recovery_rate, bar.safety_radius ** 2, A, b, diff, slope)
+        # scale u0 so that its worst row's scaled violation is a chosen value near 1e-12
+        au = A @ u0
+        p = int(np.argmax((au - b) / (1 + np.abs(b))))
+        target = rng.choice([2e-12, 1.0001e-12, 1e-12, 0.9999e-12, 0.5e-12, 0.4e-12, -1.0])
+        if au[p] != 0:
+            u0 = u0 * (b[p] + target * (1 + abs(b[p]))) / au[p]
+        fused._violations(fused.state_dims(n), A, b, u0, s)
+        ok = bool((s <= 1e-12).all())
+        screen = fused._clearly_safe(u0, x, ii, jj, bar.gamma, bar.recovery_rate, bar.safety_radius ** 2)
+        said.append(screen)
+        exact_safe.append(ok)
+        assert not screen or ok
+    assert any(said) and not all(said) and not all(exact_safe)
 
 
 def test_kernel_choice(monkeypatch):

@@ -85,6 +85,53 @@ def _jit(fn=None, *, inline: bool = False):
         return numba.njit(cache=False, **opts)(fn)
 
 
+# ------------------------------------------------------------------ row operations
+def _row_op(subtract: bool):
+    """``op(dims, y, x, f)``: y[:n] = y[:n] + f * x[:n] (``subtract``: y[:n] - f * x[:n]),
+    n = len(dims), on 1-d contiguous float64 arrays (a row of a C array: ``T[a]``) of at
+    least n elements: one multiply and one add (subtract) per element, each rounded, as
+    ``y[c] += f * x[c]`` in a loop computes them (no fused multiply-add: the same bits),
+    but as one n-wide vector operation.  numba cannot vectorise those loops itself: with n
+    a compile-time constant it unrolls them, and it cannot prove that y and x do not
+    overlap, so every element is loaded, computed and stored in turn (scalar code)."""
+    if numba is None:
+        def op(dims, y, x, f):  # pragma: no cover - the kernels run only with numba
+            n = len(dims)
+            y[:n] = y[:n] - f * x[:n] if subtract else y[:n] + f * x[:n]
+        return op
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def op(typingctx, dims, y, x, f):
+        vec = types.Array(types.float64, 1, "C")
+        if not (isinstance(dims, types.UniTuple) and y == vec and x in (vec, vec.copy(readonly=True))
+                and isinstance(f, types.Float)):
+            return None
+        n = dims.count
+
+        def codegen(context, builder, sig, args):
+            ya = context.make_array(sig.args[1])(context, builder, args[1])
+            xa = context.make_array(sig.args[2])(context, builder, args[2])
+            vt = ir.VectorType(ir.DoubleType(), n)
+            yp, xp = builder.bitcast(ya.data, vt.as_pointer()), builder.bitcast(xa.data, vt.as_pointer())
+            fv = context.cast(builder, args[3], sig.args[3], types.float64)
+            splat = builder.insert_element(ir.Constant(vt, ir.Undefined), fv, ir.Constant(ir.IntType(32), 0))
+            splat = builder.shuffle_vector(splat, ir.Constant(vt, ir.Undefined),
+                                           ir.Constant(ir.VectorType(ir.IntType(32), n), [0] * n))
+            prod = builder.fmul(splat, builder.load(xp, align=8))
+            yv = builder.load(yp, align=8)
+            builder.store(builder.fsub(yv, prod) if subtract else builder.fadd(yv, prod), yp, align=8)
+            return context.get_dummy_value()
+        return types.void(dims, y, x, f), codegen
+    return op
+
+
+#: y[:n] += f * x[:n] and y[:n] -= f * x[:n], one vector operation each (:func:`_row_op`)
+_axpy, _axmy = _row_op(False), _row_op(True)
+
+
 # ------------------------------------------------------------------- small algebra
 @_jit
 def _solve_inplace(G, R, k, ncol):
@@ -115,6 +162,37 @@ def _solve_inplace(G, R, k, ncol):
             for r in range(c + 1, k):
                 s -= G[c, r] * R[r, q]
             R[c, q] = s / d
+
+
+@_jit
+def _solve_rows(dims, G, R, k):
+    """:func:`_solve_inplace` for R[:k, :n], n = len(dims): the same eliminations, pivots
+    and roundings, each row update as one vector operation (:func:`_axmy`)."""
+    n = len(dims)
+    for c in range(k):
+        piv, best = c, abs(G[c, c])
+        for r in range(c + 1, k):
+            if abs(G[r, c]) > best:
+                piv, best = r, abs(G[r, c])
+        if piv != c:
+            for q in range(k):
+                G[c, q], G[piv, q] = G[piv, q], G[c, q]
+            for q in range(n):
+                R[c, q], R[piv, q] = R[piv, q], R[c, q]
+        d = G[c, c]
+        for r in range(c + 1, k):
+            f = G[r, c] / d
+            if f != 0.0:
+                for q in range(c + 1, k):
+                    G[r, q] -= f * G[c, q]
+                _axmy(dims, R[r], R[c], f)
+    for c in range(k - 1, -1, -1):
+        d = G[c, c]
+        Rc = R[c]
+        for r in range(c + 1, k):
+            _axmy(dims, Rc, R[r], G[c, r])
+        for q in range(n):
+            Rc[q] = Rc[q] / d
 
 
 @_jit
@@ -265,9 +343,9 @@ def _project(dims, u0, A, b, u, lam, W, work, act, G, R):
 
 
 @_jit
-def _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, Jout, Lap, act, G, Y):
+def _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, Jout, Lap, act, G, Y, tmp):
     """du*/dx on the final active set (lfo.inference.safety._solution_jacobian);
-    Lap [N, N], act [m], G [m, m], Y [m, n]: scratch."""
+    Lap [N, N], act [m], G [m, m], Y [m, n], tmp [n]: scratch."""
     m, n = A.shape[0], len(dims)
     N = n // 2
     for i0 in range(Lap.shape[0]):
@@ -288,25 +366,25 @@ def _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, Jout, Lap, a
     k = _active_gram(dims, A, W, act, G)
     if k == 0:
         return
-    for c in range(k):
+    for c in range(k):  # Y = A_act Jout, a row at a time (the sums over t in order)
         pc = act[c]
+        Yc = Y[c]
         for q in range(n):
-            acc = 0.0
-            for t in range(n):
-                acc += A[pc, t] * Jout[t, q]
-            Y[c, q] = acc
+            Yc[q] = 0.0
+        for t in range(n):
+            _axpy(dims, Yc, Jout[t], A[pc, t])
         i, j = ii[pc], jj[pc]
         for a in range(2):
             w = -2.0 * (u[2 * i + a] - u[2 * j + a]) - 2.0 * slope[pc] * diff[pc, a]
             Y[c, 2 * i + a] += w
             Y[c, 2 * j + a] -= w
-    _solve_inplace(G, Y, k, n)
-    for t in range(n):
+    _solve_rows(dims, G, Y, k)
+    for t in range(n):  # Jout -= A_act^T Y: each row's sum over c formed, then subtracted
         for q in range(n):
-            acc = 0.0
-            for c in range(k):
-                acc += A[act[c], t] * Y[c, q]
-            Jout[t, q] -= acc
+            tmp[q] = 0.0
+        for c in range(k):
+            _axpy(dims, tmp, Y[c], A[act[c], t])
+        _axmy(dims, Jout[t], tmp, 1.0)
 
 
 @_jit
@@ -318,11 +396,36 @@ def _qp_scratch(n, m):
 
 
 @_jit
+def _clearly_safe(u0, x, ii, jj, gamma, recovery, r2):
+    """Whether every pair row is satisfied by the nominal command u0 with a wide margin:
+    its scaled violation (:func:`_violations`) below 0.5e-12 however the row's terms are
+    rounded.  Formed from the row's four nonzero terms and ``h * h * h`` for ``h ** 3``
+    (both within a few ulps of what :func:`_pair_rows` and :func:`_violations` compute;
+    the margin, 1e-14 of the terms' magnitudes, is a hundred times that), so True implies
+    the exact test (violations > 1e-12) finds no row: the safety filter leaves u0
+    untouched.  False (a row near or past its bound, or anything not finite) decides
+    nothing: the exact test runs.  This skips ``pow`` (the rows' ``h ** 3``) and the dense
+    rows for the ~60% of predictions that are safe."""
+    for p in range(ii.shape[0]):
+        i, j = ii[p], jj[p]
+        dx, dy = x[2 * i] - x[2 * j], x[2 * i + 1] - x[2 * j + 1]
+        h = (dx * dx + dy * dy) - r2
+        b = gamma * (h * h * h) if h >= 0.0 else recovery * h
+        t1, t2 = -2.0 * dx * u0[2 * i], -2.0 * dy * u0[2 * i + 1]
+        t3, t4 = 2.0 * dx * u0[2 * j], 2.0 * dy * u0[2 * j + 1]
+        mag = abs(t1) + abs(t2) + abs(t3) + abs(t4) + abs(b)
+        if not ((t1 + t2 + t3 + t4) - b < 0.5e-12 * (1.0 + abs(b)) - 1e-14 * mag):
+            return False
+    return True
+
+
+@_jit
 def _safety_filter(dims, u0, J0, x, ii, jj, gamma, recovery, r2, u, J, qp):
-    """u*, du*/dx of one mode's prediction; returns FILTER_UNTOUCHED or the QP's status.
-    qp: :func:`_qp_scratch`'s arrays."""
+    """u*, du*/dx of one mode's prediction; returns FILTER_UNTOUCHED (u, J not written:
+    the nominal u0, J0 stand) or the QP's status.  qp: :func:`_qp_scratch`'s arrays."""
     A, b, diff, slope, lam, W, work, act, G, R, Lap, Y = qp
-    n = len(dims)
+    if _clearly_safe(u0, x, ii, jj, gamma, recovery, r2):
+        return FILTER_UNTOUCHED
     _pair_rows(x, ii, jj, gamma, recovery, r2, A, b, diff, slope)
     s = work[0]
     _violations(dims, A, b, u0, s)
@@ -331,13 +434,9 @@ def _safety_filter(dims, u0, J0, x, ii, jj, gamma, recovery, r2, u, J, qp):
         if s[p] > 1e-12:
             unsafe = True
     if not unsafe:
-        for a in range(n):
-            u[a] = u0[a]
-            for c in range(n):
-                J[a, c] = J0[a, c]
         return FILTER_UNTOUCHED
     status = _project(dims, u0, A, b, u, lam, W, work, act, G, R)
-    _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, J, Lap, act, G, Y)
+    _solution_jacobian(dims, A, J0, u, lam, W, diff, slope, ii, jj, J, Lap, act, G, Y, work[1])
     return status
 
 
@@ -347,7 +446,8 @@ def _moments(dims, w, x, P, mean, cov, o, c, S):
     """Mixture moments of lfo.inference.imm._moments for weights w [J, M] (cov skipped if
     it has no rows): about the components' mean o, no cancellation.  ``dims``: the
     state-size witness (:func:`state_dims`); o [n], c [M, n], S [M, n, n]: scratch
-    (S_i = P_i + c_i c_i^T, formed once for every j)."""
+    (S_i = P_i + c_i c_i^T, formed once for every j).  The sums over the components in
+    their order, a row at a time (:func:`_axpy`)."""
     M, n = x.shape[0], len(dims)
     for q in range(n):
         acc = 0.0
@@ -360,15 +460,17 @@ def _moments(dims, w, x, P, mean, cov, o, c, S):
     if cov.shape[0] > 0:
         for i in range(M):
             for q in range(n):
-                g = c[i, q]
+                Sq = S[i, q]
                 for t in range(n):
-                    S[i, q, t] = P[i, q, t] + g * c[i, t]
+                    Sq[t] = P[i, q, t]
+                _axpy(dims, Sq, c[i], c[i, q])
+    dm = c[0]  # scratch from here: mean_j - o
     for j in range(w.shape[0]):
+        mj = mean[j]
         for q in range(n):
-            acc = 0.0
-            for i in range(M):
-                acc += w[j, i] * x[i, q]
-            mean[j, q] = acc
+            mj[q] = 0.0
+        for i in range(M):
+            _axpy(dims, mj, x[i], w[j, i])
         if cov.shape[0] == 0:
             continue
         for q in range(n):
@@ -377,12 +479,11 @@ def _moments(dims, w, x, P, mean, cov, o, c, S):
         for i in range(M):
             f = w[j, i]
             for q in range(n):
-                for t in range(n):
-                    cov[j, q, t] += f * S[i, q, t]
+                _axpy(dims, cov[j, q], S[i, q], f)
+        for t in range(n):
+            dm[t] = mj[t] - o[t]
         for q in range(n):
-            dq = mean[j, q] - o[q]
-            for t in range(n):
-                cov[j, q, t] -= dq * (mean[j, t] - o[t])
+            _axmy(dims, cov[j, q], dm, dm[q])
 
 
 @_jit(inline=True)
@@ -424,8 +525,10 @@ def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
     substitution, then x = x^- + V^T L^-1 y and P = P^- - V^T V with V = L^-1 P^- (the
     numpy path's Joseph form, to rounding: with the optimal gain K = V^T L^-1 both are
     (I - K) P^-; a third of the flops), symmetric results formed from their lower triangle.
-    Each sum runs in the order of its index and the loops over independent outputs
-    (they vectorise; ``dims``, the state-size witness, makes n a compile-time constant).
+    Each sum runs in the order of its index; the products with full rows (F P0, T F^T, V,
+    x) as row operations over the independent outputs (:func:`_axpy`: one vector
+    operation a row, the same roundings; ``dims``, the state-size witness, makes n a
+    compile-time constant; P^- is formed whole and its lower triangle kept).
     Returns the log-likelihood (0 unseen), or nan if S is not positive definite.
     F, T, L, Li, V, K: scratch [n, n]."""
     n = len(dims)
@@ -436,22 +539,21 @@ def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
     for a in range(n):  # F^T, kept in K
         for c in range(n):
             K[c, a] = (1.0 if a == c else 0.0) + dt * J[a, c]
-    for a in range(n):  # T = F P0 (F[a, t] = K[t, a])
+    for a in range(n):  # T = F P0 (F[a, t] = K[t, a]), a row at a time
+        Ta = T[a]
         for i0 in range(n):
-            T[a, i0] = 0.0
+            Ta[i0] = 0.0
         for t in range(n):
-            f = K[t, a]
-            for c in range(n):
-                T[a, c] += f * P0[t, c]
-    for a in range(n):  # P^- = T F^T + Q, lower triangle, mirrored
+            _axpy(dims, Ta, P0[t], K[t, a])
+    for a in range(n):  # P^- = T F^T + Q: whole rows, then the lower triangle mirrored
         xo[a] = x0[a] + dt * u[a]
-        for i0 in range(a + 1):
-            Po[a, i0] = 0.0
+        Pa = Po[a]
+        for i0 in range(n):
+            Pa[i0] = 0.0
         for t in range(n):
-            f = T[a, t]
-            for c in range(a + 1):
-                Po[a, c] += f * K[t, c]
-        Po[a, a] += q[a]
+            _axpy(dims, Pa, K[t], T[a, t])
+        Pa[a] += q[a]
+    for a in range(n):
         for c in range(a):
             Po[c, a] = Po[a, c]
     if not seen:
@@ -492,18 +594,15 @@ def _ekf(dims, x0, P0, u, J, z, dt, q, r, xo, Po, F, T, L, Li, V, K):
         logdet += math.log(L[a, a])
     ll = -0.5 * (chi2 + 2.0 * logdet + n * LOG_2PI)
     for a in range(n):  # V = L^-1 P^-
+        Va = V[a]
         for i0 in range(n):
-            V[a, i0] = 0.0
+            Va[i0] = 0.0
         for t in range(a + 1):
-            f = Li[a, t]
-            for c in range(n):
-                V[a, c] += f * Po[t, c]
+            _axpy(dims, Va, Po[t], Li[a, t])
     # the gain K = P^- S^-1 = V^T L^-1: x = x^- + K y = x^- + V^T w, and
     # P = (I - K) P^- = P^- - V^T V (equal to the Joseph form for this optimal gain)
     for t in range(n):
-        f = F[1, t]
-        for c in range(n):
-            xo[c] += V[t, c] * f
+        _axpy(dims, xo, V[t], F[1, t])
     for a in range(n):  # lower triangle, mirrored
         for c in range(a + 1):
             L[a, c] = Po[a, c]
@@ -538,12 +637,13 @@ def _update_one(dims, x0, P0, u, J, z, dt, q_diag, r_diag, filtered, ii, jj, gam
     M = x0.shape[0]
     ok = True
     for j in range(M):
+        status[j] = FILTER_UNTOUCHED
         if filtered:
             status[j] = _safety_filter(dims, u[j], J[j], x0[j], ii, jj, gamma, recovery, r2, us, Js, qp)
-            uj, Jj = us, Js
-        else:
-            status[j] = FILTER_UNTOUCHED
+        if status[j] == FILTER_UNTOUCHED:
             uj, Jj = u[j], J[j]
+        else:
+            uj, Jj = us, Js
         ll = _ekf(dims, x0[j], P0[j], uj, Jj, z, dt, q_diag, r_diag, x_new[j], P_new[j],
                   F, T, L, Li, V, K)
         if np.isnan(ll):
