@@ -49,20 +49,31 @@ def in_S(q: np.ndarray, cfg: Config) -> np.ndarray:
     return inside & (np.linalg.norm(q, axis=-1) > r.r_S)
 
 
+def _in_S_point(x: float, y: float, cfg: Config) -> bool:
+    """:func:`in_S` of one point in plain floats (numpy's per-call cost dominates at this
+    size): the same comparisons, its norm sqrt(x * x + y * y) as numpy's (tested)."""
+    a, r = cfg.arena, cfg.regions
+    m = r.s_margin
+    return (x >= a.x_min + m and x <= a.x_max - m and y >= a.y_min + m and y <= a.y_max - m
+            and math.sqrt(x * x + y * y) > r.r_S)
+
+
 def sample_S(rng: np.random.Generator, cfg: Config, near: np.ndarray | None = None) -> np.ndarray:
     """A uniform point of S; with ``near``, uniform in S within loiter_step of it
     (rejection sampling, falling back to all of S)."""
     a, m = cfg.arena, cfg.regions.s_margin
     if near is not None:
         step = cfg.intruders.loiter_step
+        cx, cy = near.tolist()
         for _ in range(64):
             q = near + rng.uniform(-step, step, size=2)
-            if np.hypot(*(q - near)) <= step and in_S(q, cfg):
+            x, y = q.tolist()
+            if np.hypot(x - cx, y - cy) <= step and _in_S_point(x, y, cfg):  # numpy's hypot: the C library's
                 return q
     for _ in range(100000):
-        q = np.array([rng.uniform(a.x_min + m, a.x_max - m), rng.uniform(a.y_min + m, a.y_max - m)])
-        if in_S(q, cfg):
-            return q
+        x, y = rng.uniform(a.x_min + m, a.x_max - m), rng.uniform(a.y_min + m, a.y_max - m)
+        if _in_S_point(x, y, cfg):
+            return np.array([x, y])
     raise LfoError(f"regions.r_S = {cfg.regions.r_S}: region S is empty (with regions.s_margin = "
                    f"{cfg.regions.s_margin} in this arena)")
 

@@ -32,12 +32,31 @@ from numba.extending import intrinsic
 KERNEL_ENV = "LFO_ENGINE_KERNEL"
 
 
+_pinned: list[bool] = []  # enabled()'s answer while a mission engine runs (pinned())
+
+
 def enabled() -> bool:
-    """Whether the engine uses the compiled kernels (``$LFO_ENGINE_KERNEL`` not "numpy")."""
+    """Whether the engine uses the compiled kernels (``$LFO_ENGINE_KERNEL`` not "numpy");
+    inside :func:`pinned`, the answer read when it was entered."""
+    if _pinned:
+        return _pinned[-1]
     value = os.environ.get(KERNEL_ENV, "").strip()
     if value not in ("", "numba", "numpy"):
         raise ValueError(f"${KERNEL_ENV} must be 'numba' or 'numpy', got {value!r}")
     return value != "numpy"
+
+
+class pinned:
+    """``with pinned():`` reads ``$LFO_ENGINE_KERNEL`` once and :func:`enabled` returns that
+    answer until the block ends (the mission engine asks several times a step; reading the
+    environment each time cost a few microseconds a step)."""
+
+    def __enter__(self):
+        _pinned.append(enabled())
+        return self
+
+    def __exit__(self, *exc):
+        _pinned.pop()
 
 
 def _jit(fn):

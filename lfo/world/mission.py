@@ -191,34 +191,44 @@ class _Draws:
     """Each mission's per-step noise streams drawn ahead in blocks (one call per stream
     per block instead of one per step).  A stream feeds nothing else, and numpy's
     Generator gives the same values for one draw of K x shape as for K draws of shape
-    (tested), so the values are the step-by-step ones."""
+    (tested), so the values are the step-by-step ones.  A block is drawn only for the
+    missions still running when it starts (a finished mission's streams feed nothing
+    more); the other slots of the block hold zeros."""
 
     BLOCK = 256
 
     def __init__(self, streams: list[dict[str, np.random.Generator]], spec: dict[str, tuple]):
         self.streams, self.spec, self.start, self.blocks = streams, spec, 0, {}
-        self._fill(0)
+        B = len(streams)
+        for name, (kind, shape, scale) in spec.items():
+            self.blocks[name] = np.zeros((self.BLOCK, B) + (shape if kind == "normal" else ()))
+        self._fill(0, np.arange(B))
 
-    def _fill(self, k: int) -> None:
+    def _fill(self, k: int, rows: np.ndarray) -> None:
         self.start = k
+        streams, everyone = self.streams, len(rows) == len(self.streams)
         for name, (kind, shape, scale) in self.spec.items():
             if kind == "normal":
-                self.blocks[name] = np.stack([rs[name].normal(0.0, scale, (self.BLOCK,) + shape)
-                                              for rs in self.streams], 1)
+                drawn = [streams[b][name].normal(0.0, scale, (self.BLOCK,) + shape) for b in rows.tolist()]
             else:
-                self.blocks[name] = np.stack([rs[name].random(self.BLOCK) for rs in self.streams], 1)
+                drawn = [streams[b][name].random(self.BLOCK) for b in rows.tolist()]
+            block = self.blocks[name]
+            if everyone:
+                block[:] = np.stack(drawn, 1)
+            else:
+                block[:, rows] = np.stack(drawn, 1)
 
     def at(self, name: str, k: int, rows: np.ndarray, all_rows: bool) -> np.ndarray:
-        """Step k's draw of stream ``name`` for the missions ``rows``.  Steps come in
-        order; a block is refilled for every mission, running or not (a finished
-        mission's stream feeds nothing more)."""
-        block = self.step(name, k)
+        """Step k's draw of stream ``name`` for the missions ``rows`` (the missions running
+        at step k: steps come in order and a mission never comes back)."""
+        block = self.step(name, k, rows)
         return block if all_rows else block[rows]
 
-    def step(self, name: str, k: int) -> np.ndarray:
-        """Step k's draw of stream ``name`` for every mission [mission, ...] (steps in order)."""
+    def step(self, name: str, k: int, rows: np.ndarray) -> np.ndarray:
+        """Step k's draw of stream ``name`` for every slot [mission, ...] (steps in order;
+        ``rows`` the missions running at step k, whose slots hold their draws)."""
         if k - self.start >= self.BLOCK:
-            self._fill(k)
+            self._fill(k, rows)
         return self.blocks[name][k - self.start]
 
 
@@ -302,8 +312,11 @@ class _RowStreams:
 
 
 class _Recorder:
-    """Per-step arrays of a batch, written into [block, mission, ...] buffers and handed to
-    each mission's lists block by block (one copy per block, not per step and mission)."""
+    """Per-step arrays of a batch, written into [block, slot, ...] buffers and handed to each
+    mission's lists block by block (one copy per block, not per step and mission).  Step t's
+    values of the missions running (``rows``) go to slots 0..len(rows)-1, in order (a slice,
+    not a scatter); the rows in force from each step on are kept as segments, and a flush
+    hands each mission its columns segment by segment."""
 
     BLOCK = 512
 
@@ -311,23 +324,31 @@ class _Recorder:
         self.B, self.fields, self.k0 = B, fields, 0
         self.buf = {f: np.zeros((self.BLOCK, B) + shape, dtype) for f, (dtype, shape) in fields.items()}
         self.parts = {f: [[] for _ in range(B)] for f in fields}
+        self.segments: list[tuple[int, np.ndarray]] = []  # (first step of the block, rows) in step order
+        self._rows = None
 
-    def put(self, k: int, rows: np.ndarray, all_rows: bool, **values) -> None:
+    def put(self, k: int, rows: np.ndarray, **values) -> None:
+        """Step k's ``values`` of the missions ``rows`` (rows changes only as missions leave:
+        a new array, a new segment)."""
         t = k - self.k0
+        if rows is not self._rows:
+            self.segments.append((t, rows))
+            self._rows = rows
+        n = len(rows)
+        buf = self.buf
         for f, v in values.items():
-            if all_rows:
-                self.buf[f][t] = v
-            else:
-                self.buf[f][t, rows] = v
+            buf[f][t, :n] = v
 
-    def flush(self, k: int, lengths: np.ndarray) -> None:
-        """Hand steps k0..k-1 to the missions (each up to its own length)."""
-        for b in range(self.B):
-            n = min(int(lengths[b]), k) - self.k0
-            if n > 0:
-                for f in self.fields:
-                    self.parts[f][b].append(self.buf[f][:n, b].copy())
-        self.k0 = k
+    def flush(self, k: int) -> None:
+        """Hand steps k0..k-1 to the missions."""
+        end = k - self.k0
+        bounds = [s[0] for s in self.segments[1:]] + [end]
+        for (t0, rows), t1 in zip(self.segments, bounds):
+            if t1 > t0:
+                for i, b in enumerate(rows.tolist()):
+                    for f in self.fields:
+                        self.parts[f][b].append(self.buf[f][t0:t1, i].copy())
+        self.segments, self._rows, self.k0 = [], None, k
 
     def mission(self, b: int, f: str) -> np.ndarray:
         """Mission b's whole array of field f (its blocks released: asked for once)."""
@@ -367,6 +388,16 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
     mission's record does not depend on the batch it runs in (tested bit for bit).
     Finished missions leave the batch.  ``on_step(steps)`` after each step, with the
     number of mission-steps it advanced."""
+    if _kernels is None:
+        return _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, seeds, missions, library,
+                          on_step)
+    with _kernels.pinned():  # $LFO_ENGINE_KERNEL read once for the whole run
+        return _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, seeds, missions, library,
+                          on_step)
+
+
+def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, seeds, missions, library, on_step):
+    """:func:`run_batch`'s loop."""
     library = library or Library.from_config(cfg)
     B = len(streams)
     seeds = seeds if seeds is not None else [()] * B
@@ -398,7 +429,6 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
     policy_rngs = [rs["policy"] for rs in streams]
 
     rows = np.arange(B)  # the missions still running
-    lengths = np.full(B, T, np.int64)
     event_step = np.array([intr.next_initiation(rs["attack_times"], 0.0, cfg) if episodes is not None else T
                            for rs in streams], np.int64)
     initiations = np.zeros(B, np.int64)
@@ -426,7 +456,7 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
                 if not np.any(mode[i] == intr.LOITER):
                     continue
                 if initiations[b] == episodes:
-                    keep[i], lengths[b] = False, k
+                    keep[i] = False
                     continue
                 one, which = intr.initiate_attack(intr.IntruderState(pos[i], mode[i], target[i]),
                                                   streams[b]["attack_choice"])
@@ -446,9 +476,9 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
         if len(rows) > 1 and _kernels is not None and _kernels.enabled():  # the same sums, one kernel
             p, z, e_act = np.empty((len(rows), n, 2)), np.empty((len(rows), n, 2)), np.empty(state.pos.shape)
             e_hat = np.empty(state.pos.shape) if own_view else e_act
-            noise_e = draws.step("e", k)
+            noise_e = draws.step("e", k, rows)
             _kernels.observe(np.ascontiguousarray(pose, float), state.pos, noise_e,
-                             draws.step("e_imitator", k) if own_view else noise_e, draws.step("z", k), rows,
+                             draws.step("e_imitator", k, rows) if own_view else noise_e, draws.step("z", k, rows), rows,
                              view_constants, p, e_act, e_hat, z)
         else:
             p = projected_points(pose, d)
@@ -470,19 +500,19 @@ def run_batch(cfg: Config, streams: list[dict[str, np.random.Generator]], policy
             u_nom = library.saturated(int(j[0]), p[0], e_act[0])[None]
         else:  # one call per controller over its teams (the built-in formations: one kernel)
             u_nom = library.saturated_batch(j, p, e_act)
-        rec.put(k, rows, everyone, pose=pose, controller=j, expert=choice, e=state.pos, mode=state.mode,
+        rec.put(k, rows, pose=pose, controller=j, expert=choice, e=state.pos, mode=state.mode,
                 z=z, e_hat=e_hat, e_act=e_act, episode=np.maximum(initiations[rows] - 1, 0))
         intervened, infeasible = backend.step(u_nom, state, k, rows)
-        rec.put(k, rows, everyone, intervened=intervened, infeasible=infeasible)
+        rec.put(k, rows, intervened=intervened, infeasible=infeasible)
         previous[rows] = j
         k += 1
         if k - rec.k0 == rec.BLOCK:
-            rec.flush(k, lengths)
+            rec.flush(k)
         if on_step is not None:
             on_step(len(rows))
     if k == T and T > 0 and len(rows):  # ended by the step cap: the intruders' last step
         intruder_step(k)
-    rec.flush(k, lengths)
+    rec.flush(k)
     backend.finish()
 
     out = []
