@@ -133,6 +133,19 @@ def drive(pose, u, consts, out):
             out[b, i, 2] = math.pi - (math.pi - th) % (2.0 * math.pi)  # numba's % is Python's
 
 
+@_jit
+def drive_noisy(pose, u, consts, noise, rows, out):
+    """:func:`drive`, then the process noise of each team's slot ``rows[b]`` added to the
+    centres (``noise`` [slot, robot, 2]): what :class:`lfo.world.mission.ModelBackend`'s
+    ``drive(...)`` then ``new[..., :2] += noise[rows]`` does, the same two roundings."""
+    drive(pose, u, consts, out)
+    for b in range(pose.shape[0]):
+        r = rows[b]
+        for i in range(pose.shape[1]):
+            out[b, i, 0] = out[b, i, 0] + noise[r, i, 0]
+            out[b, i, 1] = out[b, i, 1] + noise[r, i, 1]
+
+
 # ------------------------------------------------------------------ the controllers' fields
 #: the formation goal rules :func:`formation_fields` compiles (a library entry of another kind
 #: is -1: its numpy field, team by team as before)

@@ -40,7 +40,8 @@ from .controllers import Library, names
 from ..errors import LfoError
 from .expert import Expert, expert_indices, expert_policy
 from .policies import Policy, PolicyInput
-from .robot import QP_INFEASIBLE, barrier_filter, barrier_filter_batch, drive, projected_points
+from .robot import (CERTIFY_TOL, QP_INFEASIBLE, BarrierWork, _barrier_filter_compiled, _drive_constants, barrier_filter,
+                    barrier_filter_batch, drive, projected_points)
 
 try:  # the engine's compiled kernels (numba); the Robotarium runtime carries no such module
     from . import kernels as _kernels
@@ -236,7 +237,8 @@ class ModelBackend:
     """lfo's robot model for a batch of teams: the barrier QP over each team (the row check
     vectorised over the teams, quadprog only where a row is violated), unicycles with
     wheel limits, the injected process noise v(k) (``noise.process_std``, each mission's
-    ``process`` stream, drawn ahead by the engine's :class:`_Draws`)."""
+    ``process`` stream, drawn ahead by the engine's :class:`_Draws`).  The poses of the
+    missions still running are kept together (gathered again only when ``rows`` changes)."""
 
     def __init__(self, world: World, process: list[np.random.Generator]):
         self.world, self.pose = world, None
@@ -244,18 +246,49 @@ class ModelBackend:
         self._noise = (_Draws([{"process": g} for g in process],
                               {"process": ("normal", (cfg.team.n_robots, 2), cfg.noise.process_std)})
                        if cfg.noise.process_std > 0 else None)
+        self._rows, self._live, self._work = None, None, None
 
     def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
         self.pose = pose.copy()
+        self._rows, self._live = None, None
+
+    def _sync(self, rows: np.ndarray) -> np.ndarray:
+        """The poses [row, robot, 3] of ``rows`` (the full array written back first when the
+        rows change)."""
+        if rows is not self._rows:
+            self._write_back()
+            self._rows = rows
+            self._live = self.pose if len(rows) == len(self.pose) else self.pose[rows]
+        return self._live
+
+    def _write_back(self) -> None:
+        if self._rows is not None:
+            if len(self._rows) == len(self.pose):
+                self.pose = self._live
+            else:
+                self.pose[self._rows] = self._live
 
     def team_pose(self, rows: np.ndarray) -> np.ndarray:
-        return self.pose if len(rows) == len(self.pose) else self.pose[rows]
+        return self._sync(rows)
 
     def step(self, u_nom: np.ndarray, intruders: intr.IntruderState, k: int,
              rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg, world = self.world.cfg, self.world
         everyone = len(rows) == len(self.pose)
-        pose = self.pose if everyone else self.pose[rows]
+        pose = self._sync(rows)
+        if world.barrier is barrier_filter and len(rows) > 1 and _kernels is not None and _kernels.enabled():
+            if self._work is None:  # the kernels' constants and buffers, once per batch
+                self._work = (BarrierWork(len(self.pose), pose.shape[1], cfg.barrier, cfg.arena, cfg.robot),
+                              _drive_constants(cfg.robot))
+            work, consts = self._work
+            res = _barrier_filter_compiled(u_nom, pose, cfg.barrier, cfg.arena, cfg.robot, CERTIFY_TOL, work)
+            new = np.empty(pose.shape)
+            if self._noise is not None:
+                _kernels.drive_noisy(pose, res.u, consts, self._noise.step("process", k, rows), rows, new)
+            else:
+                _kernels.drive(pose, res.u, consts, new)
+            self._live = new
+            return res.intervened, res.infeasible
         if world.barrier is barrier_filter:
             res = barrier_filter_batch(u_nom, pose, cfg.barrier, cfg.arena, cfg.robot)
             u, intervened, infeasible = res.u, res.intervened, res.infeasible
@@ -267,14 +300,12 @@ class ModelBackend:
         new = drive(pose, u, cfg.robot)
         if self._noise is not None:
             new[..., :2] += self._noise.at("process", k, rows, everyone)
-        if everyone:
-            self.pose = new
-        else:
-            self.pose[rows] = new
+        self._live = new
         return intervened, infeasible
 
     def finish(self) -> None:
-        pass
+        self._write_back()
+        self._rows = None
 
 
 class _OneTeam:

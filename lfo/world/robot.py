@@ -29,6 +29,8 @@ def _compiled() -> bool:
 
 #: Barrier QP status codes.
 QP_OK, QP_INFEASIBLE = 0, 1
+#: the barrier's certification tolerance (a solution may exceed a row by tol (1 + |b|))
+CERTIFY_TOL = 1e-7
 
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
@@ -335,7 +337,7 @@ def _projected_nominal(u: np.ndarray, pose: np.ndarray, barrier: Barrier, arena:
 
 
 def barrier_filter(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
-                   robot: Robot, tol: float = 1e-7) -> BarrierResult:
+                   robot: Robot, tol: float = CERTIFY_TOL) -> BarrierResult:
     """Minimally modify ``u_nom`` (SI velocities of the projected points) so that the
     barrier constraints hold at ``pose`` and the robot can realise the command (exact
     QP, quadprog).
@@ -409,7 +411,7 @@ class BatchBarrier(NamedTuple):
 
 
 def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena,
-                         robot: Robot, tol: float = 1e-7) -> BatchBarrier:
+                         robot: Robot, tol: float = CERTIFY_TOL) -> BatchBarrier:
     """:func:`barrier_filter` for a batch of teams ``[team, robot, ...]``: the wheel
     projection and the row check vectorised over the teams, the exact QP only for the
     teams whose projected nominal command violates a row (:func:`_solve_barrier_qp`).  Each team's result
@@ -433,20 +435,22 @@ def barrier_filter_batch(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, 
 
 
 def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barrier, arena: Arena, robot: Robot,
-                             tol: float) -> BatchBarrier:
+                             tol: float, work: "BarrierWork | None" = None) -> BatchBarrier:
     """:func:`barrier_filter_batch` by the engine's kernels: the wheel projection, the row
     check and the rows of the teams that fail it in one call (:func:`lfo.world.kernels.barrier_check`),
     numpy's cubes of their class-K arguments, their bounds and QPs by the QP solver's own routine
     in one call (:func:`lfo.world.kernels.barrier_solve`), numpy's A sol, then the check of
     :func:`_solve_barrier_qp` (:func:`lfo.world.kernels.barrier_certify`).  The same bits as
-    the team-by-team path (tested)."""
+    the team-by-team path (tested).  ``work``: buffers and constants kept across the steps of
+    a batch (:class:`BarrierWork`; the result's arrays are then views of its buffers, valid
+    until the next call)."""
     B, n = pose.shape[0], pose.shape[1]
-    lay = _layout(n)
-    u, safe, unsafe = np.empty(u_nom.shape), np.empty(B, bool), np.empty(B, np.int64)
-    A, h, gaps = np.empty((B, len(lay.ii) + 8 * n, 2 * n)), np.empty((B, len(lay.ii))), np.empty((B, 4 * n))
+    if work is None:
+        work = BarrierWork(B, n, barrier, arena, robot)
+    u, safe, unsafe, A, h, gaps = work.u[:B], work.safe[:B], work.unsafe, work.A, work.h, work.gaps
     u_nom = np.ascontiguousarray(u_nom, float)
-    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), _check_constants(barrier, arena, robot),
-                                   lay.ii, lay.jj, _wall_limits(barrier, arena), u, safe, unsafe, A, h, gaps)
+    count = _kernels.barrier_check(u_nom, np.ascontiguousarray(pose, float), work.check, work.ii, work.jj, work.limits,
+                                   u, safe, unsafe, A, h, gaps)
     infeasible = np.zeros(B, bool)
     if count:
         idx, A, h, gaps = unsafe[:count], A[:count], h[:count], gaps[:count]  # h - R^2, max(gaps, 0)
@@ -459,11 +463,26 @@ def _barrier_filter_compiled(u_nom: np.ndarray, pose: np.ndarray, barrier: Barri
                 res = _solve_barrier_qp(u_nom[t], pose[t], barrier, arena, robot, tol, BarrierQP(A[i], b[i]))
                 u[t], infeasible[t] = res.u, res.status == QP_INFEASIBLE
             return BatchBarrier(u, ~safe, infeasible)
-        b, sol, status = np.empty((count, A.shape[1])), np.empty((count, 2 * n)), np.empty(count, np.int32)
+        b, sol, status = work.b[:count], work.sol[:count], work.status[:count]
         # numpy's h ** 3 (its SIMD pow: no bit-equal compiled twin), on arrays shaped as before
-        _kernels.barrier_solve(u_nom, idx, A, h, h ** 3, gaps ** 3, _bound_constants(barrier, robot), b, sol, status)
+        _kernels.barrier_solve(u_nom, idx, A, h, h ** 3, gaps ** 3, work.bounds, b, sol, status)
         _kernels.barrier_certify(np.matmul(A, sol[..., None])[..., 0], b, sol, status, idx, tol, u, infeasible)
     return BatchBarrier(u, ~safe, infeasible)
+
+
+class BarrierWork:
+    """What :func:`_barrier_filter_compiled` needs for batches of up to B teams of n robots:
+    its kernels' constants and work buffers, built once (a mission engine's batch keeps one)."""
+
+    def __init__(self, B: int, n: int, barrier: Barrier, arena: Arena, robot: Robot):
+        lay = _layout(n)
+        m = len(lay.ii) + 8 * n
+        self.B, self.n, self.ii, self.jj = B, n, lay.ii, lay.jj
+        self.check, self.limits = _check_constants(barrier, arena, robot), _wall_limits(barrier, arena)
+        self.bounds = _bound_constants(barrier, robot)
+        self.u, self.safe, self.unsafe = np.empty((B, n, 2)), np.empty(B, bool), np.empty(B, np.int64)
+        self.A, self.h, self.gaps = np.empty((B, m, 2 * n)), np.empty((B, len(lay.ii))), np.empty((B, 4 * n))
+        self.b, self.sol, self.status = np.empty((B, m)), np.empty((B, 2 * n)), np.empty(B, np.int32)
 
 
 @functools.lru_cache(maxsize=16)
