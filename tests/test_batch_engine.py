@@ -37,16 +37,21 @@ def _random_states(rng, B, n=5, spread=1.0):
 
 
 @pytest.mark.parametrize("name", ["expert", "phi_rand", "held_star"])
-def test_a_mission_is_the_same_in_any_batch(short, name):
-    """Missions 0..3 stepped together, in two other batches, and each alone: the same
-    records bit for bit (different lengths, so missions leave the batch at different
-    steps)."""
+def test_a_mission_is_the_same_in_any_batch(short, name, monkeypatch):
+    """Missions 0..3 stepped together, in two other batches, and each alone on the one-team
+    plain-float paths (``$LFO_ENGINE_KERNEL=numpy``; with the kernels a batch of one runs
+    them too): the same records bit for bit (different lengths, so missions leave the batch
+    at different steps)."""
+    from lfo.world import kernels
     purpose = DEMONSTRATION if name == "expert" else EVALUATION
     make = lambda: policies.build(name, short, rate=0.5)  # noqa: E731
     together = run_missions(short, [0, 1, 2, 3], make(), purpose)
     other = run_missions(short, [3, 1], make(), purpose) + run_missions(short, [0, 2], make(), purpose)
     other = {r.mission: r for r in other}
     assert len({len(r.t) for r in together}) > 1  # the batch shrinks as missions end
+    if name == "expert":  # a batch of one on the kernels
+        _same(together[0], run_mission(short, 0, make(), purpose))
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
     for rec in together:
         _same(rec, run_mission(short, rec.mission, make(), purpose))
         _same(rec, other[rec.mission])
@@ -174,6 +179,44 @@ def test_noise_drawn_ahead_is_the_step_by_step_noise():
     for k in range(3 * _Draws.BLOCK + 5):
         step = np.stack([g.normal(0.0, 0.01, (5, 2)) for g in seq])
         assert np.array_equal(draws.at("z", k, np.arange(2), True), step)
+    # a mission that has left is drawn no more: the others' draws are still theirs
+    seq = [np.random.default_rng(s) for s in (1, 2, 3)]
+    streams = [{"z": np.random.default_rng(s)} for s in (1, 2, 3)]
+    draws = _Draws(streams, {"z": ("normal", (5, 2), 0.01)})
+    rows = np.arange(3)
+    for k in range(3 * _Draws.BLOCK + 5):
+        if k == _Draws.BLOCK // 2:
+            rows = np.array([0, 2])
+        step = [seq[b].normal(0.0, 0.01, (5, 2)) if b in rows else None for b in range(3)]
+        assert np.array_equal(draws.at("z", k, rows, False), np.stack([step[b] for b in rows.tolist()]))
+    state = streams[1]["z"].bit_generator.state  # mission 1: its first block only
+    ref = np.random.default_rng(2)
+    ref.normal(0.0, 0.01, (_Draws.BLOCK, 5, 2))
+    assert state == ref.bit_generator.state
+
+
+def test_the_kernel_switch_is_read_once_per_run(monkeypatch):
+    """kernels.pinned: enabled() keeps the answer of the block's start (the engine's run)."""
+    from lfo.world import kernels
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    with kernels.pinned():
+        monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+        assert kernels.enabled()
+        with kernels.pinned():
+            assert kernels.enabled()
+    assert not kernels.enabled()
+
+
+def test_a_point_of_S_in_plain_floats_is_numpys(cfg):
+    """intruders._in_S_point (sample_S's acceptance) vs in_S on points around S's edges."""
+    rng = np.random.default_rng(8)
+    q = rng.uniform(-1.7, 1.7, (20000, 2))
+    r_S, a, m = cfg.regions.r_S, cfg.arena, cfg.regions.s_margin
+    ang = rng.uniform(-np.pi, np.pi, 2000)
+    q[:2000] = np.stack([np.cos(ang), np.sin(ang)], -1) * r_S  # on the circle r_S
+    q[2000:2100, 0] = a.x_max - m  # on a margin
+    got = np.array([intr._in_S_point(x, y, cfg) for x, y in q.tolist()])
+    assert np.array_equal(got, intr.in_S(q, cfg)) and 0 < got.sum() < len(q)
 
 
 @pytest.mark.parametrize("n,workers", [(0, 2), (1, 4), (5, 8), (12, 2), (50, 2), (60, 2), (61, 3), (200, 1)])

@@ -79,14 +79,14 @@ def expert_policy(p: np.ndarray, e_hat: np.ndarray, cfg: Config, index: dict[str
     the library's name -> index map (looked up from cfg when not given)."""
     index = expert_indices(cfg) if index is None else index
     r = cfg.regions
-    if p.ndim == 2 or (p.ndim == 3 and len(p) == 1):  # one state: plain floats
-        one = _one_state(p.reshape(-1, 2), e_hat.reshape(-1, 2), cfg, index)
-        return np.int64(one) if p.ndim == 2 else np.array([one], np.int64)
-    if p.ndim == 3 and _kernels is not None and _kernels.enabled():  # a batch: the same counts, compiled
+    if p.ndim == 3 and _kernels is not None and _kernels.enabled():  # a batch (of any size): the same counts, compiled
         out = np.empty(len(p), np.int64)
         _kernels.expert_codes(np.ascontiguousarray(p, float), np.ascontiguousarray(e_hat, float),
                               _radii(r, cfg.expert.r_gather), _table(tuple(index.items())), out)
         return out
+    if p.ndim == 2 or (p.ndim == 3 and len(p) == 1):  # one state: plain floats
+        one = _one_state(p.reshape(-1, 2), e_hat.reshape(-1, 2), cfg, index)
+        return np.int64(one) if p.ndim == 2 else np.array([one], np.int64)
     d2 = e_hat[..., 0] ** 2 + e_hat[..., 1] ** 2  # squared distances against squared radii
     n_in_r = (d2 <= r.r_r ** 2).sum(axis=-1)
     n_band = ((d2 > r.r_r ** 2) & (d2 <= r.r_R ** 2)).sum(axis=-1)

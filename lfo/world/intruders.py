@@ -174,12 +174,13 @@ def step_intruders_batch(state: IntruderState, centres: np.ndarray, cfg: Config,
     floating-point operations (so each mission's result is bit for bit its own, whatever
     the batch; tested); the waypoint draws, which reject, are made per mission in intruder
     order.  Returns the new state and the outcomes as (mission row, intruder, outcome)."""
-    if len(state.pos) == 1:  # one mission: plain floats
+    compiled = _kernels is not None and _kernels.enabled()
+    if len(state.pos) == 1 and not compiled:  # one mission: plain floats
         one, events = step_intruders(IntruderState(*(a[0] for a in state)), centres[0], cfg, rngs[0])
         return IntruderState(*(a[None] for a in one)), [(0, m, outcome) for m, outcome in events]
     ic, dt = cfg.intruders, cfg.robot.dt
     pos, mode, target = state.pos, state.mode, state.target
-    if _kernels is not None and _kernels.enabled():  # the moves compiled, the same arithmetic
+    if compiled:  # the moves compiled, the same arithmetic (a batch of any size)
         new_pos, new_mode = np.empty(pos.shape), np.empty(mode.shape, np.int8)
         outcome, draw_near = np.empty(mode.shape, np.int8), np.empty(mode.shape, bool)
         due = _kernels.intruder_moves(np.ascontiguousarray(pos, float), np.ascontiguousarray(mode),

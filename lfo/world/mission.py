@@ -276,7 +276,7 @@ class ModelBackend:
         cfg, world = self.world.cfg, self.world
         everyone = len(rows) == len(self.pose)
         pose = self._sync(rows)
-        if world.barrier is barrier_filter and len(rows) > 1 and _kernels is not None and _kernels.enabled():
+        if world.barrier is barrier_filter and _kernels is not None and _kernels.enabled():
             if self._work is None:  # the kernels' constants and buffers, once per batch
                 self._work = (BarrierWork(len(self.pose), pose.shape[1], cfg.barrier, cfg.arena, cfg.robot),
                               _drive_constants(cfg.robot))
@@ -439,6 +439,7 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
     policy_is_f = type(policy) is Expert and (policy.cfg is cfg or policy.cfg == cfg)
     view_constants = np.array([d, 1.0 if own_view else 0.0])  # the observation kernel's (d, own_view)
     nz = cfg.noise
+    compiled = _kernels is not None and _kernels.enabled()  # the kernels' paths, at any batch size
 
     starts = [(initial_poses(rs["init"], cfg), intr.init_intruders(rs["init"], cfg)) for rs in streams]
     state = intr.IntruderState(*(np.stack([s[1][f] for s in starts]) for f in range(3)))
@@ -464,6 +465,8 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
                            for rs in streams], np.int64)
     initiations = np.zeros(B, np.int64)
     previous = np.full(B, -1, np.int64)
+    next_due = int(event_step.min()) if B else T  # the first step at which some running mission's event is due
+    episode = np.zeros(B, np.int64)  # the running missions' episodes (changed only where events are due)
 
     def intruder_step(k: int) -> None:  # the intruders' step k - 1, on the team's centres now
         nonlocal state
@@ -477,7 +480,7 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
     while k < T and len(rows):
         if k > 0:
             intruder_step(k)
-        due = np.flatnonzero(k >= event_step[rows])
+        due = np.flatnonzero(k >= event_step[rows]) if k >= next_due else ()
         if len(due):  # attack initiations (thinned if nobody is loitering)
             keep = np.ones(len(rows), bool)
             mode, pos, target = state.mode.copy(), state.pos, state.target
@@ -502,9 +505,11 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
                 state = intr.IntruderState(*(a[keep] for a in state))
                 if not len(rows):
                     break
+            next_due = int(event_step[rows].min())
+            episode = np.maximum(initiations[rows] - 1, 0)
         everyone = len(rows) == B
         pose = backend.team_pose(rows)
-        if len(rows) > 1 and _kernels is not None and _kernels.enabled():  # the same sums, one kernel
+        if compiled:  # the same sums, one kernel
             p, z, e_act = np.empty((len(rows), n, 2)), np.empty((len(rows), n, 2)), np.empty(state.pos.shape)
             e_hat = np.empty(state.pos.shape) if own_view else e_act
             noise_e = draws.step("e", k, rows)
@@ -527,15 +532,16 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
         if not policy_is_f and (j.shape != rows.shape or not ((j >= 0) & (j < len(library))).all()):
             raise ValueError(f"policy {policy.name!r} returned controllers {j!r} at step {k} for "
                              f"{len(rows)} missions (the library has {len(library)})")
-        if len(rows) == 1:  # one team: the controllers' one-state paths
+        if len(rows) == 1 and not compiled:  # one team: the controllers' one-state paths
             u_nom = library.saturated(int(j[0]), p[0], e_act[0])[None]
         else:  # one call per controller over its teams (the built-in formations: one kernel)
             u_nom = library.saturated_batch(j, p, e_act)
         rec.put(k, rows, pose=pose, controller=j, expert=choice, e=state.pos, mode=state.mode,
-                z=z, e_hat=e_hat, e_act=e_act, episode=np.maximum(initiations[rows] - 1, 0))
+                z=z, e_hat=e_hat, e_act=e_act, episode=episode)
         intervened, infeasible = backend.step(u_nom, state, k, rows)
         rec.put(k, rows, intervened=intervened, infeasible=infeasible)
-        previous[rows] = j
+        if not policy_is_f:  # (F's runs never read it)
+            previous[rows] = j
         k += 1
         if k - rec.k0 == rec.BLOCK:
             rec.flush(k)
