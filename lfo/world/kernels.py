@@ -170,7 +170,7 @@ def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
     team; per controller c of the library ``rule[c]`` (a ``*_GOAL`` code, -1: not compiled),
     its graph ``A[c]``, squared template ``D2[c]`` and gains ``kf[c]``, ``kg[c]``.  Writes
     ``out`` [team, robot, 2] and ``done`` [team] (False: controller j's rule is -1, left to
-    the caller).  ``consts`` = (leader, si_speed_max, r_r^2, r_R^2, r_block).
+    the caller); returns how many teams it left.  ``consts`` = (leader, si_speed_max, r_r^2, r_R^2, r_block).
 
     The numpy arithmetic of :class:`lfo.world.controllers.base.Formation`'s velocity, its
     goal rules (:mod:`lfo.world.controllers.blocking` for star and wedge) and ``clip_norm``,
@@ -179,11 +179,13 @@ def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
     B, n, m = p.shape[0], p.shape[1], e.shape[1]
     l, smax, r_r2, r_R2, r_block = int(consts[0]), consts[1], consts[2], consts[3], consts[4]
     ux, uy, d2 = np.empty(n), np.empty(n), np.empty(max(m, 1))
+    left = 0
     for b in range(B):
         c = j[b]
         kind = rule[c]
         if kind < 0:
             done[b] = False
+            left += 1
             continue
         done[b] = True
         for i in range(n):  # distance_velocity: u_i = k sum_q W_iq (p_q - p_i)
@@ -244,6 +246,7 @@ def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
         uy[l] += kg[c] * (gy - p[b, l, 1])
         for i in range(n):
             out[b, i, 0], out[b, i, 1] = _clip(ux[i], uy[i], smax)
+    return left
 
 
 # ------------------------------------------------------------------------ the intruders

@@ -461,6 +461,7 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
     policy_rngs = [rs["policy"] for rs in streams]
 
     rows = np.arange(B)  # the missions still running
+    row_waypoints = _RowStreams(waypoints, rows)  # their waypoint streams
     event_step = np.array([intr.next_initiation(rs["attack_times"], 0.0, cfg) if episodes is not None else T
                            for rs in streams], np.int64)
     initiations = np.zeros(B, np.int64)
@@ -470,8 +471,7 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
 
     def intruder_step(k: int) -> None:  # the intruders' step k - 1, on the team's centres now
         nonlocal state
-        state, events = intr.step_intruders_batch(state, backend.team_pose(rows)[..., :2], cfg,
-                                                  _RowStreams(waypoints, rows))
+        state, events = intr.step_intruders_batch(state, backend.team_pose(rows)[..., :2], cfg, row_waypoints)
         for i, w, outcome in events:
             a = attacks[rows[i]][open_attack[rows[i]].pop(w)]
             a[2], a[3] = k, outcome
@@ -502,6 +502,7 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
             state = intr.IntruderState(pos, mode, target)
             if not keep.all():  # finished missions leave the batch
                 rows = rows[keep]
+                row_waypoints = _RowStreams(waypoints, rows)
                 state = intr.IntruderState(*(a[keep] for a in state))
                 if not len(rows):
                     break

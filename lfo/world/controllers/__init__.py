@@ -152,16 +152,14 @@ class Library:
         every other controller (and all of them without the kernels, ``$LFO_ENGINE_KERNEL=numpy``)
         by :meth:`saturated`, one call over the teams running it; bit for bit the same (tested)."""
         u = np.empty(p.shape)
-        todo = np.ones(len(j), bool)
         spec = self._compiled_spec()
         if spec is not None:
             rule, A, D2, kf, kg, consts = spec
-            _kernels.formation_fields(np.ascontiguousarray(p, float), np.ascontiguousarray(e, float),
-                                      np.ascontiguousarray(j, np.int64), rule, A, D2, kf, kg, consts, u, todo)
-            todo = ~todo
-            if not todo.any():
-                return u
-            left = np.flatnonzero(todo)
+            done = np.empty(len(j), bool)
+            if not _kernels.formation_fields(np.ascontiguousarray(p, float), np.ascontiguousarray(e, float),
+                                             np.ascontiguousarray(j, np.int64), rule, A, D2, kf, kg, consts, u, done):
+                return u  # every team's field compiled
+            left = np.flatnonzero(~done)
             for c in np.unique(j[left]).tolist():
                 sel = left[j[left] == c]
                 u[sel] = self.saturated(c, p[sel], e[sel])
