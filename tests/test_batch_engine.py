@@ -258,3 +258,25 @@ def test_the_compiled_kernels_equal_the_numpy_path(cfg, monkeypatch):
     monkeypatch.setenv(kernels.KERNEL_ENV, "fast")
     with pytest.raises(ValueError, match="LFO_ENGINE_KERNEL"):
         kernels.enabled()
+
+
+def test_a_model_backend_started_again_runs_its_new_batch(short):
+    """A ModelBackend reused for a larger batch: its buffers are the new batch's (the records
+    those of a fresh backend)."""
+    from lfo.world.mission import ModelBackend, World, mission_streams, run_batch
+    world = World(short)
+
+    def go(backend, ms):
+        streams = [mission_streams(short, DEMONSTRATION, m) for m in ms]
+        if backend is None:
+            backend = ModelBackend(world, [rs["process"] for rs in streams])
+        return run_batch(short, streams, Expert(short), backend, own_view=True, max_steps=60, episodes=1)
+
+    streams = [mission_streams(short, DEMONSTRATION, m) for m in (0, 1)]
+    reused = ModelBackend(world, [rs["process"] for rs in streams])
+    run_batch(short, streams, Expert(short), reused, own_view=True, max_steps=60, episodes=1)
+    streams = [mission_streams(short, DEMONSTRATION, m) for m in (2, 3, 4, 5)]
+    reused._noise = ModelBackend(world, [rs["process"] for rs in streams])._noise  # the new batch's noise
+    again = run_batch(short, streams, Expert(short), reused, own_view=True, max_steps=60, episodes=1)
+    for a, b in zip(again, go(None, (2, 3, 4, 5))):
+        _same(a, b)

@@ -250,7 +250,7 @@ class ModelBackend:
 
     def start(self, pose: np.ndarray, intruders: intr.IntruderState) -> None:
         self.pose = pose.copy()
-        self._rows, self._live = None, None
+        self._rows, self._live, self._work = None, None, None  # the buffers sized for this batch
 
     def _sync(self, rows: np.ndarray) -> np.ndarray:
         """The poses [row, robot, 3] of ``rows`` (the full array written back first when the
