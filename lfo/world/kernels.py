@@ -32,12 +32,31 @@ from numba.extending import intrinsic
 KERNEL_ENV = "LFO_ENGINE_KERNEL"
 
 
+_pinned: list[bool] = []  # enabled()'s answer while a mission engine runs (pinned())
+
+
 def enabled() -> bool:
-    """Whether the engine uses the compiled kernels (``$LFO_ENGINE_KERNEL`` not "numpy")."""
+    """Whether the engine uses the compiled kernels (``$LFO_ENGINE_KERNEL`` not "numpy");
+    inside :func:`pinned`, the answer read when it was entered."""
+    if _pinned:
+        return _pinned[-1]
     value = os.environ.get(KERNEL_ENV, "").strip()
     if value not in ("", "numba", "numpy"):
         raise ValueError(f"${KERNEL_ENV} must be 'numba' or 'numpy', got {value!r}")
     return value != "numpy"
+
+
+class pinned:
+    """``with pinned():`` reads ``$LFO_ENGINE_KERNEL`` once and :func:`enabled` returns that
+    answer until the block ends (the mission engine asks several times a step; reading the
+    environment each time cost a few microseconds a step)."""
+
+    def __enter__(self):
+        _pinned.append(enabled())
+        return self
+
+    def __exit__(self, *exc):
+        _pinned.pop()
 
 
 def _jit(fn):
@@ -114,6 +133,19 @@ def drive(pose, u, consts, out):
             out[b, i, 2] = math.pi - (math.pi - th) % (2.0 * math.pi)  # numba's % is Python's
 
 
+@_jit
+def drive_noisy(pose, u, consts, noise, rows, out):
+    """:func:`drive`, then the process noise of each team's slot ``rows[b]`` added to the
+    centres (``noise`` [slot, robot, 2]): what :class:`lfo.world.mission.ModelBackend`'s
+    ``drive(...)`` then ``new[..., :2] += noise[rows]`` does, the same two roundings."""
+    drive(pose, u, consts, out)
+    for b in range(pose.shape[0]):
+        r = rows[b]
+        for i in range(pose.shape[1]):
+            out[b, i, 0] = out[b, i, 0] + noise[r, i, 0]
+            out[b, i, 1] = out[b, i, 1] + noise[r, i, 1]
+
+
 # ------------------------------------------------------------------ the controllers' fields
 #: the formation goal rules :func:`formation_fields` compiles (a library entry of another kind
 #: is -1: its numpy field, team by team as before)
@@ -138,7 +170,7 @@ def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
     team; per controller c of the library ``rule[c]`` (a ``*_GOAL`` code, -1: not compiled),
     its graph ``A[c]``, squared template ``D2[c]`` and gains ``kf[c]``, ``kg[c]``.  Writes
     ``out`` [team, robot, 2] and ``done`` [team] (False: controller j's rule is -1, left to
-    the caller).  ``consts`` = (leader, si_speed_max, r_r^2, r_R^2, r_block).
+    the caller); returns how many teams it left.  ``consts`` = (leader, si_speed_max, r_r^2, r_R^2, r_block).
 
     The numpy arithmetic of :class:`lfo.world.controllers.base.Formation`'s velocity, its
     goal rules (:mod:`lfo.world.controllers.blocking` for star and wedge) and ``clip_norm``,
@@ -147,11 +179,13 @@ def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
     B, n, m = p.shape[0], p.shape[1], e.shape[1]
     l, smax, r_r2, r_R2, r_block = int(consts[0]), consts[1], consts[2], consts[3], consts[4]
     ux, uy, d2 = np.empty(n), np.empty(n), np.empty(max(m, 1))
+    left = 0
     for b in range(B):
         c = j[b]
         kind = rule[c]
         if kind < 0:
             done[b] = False
+            left += 1
             continue
         done[b] = True
         for i in range(n):  # distance_velocity: u_i = k sum_q W_iq (p_q - p_i)
@@ -212,6 +246,7 @@ def formation_fields(p, e, j, rule, A, D2, kf, kg, consts, out, done):
         uy[l] += kg[c] * (gy - p[b, l, 1])
         for i in range(n):
             out[b, i, 0], out[b, i, 1] = _clip(ux[i], uy[i], smax)
+    return left
 
 
 # ------------------------------------------------------------------------ the intruders
