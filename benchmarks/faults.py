@@ -13,8 +13,8 @@ left behind.  Prints one table:
   still alive 5 s after it ended;
 * *stray files*: temp files (``.*.tmp.*``) in the output folders after the recovery run.
 
-    python benchmarks/faults.py                 # every case (about 10 minutes on 2 cores)
-    python benchmarks/faults.py --quick         # fewer trials (about 3 minutes)
+    python benchmarks/faults.py                 # every case (about 4 minutes on 2 cores)
+    python benchmarks/faults.py --quick         # fewer trials (about 2 minutes)
     python benchmarks/faults.py --cases sigkill,flips --flips 200
 
 Exit status 1 when any row has a silent change, a process left, a stray file, or a fault
@@ -477,7 +477,7 @@ def _damaged(ws: Workspace, case: str, variants) -> Row:
     rc, _ = _extract_in_process(ws, episodes, ws.root / "damaged-out")
     same = rc == 0 and digest(ws.root / "damaged-out", {f"{t}.parquet" for t in TABLES}) == ws.ref_obs
     row.recovered = row.trials if same else 0
-    row.notes.append(f"{identical} read unchanged (the damage fell where lfo does not read, or was repaired by no one)")
+    row.notes.append(f"{identical} read unchanged (the damage fell where lfo does not read)")
     return row
 
 
