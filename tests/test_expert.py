@@ -58,10 +58,13 @@ def test_boundaries_and_batching(cfg):
     assert gathered(_ring(cfg.expert.r_gather - 1e-9), cfg.expert.r_gather)
 
 
-@pytest.mark.parametrize("batch", [1, 3])
-def test_radii_are_closed_at_exact_equality(cfg, batch):
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+@pytest.mark.parametrize("batch", [None, 1, 3])
+def test_radii_are_closed_at_exact_equality(cfg, batch, kernel, monkeypatch):
     """docs/design.md: "within r_r" and "within r_R" are closed discs; intruders placed
-    exactly on them (d^2 == r^2 to the bit), on the one-state path and the batch's."""
+    exactly on them (d^2 == r^2 to the bit), on every path: one state ([robot, 2]: plain
+    floats), a batch of one and of three, compiled or numpy ($LFO_ENGINE_KERNEL)."""
+    monkeypatch.setenv("LFO_ENGINE_KERNEL", kernel)
     r = cfg.regions
     p = _ring(0.3)
 
@@ -74,5 +77,8 @@ def test_radii_are_closed_at_exact_equality(cfg, batch):
              (on(r.r_r, r.r_r), CYCLIC_PURSUIT), (on(np.nextafter(r.r_R, 2.0)), CIRCLE),
              (on(np.nextafter(r.r_r, 2.0)), STAR)]
     for e, want in cases:
+        if batch is None:
+            assert int(expert_policy(p, e, cfg)) == want
+            continue
         got = expert_policy(np.stack([p] * batch), np.stack([e] * batch), cfg)
         np.testing.assert_array_equal(got, [want] * batch)
