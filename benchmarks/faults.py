@@ -11,7 +11,7 @@ left behind.  Prints one table:
 * *silent changes*: a run that ended 0 with outputs that differ from the clean run's;
 * *processes left*: processes the faulted stage started (marked by an environment variable)
   still alive 5 s after it ended;
-* *stray files*: temp files (``.*.tmp.*``) in the output folders after the recovery run.
+* *stray files*: temp files (``.*.lfo-tmp.*``) in the output folders after the recovery run.
 
     python benchmarks/faults.py                 # every case (about 4 minutes on 2 cores)
     python benchmarks/faults.py --quick         # fewer trials (about 2 minutes)
@@ -105,7 +105,7 @@ def left_after(mark: str, grace: float = 5.0) -> int:
 
 
 def temps(*folders: Path) -> list[Path]:
-    return [p for f in folders if f.exists() for p in f.rglob(".*.tmp.*")]
+    return [p for f in folders if f.exists() for p in f.rglob(".*.lfo-tmp.*")]
 
 
 def digest(folder: Path, names=None) -> dict[str, str]:

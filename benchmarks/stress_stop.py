@@ -51,7 +51,7 @@ def stop_once(root: Path, code: Path, i: int, signum: int, delay: float = 0.0) -
                              str(root / f"m{i}.json"), "--workers", "2"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stage, t0 = psutil.Process(proc.pid), time.monotonic()
-    while not (list(out.glob(".*.tmp.*")) and stage.children()) and proc.poll() is None \
+    while not (list(out.glob(".*.lfo-tmp.*")) and stage.children()) and proc.poll() is None \
             and time.monotonic() - t0 < 60:
         time.sleep(0.002)
     time.sleep(delay)

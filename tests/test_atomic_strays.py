@@ -56,7 +56,7 @@ def test_a_killed_writers_temp_is_swept_by_the_next_write_and_a_live_ones_kept(t
         assert len(_temps(out)) == 2, "the writers' temps did not appear: the test proves nothing"
         atomic.write_text(out / "other.json", "{}")  # the next stage's first write here sweeps
         left = _temps(out)
-        assert len(left) == 1 and left[0].startswith(".live.tmp."), left
+        assert len(left) == 1 and left[0].startswith(".live.lfo-tmp."), left
         assert live.poll() is None
     finally:
         live.kill()
@@ -99,7 +99,7 @@ def test_dvc_ignores_the_temp_pattern(tmp_path):
     out.mkdir(parents=True)
     made = atomic._temp_beside(out / "labels.parquet")
     atomic._release(made)
-    folder = out / ".report.tmp.x1y2"  # write_folder's name for a temp folder
+    folder = out / ".report.lfo-tmp.0123abcd"  # write_folder's name for a temp folder
     folder.mkdir()
     (out / "labels.parquet").write_bytes(b"x")
     repo = Repo(str(repo_dir))
@@ -110,3 +110,56 @@ def test_dvc_ignores_the_temp_pattern(tmp_path):
         assert not ignore.is_ignored_file(str(out / "labels.parquet"))
     finally:
         repo.close()
+
+
+def test_the_sweep_leaves_files_and_folders_it_did_not_make_alone(tmp_path):
+    """Only this module's temp names are swept: a user's ``.bashrc.tmp.orig``, a
+    ``.my.tmp.project`` folder, a look-alike with another random part, a symlink with a temp's
+    name, all stay."""
+    (tmp_path / ".bashrc.tmp.orig").write_text("mine")
+    (tmp_path / ".my.tmp.project").mkdir()
+    (tmp_path / ".my.tmp.project" / "notes").write_text("mine")
+    (tmp_path / ".x.lfo-tmp.NOTHEX12.json").write_text("mine")  # not 8 hex digits
+    (tmp_path / ".y.lfo-tmp.0123abcd.json").symlink_to(tmp_path / ".bashrc.tmp.orig")
+    atomic.write_text(tmp_path / "metrics.json", "{}")  # the first write into the folder sweeps it
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [".bashrc.tmp.orig", ".my.tmp.project", ".x.lfo-tmp.NOTHEX12.json", ".y.lfo-tmp.0123abcd.json",
+         "metrics.json"])
+    assert (tmp_path / ".my.tmp.project" / "notes").read_text() == "mine"
+
+
+def test_a_temp_swept_between_its_creation_and_its_lock_is_made_again(tmp_path, monkeypatch):
+    """A sweep that opens a new temp before its writer has locked it takes it for a dead
+    writer's and removes it; the writer sees its file gone and makes another (the race the
+    descriptor's own lock and the inode check close)."""
+    real_lock, taken = atomic._lock, []
+
+    def sweep_first(fd):
+        if not taken:  # the first temp: another process's sweep gets in before the lock
+            name = next(p for p in tmp_path.iterdir() if atomic.is_temp(p.name))
+            taken.append(name)
+            assert atomic.sweep(tmp_path) == [name]
+        return real_lock(fd)
+
+    monkeypatch.setattr(atomic, "_lock", sweep_first)
+    atomic.write_text(tmp_path / "out.json", "{}")
+    assert taken and (tmp_path / "out.json").read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
+
+
+def test_on_a_file_system_without_locks_writers_go_on_and_nothing_is_swept(tmp_path, monkeypatch):
+    """NFS without a lock daemon answers flock with ENOLCK (an exclusive lock on a read-only
+    descriptor with EBADF): the writer writes unlocked, and a sweep, which cannot tell a
+    live writer from a dead one there, removes nothing."""
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    stray = tmp_path / ".old.lfo-tmp.0123abcd.json"
+    stray.write_text("a dead writer's, or a live one's: no way to tell")
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    atomic.write_text(tmp_path / "out.json", "{}")
+    assert (tmp_path / "out.json").read_text() == "{}" and stray.exists()
+    assert atomic.sweep(tmp_path) == []

@@ -36,11 +36,11 @@ def test_a_stopped_stage_leaves_no_partial_file(missions, tmp_path, signum):
     try:
         stage, deadline = psutil.Process(proc.pid), time.monotonic() + 60
         # stop it mid-work: its temp tables open and its pool's workers decoding missions
-        while not (list(out.glob(".*.tmp.*")) and stage.children()) and proc.poll() is None \
+        while not (list(out.glob(".*.lfo-tmp.*")) and stage.children()) and proc.poll() is None \
                 and time.monotonic() < deadline:
             time.sleep(0.002)
         assert proc.poll() is None, "the stage ended before it could be stopped: the test proves nothing"
-        assert list(out.glob(".*.tmp.*")), "no temp file appeared"
+        assert list(out.glob(".*.lfo-tmp.*")), "no temp file appeared"
         workers = stage.children(recursive=True)
         proc.send_signal(signum)  # to the stage process alone, as kill and DVC do
         _, err = proc.communicate(timeout=30)
@@ -175,6 +175,11 @@ def test_workers_end_with_a_stage_killed_by_sigkill(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+        for w in locals().get("workers", []):  # a failing run must not leave its orphans behind
+            try:
+                w.kill()
+            except psutil.NoSuchProcess:
+                pass
 
 
 _HALF_SENT_SCRIPT = """

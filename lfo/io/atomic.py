@@ -13,8 +13,9 @@ again (the parallel map calls it between tasks), every commit of an output calls
 first, and :func:`stoppable` keeps the lost raise from printing a traceback.
 
 SIGKILL (or a power cut) runs no clean-up: its temp files stay.  So every temp file and
-folder is named ``.<name>.tmp.<random>`` and held under an exclusive ``flock`` by the
-process writing it, for as long as it exists; the first time a process makes a temp in a
+folder is named ``.<name>.lfo-tmp.<8 hex digits>`` (and the target's suffix) and held under an
+exclusive ``flock`` by the process writing it, for as long as it exists (a folder through its
+lock file beside it); the first time a process makes a temp in a
 folder it sweeps that folder's temps whose lock it can take (their writer is gone: the
 kernel drops a dead process's locks).  A temp that a live writer holds is never touched,
 so two stages may write into one folder.  DVC ignores the pattern (.dvcignore), so a
@@ -26,11 +27,12 @@ import contextlib
 import errno
 import fcntl
 import os
+import re
+import secrets
 import shutil
 import signal
 import stat
 import sys
-import tempfile
 import threading
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
@@ -155,14 +157,25 @@ def resource_error(exc: BaseException, target: str | Path) -> ResourceError | No
     target = _targets.get(Path(target), Path(target))
     code = errno.errorcode.get(exc.errno, str(exc.errno))
     return ResourceError(f"{target}: {os.strerror(exc.errno)} ({code}, errno {exc.errno}) while writing it: "
-                         "nothing was written; free space on its disk (or raise the file-size limit) and re-run")
+                         "it was not written (no partial file is left; outputs written before it are whole); free space "
+                         "on its disk (or raise the file-size limit) and re-run")
 
 
-#: a temp's name: ``.<stem>.tmp.<random><suffix>`` (files) or ``.<name>.tmp.<random>`` (folders)
-TEMP_MARK = ".tmp."
+#: what marks a temp's name: ``.<stem>.lfo-tmp.<8 hex digits><suffix>`` (a file; its target's
+#: suffix) or ``.<name>.lfo-tmp.<8 hex digits>`` (a folder, beside its lock file, the same name
+#: and ``.lock``)
+TEMP_MARK = ".lfo-tmp."
+_TEMP_NAME = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}(\.[A-Za-z0-9_-]+)?$")
+_TEMP_FOLDER = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}$")
+_LOCK_SUFFIX = ".lock"
+#: flock's errnos where a file system cannot lock (NFS without lockd, some FUSE): writers go
+#: on unlocked there, and the sweep leaves every temp alone
+_NO_LOCKS = frozenset({errno.ENOLCK, errno.EBADF, errno.EOPNOTSUPP, errno.EINVAL,
+                       getattr(errno, "ENOTSUP", errno.EOPNOTSUPP)})
+_OPEN = os.O_RDWR | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0)
 
-#: the temps this process holds: path -> the descriptor holding its lock
-_held_temps: dict[Path, int] = {}
+#: the temps this process holds: path -> (the descriptor holding its lock, a folder's lock file)
+_held_temps: dict[Path, tuple[int, Path | None]] = {}
 #: the temps' targets: temp path -> the output it becomes
 _targets: dict[Path, Path] = {}
 #: the folders this process has swept
@@ -170,25 +183,62 @@ _swept: set[Path] = set()
 
 
 def is_temp(name: str) -> bool:
-    """Whether a file or folder name is one of this module's temps."""
-    return name.startswith(".") and TEMP_MARK in name
+    """Whether a file or folder name is one of this module's temps (or a temp folder's lock)."""
+    return bool(_TEMP_NAME.match(name))
 
 
-def _hold(path: Path) -> None:
-    """Take the exclusive lock that marks ``path`` as being written (kept until
-    :func:`_release`; the kernel releases it when this process dies, however)."""
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+def _lock(fd: int) -> bool | None:
+    """Try an exclusive lock on ``fd``: True (held), None (another process holds it), False
+    (this file system cannot lock)."""
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BaseException:
-        os.close(fd)
+        return True
+    except BlockingIOError:
+        return None
+    except OSError as exc:
+        if exc.errno in _NO_LOCKS:
+            return False
         raise
-    _held_temps[path] = fd
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` is still the file open as ``fd`` (a sweep may have removed it)."""
+    try:
+        a, b = os.fstat(fd), os.stat(path, follow_symlinks=False)
+    except FileNotFoundError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
+def _new_held_file(folder: Path, stem: str, suffix: str) -> tuple[Path, int]:
+    """A new empty file ``.<stem>.lfo-tmp.<random><suffix>`` in ``folder``, open and locked
+    (the permissions of a plain ``open(target, 'w')``).  Locked on the descriptor that made
+    it, then checked still there: a sweep that took it in between (it looked dead) is met
+    by another name."""
+    for _ in range(100):
+        path = folder / f".{stem}{TEMP_MARK}{secrets.token_hex(4)}{suffix}"
+        try:
+            fd = os.open(path, _OPEN | os.O_CREAT | os.O_EXCL, _MODE)
+        except FileExistsError:
+            continue
+        try:
+            if _lock(fd) is not None and _same_file(fd, path):
+                return path, fd
+        except BaseException:
+            os.close(fd)
+            path.unlink(missing_ok=True)
+            raise
+        os.close(fd)
+    raise FileExistsError(f"{folder}: no free temp name for .{stem}{TEMP_MARK}...{suffix}")
 
 
 def _release(path: Path) -> None:
+    """Drop this process's hold of temp ``path`` (renamed onto its target, or removed); a
+    temp folder's lock file goes with it."""
     _targets.pop(path, None)
-    fd = _held_temps.pop(path, None)
+    fd, lock = _held_temps.pop(path, (None, None))
+    if lock is not None:
+        lock.unlink(missing_ok=True)
     if fd is not None:
         os.close(fd)
 
@@ -196,7 +246,7 @@ def _release(path: Path) -> None:
 def _after_fork_in_child() -> None:
     """A forked process (a pool worker) writes none of its parent's temps: it must not keep
     their locks alive (or a sweep would take a dead stage's temp for a live one)."""
-    for fd in _held_temps.values():
+    for fd, _ in _held_temps.values():
         try:
             os.close(fd)
         except OSError:
@@ -208,35 +258,57 @@ def _after_fork_in_child() -> None:
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
+def _take_dead(path: Path) -> int | None:
+    """Open and lock the temp file ``path`` if no live process holds it: the descriptor
+    (the caller removes the temp, then closes it), else None."""
+    try:
+        fd = os.open(path, _OPEN)
+    except OSError:  # gone meanwhile, a symlink, not ours to open: not ours to judge
+        return None
+    try:
+        if _lock(fd) is True and _same_file(fd, path):
+            return fd
+    except OSError:
+        pass
+    os.close(fd)  # held by its live writer, or no locks here: left alone
+    return None
+
+
 def sweep(folder: str | Path) -> list[Path]:
     """Remove the temps in ``folder`` that no live process holds (left by a writer killed
-    before it could clean up); the removed paths, sorted."""
+    before it could clean up); the removed paths, sorted.  Only names this module makes
+    (:func:`is_temp`) are looked at; on a file system without locks nothing is removed."""
     folder = Path(folder)
     removed = []
     try:
         names = sorted(os.listdir(folder))
-    except (FileNotFoundError, NotADirectoryError):
+    except (FileNotFoundError, NotADirectoryError, PermissionError):
         return removed
     for name in names:
         path = folder / name
         if not is_temp(name) or path in _held_temps:
             continue
-        try:
-            fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0))
-        except OSError:  # gone meanwhile, a symlink, unreadable: not ours to judge
-            continue
-        try:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:  # its writer is alive
+        if _TEMP_FOLDER.match(name) and path.is_dir() and not path.is_symlink():
+            lock = path.with_name(name + _LOCK_SUFFIX)
+            fd = _take_dead(lock) if lock.exists() else -1  # no lock file: its writer is gone
+            if fd is None:  # its writer is alive
                 continue
-            if path.is_dir():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
+            shutil.rmtree(path, ignore_errors=True)
+            if fd >= 0:
+                lock.unlink(missing_ok=True)
+                os.close(fd)
             removed.append(path)
-        finally:
+        elif path.is_file() and not path.is_symlink():
+            fd = _take_dead(path)
+            if fd is None:  # its writer is alive
+                continue
+            path.unlink(missing_ok=True)
             os.close(fd)
+            removed.append(path)
+            if name.endswith(_LOCK_SUFFIX):  # a temp folder's lock: the folder, if it was made
+                made = path.with_name(name[:-len(_LOCK_SUFFIX)])
+                if made.is_dir() and not made.is_symlink():
+                    shutil.rmtree(made, ignore_errors=True)
     return removed
 
 
@@ -247,28 +319,36 @@ def _sweep_once(folder: Path) -> None:
 
 
 def _temp_beside(target: Path) -> Path:
-    """A new empty temp file in target's directory, held (:func:`_hold`), with the
-    permissions a plain ``open(target, 'w')`` would give (mkstemp's are 0600).  The
-    directory's stale temps are swept first (once per process)."""
+    """A new empty temp file in target's directory, held (locked) until :func:`_release`,
+    with the permissions a plain ``open(target, 'w')`` would give.  The directory's stale
+    temps are swept first (once per process)."""
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise resource_error(exc, target.parent) or exc
     _sweep_once(target.parent.resolve())
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}{TEMP_MARK}", suffix=target.suffix, dir=target.parent)
+        tmp, fd = _new_held_file(target.parent, target.stem, target.suffix)
     except OSError as exc:  # no space even for an empty file (the inodes are gone)
         raise resource_error(exc, target) or exc
+    _held_temps[tmp] = (fd, None)
+    _targets[tmp] = target
+    return tmp
+
+
+def _temp_folder_beside(target: Path, mode: int) -> Path:
+    """A new empty temp folder beside ``target``, held through its lock file (made first,
+    removed last: a temp folder without one is a dead writer's)."""
+    lock, fd = _new_held_file(target.parent, target.name, _LOCK_SUFFIX)
+    folder = lock.with_name(lock.name[:-len(_LOCK_SUFFIX)])
     try:
-        os.fchmod(fd, _MODE)
-        _hold(Path(tmp))
+        os.mkdir(folder, mode)
     except BaseException:
+        lock.unlink(missing_ok=True)
         os.close(fd)
-        os.unlink(tmp)
         raise
-    os.close(fd)
-    _targets[Path(tmp)] = target
-    return Path(tmp)
+    _held_temps[folder] = (fd, lock)
+    return folder
 
 
 @contextlib.contextmanager
@@ -370,8 +450,7 @@ def write_folder(target: str | Path, files: Mapping[str, str | bytes], mode: int
     tmp = None
     try:
         with uninterrupted():
-            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{TEMP_MARK}", dir=target.parent))
-            _hold(tmp)
+            tmp = _temp_folder_beside(target, 0o700)
         for name, content in files.items():
             path = tmp / name
             try:
