@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import multiprocessing
 import os
 import signal
 import sys
@@ -69,7 +70,10 @@ def executor(workers: int | None = None) -> Iterator[tuple[Executor | None, int]
     if workers <= 1:
         yield None, 1
         return
-    ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_signals, initargs=(os.getpid(),))
+    # fork, whatever the platform's default (forkserver from Python 3.14 on Linux): the workers
+    # inherit the compiled kernels and the at-fork hooks, and their parent is the stage
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                             initializer=_worker_signals, initargs=(os.getpid(),))
     try:
         yield ex, workers
     except BaseException:  # a failed task, a stopped stage: end the tasks in flight now

@@ -54,7 +54,7 @@ def test_a_file_size_limit_on_an_output_is_one_line_naming_it(missions, tmp_path
                     "--episodes", str(missions / "episodes"), "--out", str(out), "--metrics",
                     str(tmp_path / "m.json"), "--workers", "1"], limit, env={"LFO_TRACKING": "0"})
     line = _one_line_error(res, "EFBIG", "errno 27", str(out / ""))
-    assert ".parquet" in line and ".tmp." not in line, "the output, not its temp file, is named"
+    assert ".parquet" in line and ".lfo-tmp." not in line, "the output, not its temp file, is named"
     assert sorted(os.listdir(out)) == [], "a partial or temp file was left"
     assert not (tmp_path / "m.json").exists()
 
@@ -172,11 +172,41 @@ def test_a_server_that_never_answers_is_refused_after_the_timeout(tracked):
         _refused(uri, "no answer", "within 0.5 s")
 
 
+def test_a_server_that_trickles_its_answer_is_cut_off_at_the_deadline(tracked):
+    """One deadline over the whole probe, not a timeout per read: a server sending a byte at
+    a time (each read answered well inside the timeout) is refused, not waited for."""
+    import time
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(8)
+        stop = threading.Event()
+
+        def trickle():
+            conn, _ = s.accept()
+            with conn:
+                for ch in b"HTTP/1.1 200 OK\r\nContent-Length: 100\r\n\r\n" + b"x" * 100:
+                    if stop.is_set():
+                        return
+                    conn.sendall(bytes([ch]))
+                    time.sleep(0.05)
+
+        threading.Thread(target=trickle, daemon=True).start()
+        uri = f"http://127.0.0.1:{s.getsockname()[1]}"
+        tracked.setenv("MLFLOW_TRACKING_URI", uri)
+        try:
+            _refused(uri, "no answer", "within 0.5 s")
+        finally:
+            stop.set()
+
+
 class _Health(BaseHTTPRequestHandler):
     status = 200
 
+    api = 404
+
     def do_GET(self):
-        self.send_response(self.status if self.path == "/health" else 404)
+        self.send_response(self.status if self.path == "/health" else self.api if self.path.startswith("/api/")
+                           else 404)
         self.end_headers()
         self.wfile.write(b"OK")
 
@@ -184,9 +214,13 @@ class _Health(BaseHTTPRequestHandler):
         pass
 
 
-@pytest.mark.parametrize("status, passes", [(200, True), (401, True), (404, False), (502, False)])
-def test_a_server_is_taken_by_its_health_answer(status, passes):
-    handler = type("H", (_Health,), {"status": status})
+@pytest.mark.parametrize("status, api, passes", [(200, 404, True), (401, 401, True), (404, 404, False),
+                                                 (502, 502, False), (200, 503, False)])
+def test_a_server_is_taken_by_its_health_and_api_answers(status, api, passes):
+    """/health must answer 200 (401/403: authentication), and the experiments API too (its 404
+    for an experiment not made yet is an answer): a server whose API fails (503) is refused
+    before work, not after it."""
+    handler = type("H", (_Health,), {"status": status, "api": api})
     server = HTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     uri = f"http://127.0.0.1:{server.server_address[1]}"
@@ -194,7 +228,7 @@ def test_a_server_is_taken_by_its_health_answer(status, passes):
         if passes:
             tracking.probe(uri, timeout=2)
         else:
-            with pytest.raises(LfoError, match=f"HTTP {status}"):
+            with pytest.raises(LfoError, match=f"HTTP {status if status != 200 else api}"):
                 tracking.probe(uri, timeout=2)
     finally:
         server.shutdown()
@@ -214,6 +248,21 @@ def test_a_store_another_process_keeps_locked_is_refused(tracked, tmp_path):
         holder.execute("ROLLBACK")
         holder.close()
     tracking.probe(uri, timeout=0.5)  # released: the store takes runs again
+
+
+def test_an_empty_store_file_another_process_keeps_locked_is_refused(tracked, tmp_path):
+    """A 0-byte file is an empty SQLite database: it is lock-tested too."""
+    db = tmp_path / "mlflow.db"
+    db.write_bytes(b"")
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        uri = f"sqlite:///{db}"
+        tracked.setenv("MLFLOW_TRACKING_URI", uri)
+        _refused(uri, "locked by another process")
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
 
 
 def test_a_store_that_is_no_database_is_refused(tracked, tmp_path):

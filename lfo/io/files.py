@@ -1,5 +1,5 @@
 """Plain reads of whole files (parameter and sweep files, reports, source files) and
-folders made or removed, a folder locked: the callers word their own errors, so an :class:`OSError` (or
+folders made or removed, a lock file held: the callers word their own errors, so an :class:`OSError` (or
 a decoding error) passes through as it is.  Writes go through :mod:`lfo.io.atomic`."""
 from __future__ import annotations
 
@@ -34,17 +34,24 @@ def read_head(path: str | Path, n: int) -> bytes:
 
 
 @contextlib.contextmanager
-def folder_lock(folder: str | Path) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``folder`` (made if missing) while the block runs; the
-    kernel drops it if this process dies."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder, os.O_RDONLY)
+def file_lock(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the lock file ``path`` (made if missing, with its folder)
+    while the block runs; the kernel drops it if this process dies.  Opened for writing, as
+    NFS's emulation of flock needs; where the file system cannot lock at all (ENOLCK,
+    EOPNOTSUPP) the block runs unlocked."""
+    import errno
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EBADF, errno.EINVAL):
+                raise
         yield
     finally:
-        os.close(fd)
+        os.close(fd)  # releases the lock
 
 
 def point_at_null(fd: int) -> None:

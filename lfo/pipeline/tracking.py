@@ -21,8 +21,8 @@
   ``LFO_TRACKING_TIMEOUT`` seconds (default 3): a server that does not answer, a sqlite store
   that another process keeps locked, is not a database, or sits on a full disk or beyond the
   file-size limit, an unwritable folder: one :class:`~lfo.errors.LfoError` naming the URI.
-* Stores are opened (created, migrated, the experiment made) under an exclusive lock on the
-  store's folder, so that two stages (a queued sweep's jobs) can share a new sqlite store.
+* Stores are opened (created, migrated, the experiment made) under an exclusive lock (a lock
+  file beside a sqlite store), so that two stages (a queued sweep's jobs) can share a new sqlite store.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from ..io import catalog
-from ..io.files import folder_lock, read_bytes, read_head
+from ..io.files import file_lock, read_bytes, read_head
 
 EXPERIMENT = "lfo"
 
@@ -90,7 +90,8 @@ def probe(uri: str | None = None, timeout: float | None = None) -> None:
       file is a SQLite database that gives a write lock within ``timeout`` (another process
       holding it longer: *locked*); its disk has at least :data:`STORE_HEADROOM` free and
       the file-size limit (``ulimit -f``) leaves that much above the file's size.
-    * ``http(s)://``: the server answers ``/health`` (any HTTP status) within ``timeout``.
+    * ``http(s)://``: the server answers ``/health`` (200; 401/403 behind authentication) and
+      the experiments API, both within ``timeout`` in all, with MLflow's TLS settings.
     * ``file:`` or a plain path: its folder is writable.
     Other schemes (databricks, ...) are left to MLflow."""
     from ..errors import LfoError
@@ -136,9 +137,9 @@ def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
     if soft != resource.RLIM_INFINITY and soft < size + STORE_HEADROOM:
         refuse(f"{db}: {os.strerror(errno.EFBIG)} (EFBIG, errno {errno.EFBIG}): the file-size limit "
                f"({soft} bytes, ulimit -f) leaves less than {STORE_HEADROOM} bytes above the store's {size}")
-    if not size:
+    if not db.exists():
         return  # MLflow creates it
-    if read_head(db, 16) != b"SQLite format 3\x00":
+    if size and read_head(db, 16) != b"SQLite format 3\x00":  # (an empty file is an empty database)
         refuse(f"{db}: not a SQLite database")
     try:
         con = sqlite3.connect(f"file:{db}?mode=rw", uri=True, timeout=timeout, isolation_level=None)
@@ -157,36 +158,83 @@ def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
         con.close()
 
 
+def _tls_context(url: str):
+    """The TLS settings MLflow's own client would use for ``url``: no verification with
+    ``MLFLOW_TRACKING_INSECURE_TLS=true``, else the CA bundle of
+    ``MLFLOW_TRACKING_SERVER_CERT_PATH`` (or ``REQUESTS_CA_BUNDLE``, ``CURL_CA_BUNDLE``), and a
+    client certificate from ``MLFLOW_TRACKING_CLIENT_CERT_PATH``."""
+    import ssl
+    if not url.startswith("https://"):
+        return None
+    if os.environ.get("MLFLOW_TRACKING_INSECURE_TLS", "").lower() == "true":
+        ctx = ssl.create_default_context()
+        ctx.check_hostname = False
+        ctx.verify_mode = ssl.CERT_NONE
+    else:
+        bundle = next((os.environ[v] for v in ("MLFLOW_TRACKING_SERVER_CERT_PATH", "REQUESTS_CA_BUNDLE",
+                                               "CURL_CA_BUNDLE") if os.environ.get(v)), None)
+        ctx = ssl.create_default_context(cafile=bundle) if bundle and os.path.isfile(bundle) else \
+            ssl.create_default_context(capath=bundle) if bundle else ssl.create_default_context()
+    if os.environ.get("MLFLOW_TRACKING_CLIENT_CERT_PATH"):
+        ctx.load_cert_chain(os.environ["MLFLOW_TRACKING_CLIENT_CERT_PATH"])
+    return ctx
+
+
 def _probe_http(uri: str, timeout: float, refuse) -> None:
-    import socket
+    """``/health`` and the experiments API both answered within ``timeout`` seconds in all
+    (one deadline over both: a server that trickles its answer is cut off, not waited for)."""
+    import threading
     import urllib.error
     import urllib.request
-    url = uri.rstrip("/") + "/health"
-    try:
-        with urllib.request.urlopen(url, timeout=timeout) as resp:
-            resp.read(64)
-    except urllib.error.HTTPError as exc:
-        if exc.code in (401, 403):  # a server behind authentication: MLflow sends the credentials
-            return
-        refuse(f"{url} answered HTTP {exc.code} ({exc.reason}): not an MLflow tracking server, or a proxy "
-               "that cannot reach one")
-    except (urllib.error.URLError, socket.timeout, TimeoutError, OSError) as exc:
+    base = uri.rstrip("/")
+    checks = (f"{base}/health", f"{base}/api/2.0/mlflow/experiments/get-by-name?experiment_name={EXPERIMENT}")
+    result: dict[str, Any] = {}
+
+    def ask() -> None:
+        try:
+            ctx = _tls_context(base)
+            for url in checks:
+                try:
+                    with urllib.request.urlopen(url, timeout=timeout, context=ctx) as resp:
+                        resp.read(1 << 16)
+                except urllib.error.HTTPError as exc:
+                    # a server behind authentication: MLflow sends the credentials; the API's
+                    # 404 for an experiment not made yet is an answer too
+                    if exc.code in (401, 403) or (exc.code == 404 and "/api/" in url):
+                        continue
+                    result["refused"] = (f"{url} answered HTTP {exc.code} ({exc.reason}): not an MLflow tracking "
+                                         "server, or a proxy that cannot reach one")
+                    return
+        except Exception as exc:  # noqa: BLE001 - said below, in one line
+            result["error"] = exc
+        result.setdefault("ok", True)
+
+    worker = threading.Thread(target=ask, name="lfo-tracking-probe", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive() or not result:
+        refuse(f"no answer from {checks[0]} within {timeout:g} s")
+    if "refused" in result:
+        refuse(result["refused"])
+    if "error" in result:
+        exc = result["error"]
         reason = getattr(exc, "reason", exc)
-        if isinstance(reason, (socket.timeout, TimeoutError)) or "timed out" in str(reason):
-            refuse(f"no answer from {url} within {timeout:g} s")
-        refuse(f"cannot reach {url} ({reason})")
+        if "timed out" in str(reason):
+            refuse(f"no answer from {checks[0]} within {timeout:g} s")
+        refuse(f"cannot reach {checks[0]} ({reason})")
 
 
 @contextlib.contextmanager
 def store_lock(uri: str) -> Iterator[None]:
-    """Hold an exclusive lock on a sqlite store's folder (a no-op for other stores): MLflow
+    """Hold an exclusive lock on a sqlite store (its lock file ``.<db>.lfo-lock`` beside it; a
+    no-op for other stores): MLflow
     creating and migrating a new store, or making the experiment, in two processes at once
     races (alembic's migrations, "experiment already exists")."""
     db = sqlite_path(uri)
     if db is None:
         yield
         return
-    with folder_lock(db.parent):
+    with file_lock(db.with_name(f".{db.name}.lfo-lock")):
         yield
 
 
@@ -396,7 +444,7 @@ class _Agent:
     def __init__(self, stage: str, params: Mapping[str, str], params_path: str):
         import subprocess
         import sys
-        self.uri = tracking_uri()
+        self.uri, self.stage = tracking_uri(), stage
         self.proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, encoding="utf-8")
         self._fds = [self.proc.stdin.fileno(), self.proc.stdout.fileno()]
@@ -441,7 +489,8 @@ class _Agent:
         if (code != 0 or reply != "ok") and raise_error:
             from ..errors import LfoError
             raise LfoError(f"MLflow tracking at {self.uri}: {reply or f'the tracking agent exited with {code}'} "
-                           f"{OFF_HINT}")
+                           f"(the stage's outputs are whole: `dvc commit -f {self.stage}` records them without "
+                           f"recomputing) {OFF_HINT}")
 
 
     def _reply(self, timeout: float) -> str:
