@@ -142,3 +142,26 @@ def test_a_bug_keeps_its_traceback(tables, tmp_path, monkeypatch):
     monkeypatch.setattr(lfo.inference.labelling, "label_missions", broken)
     with pytest.raises(ValueError, match="a bug"):
         _label(tables, tmp_path)
+
+
+def _set(column, row, value):
+    def change(t):
+        i = t.schema.get_field_index(column)
+        a = t.column(column).to_numpy().copy()
+        a[row] = value
+        return t.set_column(i, column, pa.array(a, t.schema.field(column).type))
+    return change
+
+
+@pytest.mark.parametrize("column, value, words", [
+    ("z_x_0", np.inf, "mission = 0, step 2: z_x_0 = inf: not a position"),
+    ("e_hat_y_1", -1e300, "mission = 0, step 2: e_hat_y_1 = -1e+300: not a position"),
+    ("step", 7, "mission = 0: row 2 has step = 7, expected 2"),
+    ("episode", -1, "mission = 0, step 2: episode goes back from 0 to -1")])
+def test_observations_that_cannot_be_positions_or_in_order_are_refused(tables, tmp_path, column, value, words):
+    """Infinite or astronomically large positions (the IMM's covariance would stop being
+    positive definite: a traceback) and rows out of order (a silently different answer):
+    one line naming the file, the mission, the step and the value.  NaN stays: a dropped frame."""
+    _rewrite(tables["observations"], _set(column, 2, value))
+    _refused(*_label(tables, tmp_path), f"{tables['observations']}: {words}")
+    assert not (tmp_path / "labels_out.parquet").exists()

@@ -164,3 +164,21 @@ def test_hostile_policy_files_run_nothing_and_allocate_nothing_claimed(trained, 
         assert peak < 4 << 20, (name, peak)
         assert not marker.exists(), name
     assert_payload_is_live(tmp_path / "live")
+
+
+@pytest.mark.parametrize("entry, value, message", [
+    ("std", 0.0, r"std\[3\] \(.*\) = 0\.0: not a positive number"),
+    ("std", -1.0, r"std\[3\] \(.*\) = -1\.0: not a positive number"),
+    ("std", np.nan, r"entry std holds non-finite values"),
+    ("W0", np.inf, r"entry W0 holds non-finite values")])
+def test_a_policy_whose_numbers_cannot_be_used_is_refused(trained, tmp_path, entry, value, message):
+    """A zero std would divide every feature by zero (training writes 1 for a constant
+    feature): refused in one line, not run into warnings and another policy's choices."""
+    path = trained[0]
+    entries = _entries(path)
+    bad = entries[entry].copy()
+    bad.flat[3] = value
+    (tmp_path / "policy.npz").write_bytes(_npz({**entries, entry: bad}))
+    with pytest.raises(PolicyFileError, match=message) as err:
+        read_policy(tmp_path / "policy.npz", controllers=CONTROLLERS)
+    assert str(err.value).startswith(str(tmp_path / "policy.npz")) and "\n" not in str(err.value)

@@ -227,9 +227,39 @@ def split_missions(tbl: pa.Table) -> list[tuple[int, pa.Table]]:
     return [(int(m[s]), tbl.slice(s, e - s)) for s, e in zip(*_runs(m))]
 
 
-def _observations(tbl: pa.Table, n_robots: int, n_intruders: int) -> list[MissionObservations]:
-    return [MissionObservations(mission, part.column("episode").to_numpy(), xy_columns(part, "z", n_robots),
-                                xy_columns(part, "e_hat", n_intruders)) for mission, part in split_missions(tbl)]
+#: the largest |coordinate| (m) an observation may hold: the arena is a few metres across, so
+#: anything past this is a corrupted or foreign table (NaN stays: a dropped frame)
+PLAUSIBLE_M = 1e3
+
+
+def _observations(tbl: pa.Table, n_robots: int, n_intruders: int, path: Path) -> list[MissionObservations]:
+    out = []
+    for mission, part in split_missions(tbl):
+        obs = MissionObservations(mission, part.column("episode").to_numpy(), xy_columns(part, "z", n_robots),
+                                  xy_columns(part, "e_hat", n_intruders))
+        _check_mission(path, obs, part.column("step").to_numpy())
+        out.append(obs)
+    return out
+
+
+def _check_mission(path: Path, obs: MissionObservations, step: np.ndarray) -> None:
+    """A mission's rows in order (step 0, 1, ..., episodes never going back) and its
+    positions finite and within :data:`PLAUSIBLE_M` (or NaN: no observation that step)."""
+    where = f"{path}: mission = {obs.mission}"
+    wrong = np.flatnonzero(step != np.arange(len(step)))
+    if wrong.size:
+        raise TableError(f"{where}: row {wrong[0]} has step = {step[wrong[0]]}, expected {wrong[0]} (rows out of "
+                         "order, or missing)")
+    back = np.flatnonzero(np.diff(obs.episode) < 0)
+    if back.size:
+        raise TableError(f"{where}, step {back[0] + 1}: episode goes back from {obs.episode[back[0]]} to "
+                         f"{obs.episode[back[0] + 1]}")
+    for name, a in (("z", obs.z), ("e_hat", obs.e_hat)):
+        bad = np.argwhere(~(np.abs(a) <= PLAUSIBLE_M) & ~np.isnan(a))
+        if bad.size:
+            k, i, c = (int(x) for x in bad[0])
+            raise TableError(f"{where}, step {k}: {name}_{'xy'[c]}_{i} = {float(a[k, i, c])!r}: not a position "
+                             f"(infinite, or beyond {PLAUSIBLE_M:g} m)")
 
 
 class ObservationReader:
@@ -269,7 +299,7 @@ class ObservationReader:
         except _ARROW_ERRORS as exc:
             raise _unreadable(self.path, exc) from exc
         tbl = tbl.filter(pc.is_in(tbl.column("mission"), value_set=pa.array(wanted, pa.int32())))
-        return _observations(tbl, self.n_robots, self.n_intruders)
+        return _observations(tbl, self.n_robots, self.n_intruders, self.path)
 
 
 class _ByMission(dict):
