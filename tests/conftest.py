@@ -52,33 +52,3 @@ SLOW_FILES = {"test_pipeline_e2e.py": 90, "test_sixth_controller.py": 35, "test_
 def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: -SLOW_FILES.get(item.path.name, 0))  # stable: file order kept within
 
-
-#: compiled before the workers start (pytest_sessionstart): the IMM's kernels for the default
-#: library, and the mission engine's (one short expert episode)
-_WARM_UP = {
-    "imm": "from lfo import config\nfrom lfo.inference.labelling import warm_up\n"
-           "warm_up(config.load('params.yaml'))\n",
-    "engine": "from lfo import config\nfrom lfo.world.expert import Expert\nfrom lfo.world.mission import run_mission\n"
-              "cfg = config.replace(config.load('params.yaml'), **{'mission.episodes_per_mission': 1, "
-              "'mission.n_missions': 1})\nrun_mission(cfg, 0, Expert(cfg))\n",
-}
-
-
-def pytest_sessionstart(session):
-    """In the controlling process, before pytest-xdist starts its workers: compile the numba
-    kernels into numba's on-disk cache (lfo/**/__pycache__) in two processes side by side.
-    In a fresh clone every worker, and every stage the end-to-end tests run, would otherwise
-    compile its own copy of the same kernels at once; with the cache warm this loads it
-    (about a second).  ``LFO_TEST_WARM_UP=0`` skips it."""
-    import os
-    import subprocess
-    import sys
-    if hasattr(session.config, "workerinput") or os.environ.get("LFO_TEST_WARM_UP", "1") == "0":
-        return
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "LFO_TRACKING": "0"}
-    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True) for code in _WARM_UP.values()]
-    for name, proc in zip(_WARM_UP, procs):
-        _, err = proc.communicate()
-        if proc.returncode:  # the tests themselves will say what is wrong; say it here too
-            print(f"conftest: compiling the {name} kernels failed:\n{err[-2000:]}", file=sys.stderr)
