@@ -301,7 +301,7 @@ def test_a_two_point_sweep_queues_runs_and_compares(repo):
     out = subprocess.run(["lfo", "sweep", "sweeps/tiny.yaml"], cwd=dst, env=env, capture_output=True, text=True)
     assert out.returncode == 2 and "params.yaml differ from the commit" in out.stderr, out.stderr
     (dst / "params.yaml").write_text(params)
-    _run(["lfo", "sweep", "sweeps/tiny.yaml", "--poll", "1"], dst, env)
+    _run(["lfo", "sweep", "sweeps/tiny.yaml", "--poll", "3"], dst, env)  # each look is a dvc process: few of them
     assert subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml"], cwd=dst).returncode == 0
     out = dst / "reports" / "ablations" / "tiny"
     table = (out / "table.csv").read_text().splitlines()
