@@ -142,8 +142,14 @@ def test_a_temp_swept_between_its_creation_and_its_lock_is_made_again(tmp_path, 
         return real_lock(fd)
 
     monkeypatch.setattr(atomic, "_lock", sweep_first)
+    tmp = atomic._temp_beside(tmp_path / "out.json")
+    try:
+        assert taken and tmp != taken[0] and tmp.exists(), "the writer went on with the swept temp"
+        assert atomic.sweep(tmp_path) == [], "the temp the writer holds looks dead to a sweep"
+    finally:
+        atomic._release(tmp)
+        tmp.unlink()
     atomic.write_text(tmp_path / "out.json", "{}")
-    assert taken and (tmp_path / "out.json").read_text() == "{}"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
 
 
