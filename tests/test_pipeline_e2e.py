@@ -49,7 +49,11 @@ def copy_repository(dst: Path, overrides: dict) -> dict:
     (dst / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     env = {k: v for k, v in os.environ.items() if k not in ("LFO_TRACKING", "MLFLOW_TRACKING_URI", "DVC_ROOT")}
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
-    env["LFO_WORKERS"] = "2"
+    # one process per stage: the suite already runs a test file on each core, and a stage's
+    # pool on top of that oversubscribes them (and, in a fresh clone, compiles the engine's
+    # kernels once per pool worker); the pool itself is tested on its own (test_signals,
+    # test_episodes_io, test_tracking, test_faults)
+    env["LFO_WORKERS"] = "1"
     git = ["git", "-c", "user.name=lfo-test", "-c", "user.email=test@lfo"]
     _run(["git", "init", "-q"], dst, env)
     _run(git + ["add", "-A"], dst, env)
