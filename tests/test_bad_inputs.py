@@ -165,3 +165,23 @@ def test_observations_that_cannot_be_positions_or_in_order_are_refused(tables, t
     _rewrite(tables["observations"], _set(column, 2, value))
     _refused(*_label(tables, tmp_path), f"{tables['observations']}: {words}")
     assert not (tmp_path / "labels_out.parquet").exists()
+
+
+def test_a_mission_whose_first_frame_is_not_observed_is_refused(tables, tmp_path):
+    """The IMM starts from a mission's first frame (simulate never drops it): a table whose
+    step 0 is NaN is refused in one line (it was a ValueError traceback from the filter)."""
+    _rewrite(tables["observations"], _set("z_x_0", 0, np.nan))
+    _refused(*_label(tables, tmp_path), f"{tables['observations']}: mission = 0, step 0: z is NaN")
+
+
+def test_simulate_never_drops_a_missions_first_frame(tiny_cfg):
+    """With frames dropped at random (dropout_rate 0.9), every mission's step 0 is seen; later
+    steps are dropped at about the rate."""
+    from lfo import config
+    from lfo.world.expert import Expert
+    from lfo.world.mission import run_mission
+    cfg = config.replace(tiny_cfg, **{"noise.dropout_rate": 0.9, "mission.episodes_per_mission": 1})
+    for m in range(3):
+        rec = run_mission(cfg, m, Expert(cfg))
+        assert not np.isnan(rec.z[0]).any()
+        assert 0.8 < np.isnan(rec.z[1:, 0, 0]).mean() < 0.97

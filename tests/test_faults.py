@@ -120,7 +120,10 @@ def test_a_stage_killed_at_random_moments_leaves_no_process_and_its_rerun_no_str
         mark, out = uuid.uuid4().hex, tmp_path / f"out{trial}"
         argv, env = _extract(missions, out, LFO_TEST_MARK=mark)
         proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(0.4, 0.8) * span)
+        deadline = time.monotonic() + 3 * span  # the kill lands once the pool's workers run (a loaded
+        while len(_marked(mark)) < 3 and proc.poll() is None and time.monotonic() < deadline:  # machine
+            time.sleep(0.01)                                                   # is slow to get there)
+        time.sleep(rng.uniform(0.0, 0.3) * span)
         killed_mid_work += bool(len(_marked(mark)) > 1)
         proc.kill()
         proc.wait(timeout=10)

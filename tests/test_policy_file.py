@@ -167,8 +167,9 @@ def test_hostile_policy_files_run_nothing_and_allocate_nothing_claimed(trained, 
 
 
 @pytest.mark.parametrize("entry, value, message", [
-    ("std", 0.0, r"std\[3\] \(.*\) = 0\.0: not a positive number"),
-    ("std", -1.0, r"std\[3\] \(.*\) = -1\.0: not a positive number"),
+    ("std", 0.0, r"std\[3\] \(.*\) = 0\.0: not above 1e-12"),
+    ("std", -1.0, r"std\[3\] \(.*\) = -1\.0: not above 1e-12"),
+    ("std", 5e-324, r"std\[3\] \(.*\) = 5e-324: not above 1e-12"),
     ("std", np.nan, r"entry std holds non-finite values"),
     ("W0", np.inf, r"entry W0 holds non-finite values")])
 def test_a_policy_whose_numbers_cannot_be_used_is_refused(trained, tmp_path, entry, value, message):

@@ -165,7 +165,7 @@ def resource_error(exc: BaseException, target: str | Path) -> ResourceError | No
 #: suffix) or ``.<name>.lfo-tmp.<8 hex digits>`` (a folder, beside its lock file, the same name
 #: and ``.lock``)
 TEMP_MARK = ".lfo-tmp."
-_TEMP_NAME = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}(\.[A-Za-z0-9_-]+)?$")
+_TEMP_NAME = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}(\.[^/]+)?$")  # (any target's suffix)
 _TEMP_FOLDER = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}$")
 _LOCK_SUFFIX = ".lock"
 #: flock's errnos where a file system cannot lock (NFS without lockd, some FUSE): writers go

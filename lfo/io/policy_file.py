@@ -227,10 +227,10 @@ def read_policy(path: str | Path, data: bytes | None = None, controllers: Sequen
     if mean.shape != (width,) or std.shape != (width,):
         raise PolicyFileError(f"{path}: mean, std of shapes {mean.shape}, {std.shape}; the file names {width} "
                               f"columns")
-    bad = np.flatnonzero(~(std > 0))  # (every entry is finite: _array)
+    bad = np.flatnonzero(~(std > 1e-12))  # (finite: _array); training writes 1 where a feature's std is below 1e-12
     if bad.size:  # training never writes one (a constant feature's std is 1): a dividing by zero policy
-        raise PolicyFileError(f"{path}: std[{bad[0]}] ({meta['columns'][bad[0]]}) = {float(std[bad[0]])!r}: not a positive "
-                              "number (standardising by it is a division by zero)")
+        raise PolicyFileError(f"{path}: std[{bad[0]}] ({meta['columns'][bad[0]]}) = {float(std[bad[0]])!r}: not above 1e-12 "
+                              "(standardising by it divides by zero or overflows; training writes 1 there)")
     hidden = [int(h) for h in meta["hidden"]]
     if [W.shape[0] for W, _ in layers] != hidden + [len(meta["controllers"])]:
         raise PolicyFileError(f"{path}: layer widths {[W.shape[0] for W, _ in layers]}, expected hidden "

@@ -254,6 +254,9 @@ def _check_mission(path: Path, obs: MissionObservations, step: np.ndarray) -> No
     if back.size:
         raise TableError(f"{where}, step {back[0] + 1}: episode goes back from {obs.episode[back[0]]} to "
                          f"{obs.episode[back[0] + 1]}")
+    if len(obs.z) and np.isnan(obs.z[0]).any():
+        raise TableError(f"{where}, step 0: z is NaN: a mission's first frame must be observed (the IMM starts "
+                         "from it; simulate never drops it)")
     for name, a in (("z", obs.z), ("e_hat", obs.e_hat)):
         bad = np.argwhere(~(np.abs(a) <= PLAUSIBLE_M) & ~np.isnan(a))
         if bad.size:

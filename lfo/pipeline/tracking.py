@@ -166,7 +166,7 @@ def _tls_context(url: str):
     import ssl
     if not url.startswith("https://"):
         return None
-    if os.environ.get("MLFLOW_TRACKING_INSECURE_TLS", "").lower() == "true":
+    if os.environ.get("MLFLOW_TRACKING_INSECURE_TLS", "").strip().lower() in ("true", "1"):  # as MLflow reads it
         ctx = ssl.create_default_context()
         ctx.check_hostname = False
         ctx.verify_mode = ssl.CERT_NONE
@@ -189,11 +189,13 @@ def _probe_http(uri: str, timeout: float, refuse) -> None:
     base = uri.rstrip("/")
     checks = (f"{base}/health", f"{base}/api/2.0/mlflow/experiments/get-by-name?experiment_name={EXPERIMENT}")
     result: dict[str, Any] = {}
+    asking = [checks[0]]  # the request under way (named if the deadline passes)
 
     def ask() -> None:
         try:
             ctx = _tls_context(base)
             for url in checks:
+                asking[0] = url
                 try:
                     with urllib.request.urlopen(url, timeout=timeout, context=ctx) as resp:
                         resp.read(1 << 16)
@@ -213,15 +215,15 @@ def _probe_http(uri: str, timeout: float, refuse) -> None:
     worker.start()
     worker.join(timeout)
     if worker.is_alive() or not result:
-        refuse(f"no answer from {checks[0]} within {timeout:g} s")
+        refuse(f"no answer from {asking[0]} within {timeout:g} s")
     if "refused" in result:
         refuse(result["refused"])
     if "error" in result:
         exc = result["error"]
         reason = getattr(exc, "reason", exc)
         if "timed out" in str(reason):
-            refuse(f"no answer from {checks[0]} within {timeout:g} s")
-        refuse(f"cannot reach {checks[0]} ({reason})")
+            refuse(f"no answer from {asking[0]} within {timeout:g} s")
+        refuse(f"cannot reach {asking[0]} ({reason})")
 
 
 @contextlib.contextmanager

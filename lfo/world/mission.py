@@ -113,7 +113,8 @@ def observe(state: intr.IntruderState, p: np.ndarray, rs: dict[str, np.random.Ge
             own_view: bool) -> Observation:
     """The observation model of one step (docs/design.md section 5): sigma_e on the intruders
     (a second independent draw for the imitator if ``own_view``), sigma_z on the team's
-    SI points ``p``, and the whole step dropped with probability dropout_rate."""
+    SI points ``p``, and the whole step dropped with probability dropout_rate (the mission
+    engine never drops a mission's first frame: the IMM starts from it)."""
     nz = cfg.noise
     e_act = state.pos + rs["e"].normal(0.0, nz.sigma_e, state.pos.shape)
     e_hat = state.pos + rs["e_imitator"].normal(0.0, nz.sigma_e, state.pos.shape) if own_view else e_act
@@ -522,7 +523,7 @@ def _run_batch(cfg, streams, policy, backend, own_view, max_steps, episodes, see
             e_act = state.pos + draws.at("e", k, rows, everyone)
             e_hat = state.pos + draws.at("e_imitator", k, rows, everyone) if own_view else e_act
             z = p + draws.at("z", k, rows, everyone)
-        if nz.dropout_rate > 0:
+        if nz.dropout_rate > 0 and k > 0:  # a mission's first frame is always seen (it starts the IMM)
             z[draws.at("dropout", k, rows, everyone) < nz.dropout_rate] = np.nan
         choice = expert_policy(p, e_act, cfg, expert_index)
         if policy_is_f:  # the policy is F on the acting team's view: its choice is F's (a library index)
