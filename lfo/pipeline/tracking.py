@@ -117,9 +117,25 @@ def probe(uri: str | None = None, timeout: float | None = None) -> None:
             refuse(f"{folder}: not writable")
 
 
-def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
+def _no_room(db: Path, folder: Path) -> str | None:
+    """Why the sqlite store ``db`` (on ``folder``'s disk) has no room to take a run, with the
+    errno that explains it, or None: its disk has less than :data:`STORE_HEADROOM` free
+    (ENOSPC), or the file-size limit leaves less than that above its size (EFBIG)."""
     import errno
     import resource
+    size = db.stat().st_size if db.is_file() else 0
+    st = os.statvfs(folder)
+    if st.f_bavail * st.f_frsize < STORE_HEADROOM:
+        return (f"{os.strerror(errno.ENOSPC)} (ENOSPC, errno {errno.ENOSPC}): {st.f_bavail * st.f_frsize} bytes "
+                "free on its disk")
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if soft != resource.RLIM_INFINITY and soft < size + STORE_HEADROOM:
+        return (f"{os.strerror(errno.EFBIG)} (EFBIG, errno {errno.EFBIG}): the file-size limit ({soft} bytes, "
+                f"ulimit -f) leaves less than {STORE_HEADROOM} bytes above the store's {size}")
+    return None
+
+
+def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
     import sqlite3
     folder = db.parent
     while not folder.exists() and folder != folder.parent:
@@ -129,14 +145,9 @@ def _probe_sqlite(db: Path, timeout: float, refuse) -> None:
     size = db.stat().st_size if db.exists() else 0
     if db.exists() and not db.is_file():
         refuse(f"{db}: not a file")
-    st = os.statvfs(folder)
-    if st.f_bavail * st.f_frsize < STORE_HEADROOM:
-        refuse(f"{db}: {os.strerror(errno.ENOSPC)} (ENOSPC, errno {errno.ENOSPC}): "
-               f"{st.f_bavail * st.f_frsize} bytes free on its disk")
-    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
-    if soft != resource.RLIM_INFINITY and soft < size + STORE_HEADROOM:
-        refuse(f"{db}: {os.strerror(errno.EFBIG)} (EFBIG, errno {errno.EFBIG}): the file-size limit "
-               f"({soft} bytes, ulimit -f) leaves less than {STORE_HEADROOM} bytes above the store's {size}")
+    short = _no_room(db, folder)
+    if short:
+        refuse(f"{db}: {short}")
     if not db.exists():
         return  # MLflow creates it
     if size and read_head(db, 16) != b"SQLite format 3\x00":  # (an empty file is an empty database)
@@ -535,24 +546,13 @@ def _lines_from_stage(fd: int, stage_pid: int) -> Iterator[str]:
 def _store_error(exc: BaseException) -> str:
     """One line for what went wrong in the store; a sqlite store that could not be written
     (SQLite says only "disk I/O error" or "disk is full") named with the errno that explains
-    it: the disk's free space, the file-size limit."""
-    import errno
-    import resource
+    it: the disk's free space, the file-size limit (:func:`_no_room`, the probe's own check)."""
     line = f"{type(exc).__name__}: {exc}".splitlines()[0]
     db = sqlite_path(tracking_uri())
     text = str(exc)
     if db is None or not ("disk I/O error" in text or "disk is full" in text):
         return line
-    size = db.stat().st_size if db.exists() else 0
-    st = os.statvfs(db.parent) if db.parent.exists() else None
-    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
-    if soft != resource.RLIM_INFINITY and soft <= size + STORE_HEADROOM:
-        why = (f"{os.strerror(errno.EFBIG)} (EFBIG, errno {errno.EFBIG}): the file-size limit ({soft} bytes, "
-               f"ulimit -f) is at the store's size ({size} bytes)")
-    elif st is not None and st.f_bavail * st.f_frsize < STORE_HEADROOM:
-        why = f"{os.strerror(errno.ENOSPC)} (ENOSPC, errno {errno.ENOSPC}): its disk is full"
-    else:
-        why = "SQLite could not write it"
+    why = (_no_room(db, db.parent) if db.parent.exists() else None) or "SQLite could not write it"
     return f"{db}: {why} ({line}); free space (or raise the limit) and re-run"
 
 
