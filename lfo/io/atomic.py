@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
 from ..errors import LfoError
+from .files import NO_LOCKS
 
 
 def _umask() -> int:
@@ -168,10 +169,6 @@ TEMP_MARK = ".lfo-tmp."
 _TEMP_NAME = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}(\.[^/]+)?$")  # (any target's suffix)
 _TEMP_FOLDER = re.compile(r"^\..+\.lfo-tmp\.[0-9a-f]{8}$")
 _LOCK_SUFFIX = ".lock"
-#: flock's errnos where a file system cannot lock (NFS without lockd, some FUSE): writers go
-#: on unlocked there, and the sweep leaves every temp alone
-_NO_LOCKS = frozenset({errno.ENOLCK, errno.EBADF, errno.EOPNOTSUPP, errno.EINVAL,
-                       getattr(errno, "ENOTSUP", errno.EOPNOTSUPP)})
 _OPEN = os.O_RDWR | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0)
 
 #: the temps this process holds: path -> (the descriptor holding its lock, a folder's lock file)
@@ -196,7 +193,7 @@ def _lock(fd: int) -> bool | None:
     except BlockingIOError:
         return None
     except OSError as exc:
-        if exc.errno in _NO_LOCKS:
+        if exc.errno in NO_LOCKS:  # writers go on unlocked, the sweep leaves every temp alone
             return False
         raise
 

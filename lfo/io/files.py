@@ -4,6 +4,7 @@ a decoding error) passes through as it is.  Writes go through :mod:`lfo.io.atomi
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import os
 from pathlib import Path
@@ -33,13 +34,18 @@ def read_head(path: str | Path, n: int) -> bytes:
         return fh.read(n)
 
 
+#: flock's errnos where a file system cannot lock (NFS without lockd, some FUSE): lfo goes on
+#: unlocked there (lfo/io/atomic.py's temps, :func:`file_lock`)
+NO_LOCKS = frozenset({errno.ENOLCK, errno.EBADF, errno.EOPNOTSUPP, errno.EINVAL,
+                      getattr(errno, "ENOTSUP", errno.EOPNOTSUPP)})
+
+
 @contextlib.contextmanager
 def file_lock(path: str | Path) -> Iterator[None]:
     """Hold an exclusive ``flock`` on the lock file ``path`` (made if missing, with its folder)
     while the block runs; the kernel drops it if this process dies.  Opened for writing, as
     NFS's emulation of flock needs; where the file system cannot lock at all (ENOLCK,
     EOPNOTSUPP) the block runs unlocked."""
-    import errno
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
@@ -47,7 +53,7 @@ def file_lock(path: str | Path) -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
         except OSError as exc:
-            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EBADF, errno.EINVAL):
+            if exc.errno not in NO_LOCKS:
                 raise
         yield
     finally:
