@@ -238,34 +238,32 @@ def test_a_server_is_taken_by_its_health_and_api_answers(status, api, passes):
         server.server_close()
 
 
-def test_a_store_another_process_keeps_locked_is_refused(tracked, tmp_path):
-    db = tmp_path / "mlflow.db"
+def _refused_while_locked(tracked, db):
+    """The store ``db`` held under an exclusive lock by another connection is refused as
+    locked; released, it takes runs again."""
     holder = sqlite3.connect(db, isolation_level=None)
-    holder.execute("create table t (x)")
     holder.execute("BEGIN EXCLUSIVE")
+    uri = f"sqlite:///{db}"
     try:
-        uri = f"sqlite:///{db}"
         tracked.setenv("MLFLOW_TRACKING_URI", uri)
         _refused(uri, "locked by another process")
     finally:
         holder.execute("ROLLBACK")
         holder.close()
-    tracking.probe(uri, timeout=0.5)  # released: the store takes runs again
+    tracking.probe(uri, timeout=0.5)
+
+
+def test_a_store_another_process_keeps_locked_is_refused(tracked, tmp_path):
+    db = tmp_path / "mlflow.db"
+    sqlite3.connect(db).execute("create table t (x)").connection.close()
+    _refused_while_locked(tracked, db)
 
 
 def test_an_empty_store_file_another_process_keeps_locked_is_refused(tracked, tmp_path):
     """A 0-byte file is an empty SQLite database: it is lock-tested too."""
     db = tmp_path / "mlflow.db"
     db.write_bytes(b"")
-    holder = sqlite3.connect(db, isolation_level=None)
-    holder.execute("BEGIN EXCLUSIVE")
-    try:
-        uri = f"sqlite:///{db}"
-        tracked.setenv("MLFLOW_TRACKING_URI", uri)
-        _refused(uri, "locked by another process")
-    finally:
-        holder.execute("ROLLBACK")
-        holder.close()
+    _refused_while_locked(tracked, db)
 
 
 def test_a_store_that_is_no_database_is_refused(tracked, tmp_path):
