@@ -130,44 +130,16 @@ def _row_op(subtract: bool):
 
 #: y[:n] += f * x[:n] and y[:n] -= f * x[:n], one vector operation each (:func:`_row_op`)
 _axpy, _axmy = _row_op(False), _row_op(True)
+#: the dims of a one-column right-hand side (:func:`_solve_rows` in the projection's solve)
+_ONE_COLUMN = (0,)
 
 
 # ------------------------------------------------------------------- small algebra
 @_jit
-def _solve_inplace(G, R, k, ncol):
-    """Solve G[:k, :k] X = R[:k, :ncol] by Gaussian elimination with partial pivoting
-    (G and R overwritten, X left in R)."""
-    for c in range(k):
-        piv, best = c, abs(G[c, c])
-        for r in range(c + 1, k):
-            if abs(G[r, c]) > best:
-                piv, best = r, abs(G[r, c])
-        if piv != c:
-            for q in range(k):
-                G[c, q], G[piv, q] = G[piv, q], G[c, q]
-            for q in range(ncol):
-                R[c, q], R[piv, q] = R[piv, q], R[c, q]
-        d = G[c, c]
-        for r in range(c + 1, k):
-            f = G[r, c] / d
-            if f != 0.0:
-                for q in range(c + 1, k):
-                    G[r, q] -= f * G[c, q]
-                for q in range(ncol):
-                    R[r, q] -= f * R[c, q]
-    for c in range(k - 1, -1, -1):
-        d = G[c, c]
-        for q in range(ncol):
-            s = R[c, q]
-            for r in range(c + 1, k):
-                s -= G[c, r] * R[r, q]
-            R[c, q] = s / d
-
-
-@_jit
 def _solve_rows(dims, G, R, k):
-    """:func:`_solve_inplace` for R[:k, :n], n = len(dims): the same eliminations, pivots
-    and roundings, each row update as one vector operation (:func:`_axmy`)."""
+    """Solve G[:k, :k] X = R[:k, :n], n = len(dims), by Gaussian elimination with partial
+    pivoting (G and R overwritten, X left in R), each row update as one vector operation
+    (:func:`_axmy`: the same roundings as element by element)."""
     n = len(dims)
     for c in range(k):
         piv, best = c, abs(G[c, c])
@@ -288,7 +260,7 @@ def _project(dims, u0, A, b, u, lam, W, work, act, G, R):
                 acc += A[pc, q] * A[pending, q]
             R[c, 0] = acc
         if k:
-            _solve_inplace(G, R, k, R.shape[1])
+            _solve_rows(_ONE_COLUMN, G, R, k)
         for c in range(k):
             r[act[c]] = R[c, 0]
         zz, aa, sp = 0.0, 0.0, 0.0
