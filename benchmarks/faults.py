@@ -45,6 +45,8 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from fuzz_mcap import extract as extract_in_process  # noqa: E402  (the byte-flip fuzzer's in-process extract)
 
 MARK = "LFO_FAULT_MARK"
 TABLES = ("observations", "truth", "attacks")
@@ -437,15 +439,6 @@ def case_shared_store(ws: Workspace, trials: int) -> Row:
 
 # ----------------------------------------------------------------------------- damaged episode files
 
-def _extract_in_process(ws: Workspace, episodes: Path, out: Path) -> tuple[int, str]:
-    from lfo.pipeline.cli import main as cli
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        rc = cli(["extract", "--params", str(ws.params), "--episodes", str(episodes), "--out", str(out),
-                  "--metrics", str(out / "metrics.json"), "--workers", "1"])
-    return rc, err.getvalue()
-
-
 def _damaged(ws: Workspace, case: str, variants) -> Row:
     """Each variant of mission 0's file through extract: refused (exit 2, one line naming the
     file), or identical (exit 0, the clean tables); anything else is a silent change."""
@@ -461,7 +454,7 @@ def _damaged(ws: Workspace, case: str, variants) -> Row:
         victim.write_bytes(data)
         out = ws.root / "damaged-out"
         shutil.rmtree(out, ignore_errors=True)
-        rc, err = _extract_in_process(ws, episodes, out)
+        rc, err = extract_in_process(ws.params, episodes, out)
         row.trials += 1
         if rc == 2 and one_line(err, str(victim)):
             row.refused += 1
@@ -474,7 +467,7 @@ def _damaged(ws: Workspace, case: str, variants) -> Row:
         row.strays += len(temps(out))
     victim.write_bytes(original)
     shutil.rmtree(ws.root / "damaged-out", ignore_errors=True)
-    rc, _ = _extract_in_process(ws, episodes, ws.root / "damaged-out")
+    rc, _ = extract_in_process(ws.params, episodes, ws.root / "damaged-out")
     same = rc == 0 and digest(ws.root / "damaged-out", {f"{t}.parquet" for t in TABLES}) == ws.ref_obs
     row.recovered = row.trials if same else 0
     row.notes.append(f"{identical} read unchanged (the damage fell where lfo does not read)")
